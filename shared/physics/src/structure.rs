@@ -1,0 +1,196 @@
+//! The assembly's structure: QR of M = (m1, D, m2) with the Appendix's sign conventions, the
+//! angles α, β, γ of eq. (1), ⟨R⟩ as mean or element-wise median, its stability over a window,
+//! and the SVD precision figures e, f of eq. (6).
+
+use std::collections::VecDeque;
+
+use nalgebra::Rotation3;
+use serde::{Deserialize, Serialize};
+
+use crate::stats::median;
+use crate::{Mat3, Vec3};
+
+/// QR of a moment matrix: M = Q·R with det Q = +1 and R upper triangular, R11, R22 > 0.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct QrDecomposition {
+    /// The rotation from the intrinsic ξηζ frame to the array frame.
+    pub q: Rotation3<f64>,
+    /// The triplet in its intrinsic frame (paper eq. 4). R33 < 0 for a left-handed triplet.
+    pub r: Mat3,
+}
+
+/// QR of M = (m1, D, m2): all diagonal elements positive first, then, where det Q = −1,
+/// Q → Q·C and R → C·R with C = diag(1, 1, −1), so that Q is a rotation and the triplet's
+/// handedness stays in the sign of R33. Returns `None` for a (numerically) singular M.
+pub fn qr(m: &Mat3) -> Option<QrDecomposition> {
+    // Gram–Schmidt with one re-orthogonalisation pass is exact enough for 3×3 and gives the
+    // positive-diagonal factorisation directly.
+    let (a1, a2, a3): (Vec3, Vec3, Vec3) = (m.column(0).into(), m.column(1).into(), m.column(2).into());
+    let scale = m.norm();
+    if !(scale.is_finite() && scale > 0.0) {
+        return None;
+    }
+    let r11 = a1.norm();
+    if r11 <= 1e-12 * scale {
+        return None;
+    }
+    let q1 = a1 / r11;
+    let mut v2 = a2 - q1 * q1.dot(&a2);
+    v2 -= q1 * q1.dot(&v2);
+    let r22 = v2.norm();
+    if r22 <= 1e-12 * scale {
+        return None;
+    }
+    let q2 = v2 / r22;
+    let mut v3 = a3 - q1 * q1.dot(&a3) - q2 * q2.dot(&a3);
+    v3 -= q1 * q1.dot(&v3) + q2 * q2.dot(&v3);
+    let r33 = v3.norm();
+    if r33 <= 1e-12 * scale {
+        return None;
+    }
+    let mut q3 = v3 / r33;
+    let mut r = Mat3::new(r11, q1.dot(&a2), q1.dot(&a3), 0.0, r22, q2.dot(&a3), 0.0, 0.0, r33);
+    if Mat3::from_columns(&[q1, q2, q3]).determinant() < 0.0 {
+        q3 = -q3;
+        r[(2, 2)] = -r33;
+    }
+    Some(QrDecomposition { q: Rotation3::from_matrix_unchecked(Mat3::from_columns(&[q1, q2, q3])), r })
+}
+
+/// The relative angles of eq. (1), rad.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TripletAngles {
+    /// α = atan2(R22, R12): angle of D from m1 in the ξη plane.
+    pub alpha_rad: f64,
+    /// β = atan2(R23, R13): azimuth of m2 in the ξη plane.
+    pub beta_rad: f64,
+    /// γ = arccos(R33 / |m2|): polar angle of m2 from ζ.
+    pub gamma_rad: f64,
+}
+
+/// α, β, γ of an upper-triangular R (paper eq. 1).
+pub fn triplet_angles(r: &Mat3) -> TripletAngles {
+    let m2 = Vec3::new(r[(0, 2)], r[(1, 2)], r[(2, 2)]).norm();
+    TripletAngles {
+        alpha_rad: r[(1, 1)].atan2(r[(0, 1)]),
+        beta_rad: r[(1, 2)].atan2(r[(0, 2)]),
+        gamma_rad: (r[(2, 2)] / m2).clamp(-1.0, 1.0).acos(),
+    }
+}
+
+/// The structure ⟨R⟩ of an assembly: the triplet (m1, D, m2) in its intrinsic frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Structure {
+    /// Upper triangular; columns m1 (mA·m²), D (mm), m2 (mA·m²).
+    pub r: Mat3,
+}
+
+/// The element-wise positions of the six free entries of an upper-triangular R.
+pub const R_ENTRIES: [(usize, usize); 6] = [(0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2)];
+
+impl Structure {
+    /// ⟨R⟩ as the mean of the R⁽ⁿ⁾ (the paper's choice).
+    pub fn mean(rs: &[Mat3]) -> Option<Self> {
+        if rs.is_empty() {
+            return None;
+        }
+        Some(Self { r: rs.iter().sum::<Mat3>() / rs.len() as f64 })
+    }
+
+    /// ⟨R⟩ as the element-wise median of the R⁽ⁿ⁾ (robust to outliers).
+    pub fn median(rs: &[Mat3]) -> Option<Self> {
+        if rs.is_empty() {
+            return None;
+        }
+        let mut r = Mat3::zeros();
+        let mut column = Vec::with_capacity(rs.len());
+        for (i, j) in R_ENTRIES {
+            column.clear();
+            column.extend(rs.iter().map(|m| m[(i, j)]));
+            r[(i, j)] = median(&mut column)?;
+        }
+        Some(Self { r })
+    }
+
+    /// α, β, γ of this structure.
+    pub fn angles(&self) -> TripletAngles {
+        triplet_angles(&self.r)
+    }
+
+    /// The precision figures of a measured M against this structure.
+    pub fn precision(&self, m: &Mat3) -> Option<Precision> {
+        Precision::of(&(m * self.r.try_inverse()?))
+    }
+}
+
+/// Non-orthogonality of B = M⟨R⟩⁻¹ (paper eq. 6): both zero for an exact rotation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Precision {
+    /// Singular values λ1 ≥ λ2 ≥ λ3.
+    pub singular_values: [f64; 3],
+    /// Anisotropy e = λ1/λ3 − 1.
+    pub e: f64,
+    /// Scale f = sqrt((λ1² + λ2² + λ3²)/3) − 1.
+    pub f: f64,
+}
+
+impl Precision {
+    /// e and f of matrix `b`.
+    pub fn of(b: &Mat3) -> Option<Self> {
+        if !b.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let mut s: Vec<f64> = b.singular_values().iter().copied().collect();
+        s.sort_by(|a, b| b.total_cmp(a));
+        let (l1, l2, l3) = (s[0], s[1], s[2]);
+        Some(Self {
+            singular_values: [l1, l2, l3],
+            e: l1 / l3 - 1.0,
+            f: ((l1 * l1 + l2 * l2 + l3 * l3) / 3.0).sqrt() - 1.0,
+        })
+    }
+}
+
+/// Decides when the structure seen over the last samples is stable enough for 9 parameters:
+/// the element-wise medians of two consecutive windows of `window` samples agree within
+/// `tolerance` (relative, Frobenius norm).
+#[derive(Clone, Debug)]
+pub struct StructureEstimator {
+    window: usize,
+    tolerance: f64,
+    recent: VecDeque<Mat3>,
+}
+
+impl StructureEstimator {
+    /// An estimator over two windows of `window` samples each.
+    pub fn new(window: usize, tolerance: f64) -> Self {
+        let window = window.max(2);
+        Self { window, tolerance, recent: VecDeque::with_capacity(2 * window) }
+    }
+
+    /// Adds the R of one locked sample.
+    pub fn push(&mut self, r: Mat3) {
+        if self.recent.len() == 2 * self.window {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(r);
+    }
+
+    /// Forgets everything (after a lost lock).
+    pub fn clear(&mut self) {
+        self.recent.clear();
+    }
+
+    /// The median structure of the last window, once both windows are full and agree.
+    pub fn stable(&self) -> Option<Structure> {
+        if self.recent.len() < 2 * self.window {
+            return None;
+        }
+        let (older, newer): (Vec<Mat3>, Vec<Mat3>) = (
+            self.recent.iter().take(self.window).copied().collect(),
+            self.recent.iter().skip(self.window).copied().collect(),
+        );
+        let (a, b) = (Structure::median(&older)?, Structure::median(&newer)?);
+        ((a.r - b.r).norm() <= self.tolerance * b.r.norm()).then_some(b)
+    }
+}

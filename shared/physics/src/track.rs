@@ -1,0 +1,319 @@
+//! Tracking a stream of samples: lock on the first, warm-start each fit from the previous
+//! output, keep the twin labels continuous, and detect a lost lock from the residual.
+//!
+//! Lost-lock rule: a warm fit is suspect when its RMS residual exceeds both `lost_factor` × the
+//! median of the recent accepted residuals and the absolute `lost_floor_ut`. Real data has a
+//! residual floor of calibration and model error well above the sensor noise; comparing with the
+//! recent level makes the test blind to that floor, while a wrong minimum (residuals 1–3 orders
+//! of magnitude higher) trips it at once. A suspect fit is then compared with a fresh lock of
+//! the same sample, and the lower residual wins, so a real change in the data (a magnet moved
+//! fast, a disturbance) does not throw away a good track.
+
+use std::collections::VecDeque;
+
+use nalgebra::{Rotation3, SVector};
+
+use crate::fit::{FitOptions, FitReport, fit9, fit15};
+use crate::lock::{LockOptions, Locker};
+use crate::model::{DualDipole, Geometry, RigidPose};
+use crate::rotation::nearest_rotation;
+use crate::stats::median;
+use crate::structure::{Structure, qr};
+use crate::uncertainty::{covariance9, covariance15, std_devs};
+use crate::{Mat3, Vec3};
+
+/// Which model is fitted.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FitMode {
+    /// 15 parameters: r, B_geo, m1, D, m2.
+    Full15,
+    /// 9 parameters: r, B_geo and the rotation of a known structure.
+    Rigid9(Structure),
+}
+
+impl FitMode {
+    /// 15 or 9.
+    pub fn parameters(&self) -> u8 {
+        match self {
+            FitMode::Full15 => 15,
+            FitMode::Rigid9(_) => 9,
+        }
+    }
+}
+
+/// The outcome of one sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Status {
+    /// A fit in lock.
+    Locked = 0,
+    /// No acceptable solution: the lock failed on this sample (it is retried on the next).
+    NoLock = 1,
+    /// The sample was not fitted: wrong sensor count or a non-finite value.
+    InvalidSample = 2,
+}
+
+/// Settings of the tracker.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackerOptions {
+    /// A warm fit is suspect above this multiple of the recent median residual.
+    pub lost_factor: f64,
+    /// ... and above this absolute RMS residual, µT.
+    pub lost_floor_ut: f64,
+    /// Accepted residuals the recent median is taken over.
+    pub history: usize,
+    /// A lock is accepted only at or below this RMS residual, µT.
+    pub max_lock_rms_ut: f64,
+    /// Compute per-parameter standard deviations for every sample.
+    pub uncertainties: bool,
+    /// Solver settings of the warm fits.
+    pub fit: FitOptions,
+    /// Settings of the lock.
+    pub lock: LockOptions,
+}
+
+impl TrackerOptions {
+    /// Defaults for an array with per-axis noise `noise_ut`.
+    pub fn for_noise(noise_ut: f64) -> Self {
+        Self {
+            lost_factor: 5.0,
+            lost_floor_ut: 4.0 * noise_ut,
+            history: 64,
+            max_lock_rms_ut: 40.0 * noise_ut,
+            uncertainties: true,
+            fit: FitOptions::default(),
+            lock: LockOptions::for_noise(noise_ut),
+        }
+    }
+}
+
+/// One tracked sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Estimate {
+    /// Locked, no lock or invalid sample.
+    pub status: Status,
+    /// 15 or 9.
+    pub parameters: u8,
+    /// The state; for 9 parameters, (m1, D, m2) = U⟨R⟩.
+    pub pose: DualDipole,
+    /// Intrinsic frame → array frame: Q of the QR of M (15) or U (9).
+    pub rotation: Rotation3<f64>,
+    /// How the fit went.
+    pub report: FitReport,
+    /// A fresh lock was adopted at this sample (the first, or after a lost lock).
+    pub acquired: bool,
+    /// The twin labels were swapped at this sample to keep D continuous.
+    pub twin_swapped: bool,
+    /// Standard deviations of (r, B_geo, m1, D, m2) (15) — in units mm, µT, mA·m², mm, mA·m².
+    pub std15: Option<SVector<f64, 15>>,
+    /// Standard deviations of (r, B_geo, φ) (9) — mm, µT, rad (array-frame rotation vector).
+    pub std9: Option<SVector<f64, 9>>,
+}
+
+/// The tracking state machine over a stream of samples.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    geometry: Geometry,
+    locker: Locker,
+    mode: FitMode,
+    options: TrackerOptions,
+    previous: Option<DualDipole>,
+    previous_rotation: Option<Rotation3<f64>>,
+    recent_rms: VecDeque<f64>,
+    lock_losses: u64,
+}
+
+impl Tracker {
+    /// A tracker for `geometry` in `mode`.
+    pub fn new(geometry: &Geometry, mode: FitMode, options: TrackerOptions) -> Self {
+        Self {
+            geometry: geometry.clone(),
+            locker: Locker::new(geometry, options.lock),
+            mode,
+            options,
+            previous: None,
+            previous_rotation: None,
+            recent_rms: VecDeque::with_capacity(options.history),
+            lock_losses: 0,
+        }
+    }
+
+    /// The current mode.
+    pub fn mode(&self) -> FitMode {
+        self.mode
+    }
+
+    /// Changes the mode; the track continues from the last output.
+    pub fn set_mode(&mut self, mode: FitMode) {
+        self.mode = mode;
+        self.previous_rotation = None;
+    }
+
+    /// Drops the lock: the next sample is locked afresh.
+    pub fn reset(&mut self) {
+        self.previous = None;
+        self.previous_rotation = None;
+        self.recent_rms.clear();
+    }
+
+    /// Whether the tracker holds a lock.
+    pub fn is_locked(&self) -> bool {
+        self.previous.is_some()
+    }
+
+    /// Times a suspect warm fit was replaced by a fresh lock.
+    pub fn lock_losses(&self) -> u64 {
+        self.lock_losses
+    }
+
+    /// Tracks one sample (one field vector per sensor, µT, array frame).
+    pub fn update(&mut self, sample: &[Vec3]) -> Estimate {
+        if self.geometry.check_sample(sample).is_err() {
+            return self.unfitted(Status::InvalidSample, sample);
+        }
+        let Some(previous) = self.previous else {
+            return match self.fresh(sample) {
+                Some(est) if est.report.rms_ut <= self.options.max_lock_rms_ut => self.accept(est, true),
+                _ => self.unfitted(Status::NoLock, sample),
+            };
+        };
+        let warm = self.warm(sample, &previous);
+        if !self.suspect(&warm) {
+            return self.accept(warm, false);
+        }
+        match self.fresh(sample) {
+            Some(fresh) if fresh.report.rms_ut < 0.5 * warm.report.rms_ut || !warm.pose.is_finite() => {
+                self.lock_losses += 1;
+                self.recent_rms.clear();
+                if fresh.report.rms_ut <= self.options.max_lock_rms_ut {
+                    self.accept(fresh, true)
+                } else {
+                    self.reset();
+                    self.unfitted(Status::NoLock, sample)
+                }
+            }
+            _ if warm.pose.is_finite() => self.accept(warm, false),
+            _ => {
+                self.reset();
+                self.unfitted(Status::NoLock, sample)
+            }
+        }
+    }
+
+    fn suspect(&self, est: &Estimate) -> bool {
+        if !est.pose.is_finite() || !est.report.rms_ut.is_finite() {
+            return true;
+        }
+        let mut recent: Vec<f64> = self.recent_rms.iter().copied().collect();
+        let level = median(&mut recent).unwrap_or(est.report.rms_ut);
+        est.report.rms_ut > self.options.lost_factor * level && est.report.rms_ut > self.options.lost_floor_ut
+    }
+
+    fn accept(&mut self, mut est: Estimate, acquired: bool) -> Estimate {
+        if !acquired {
+            if let Some(prev) = self.previous {
+                let (pose, swapped) = est.pose.labelled_by_continuity(&prev.d_mm);
+                est.pose = pose;
+                est.twin_swapped = swapped;
+            }
+        }
+        est.acquired = acquired;
+        if est.parameters == 15 {
+            est.rotation = qr(&est.pose.moment_matrix()).map(|d| d.q).unwrap_or_else(Rotation3::identity);
+            self.previous_rotation = None;
+        } else {
+            self.previous_rotation = Some(est.rotation);
+        }
+        if self.options.uncertainties {
+            let sigma = self.geometry.noise_ut();
+            match self.mode {
+                FitMode::Full15 => est.std15 = covariance15(&self.geometry, &est.pose, sigma).map(|c| std_devs(&c)),
+                FitMode::Rigid9(s) => {
+                    let rigid = RigidPose { r_mm: est.pose.r_mm, b_geo_ut: est.pose.b_geo_ut, rotation: est.rotation };
+                    est.std9 = covariance9(&self.geometry, &s.r, &rigid, sigma).map(|c| std_devs(&c));
+                }
+            }
+        }
+        if self.recent_rms.len() == self.options.history {
+            self.recent_rms.pop_front();
+        }
+        self.recent_rms.push_back(est.report.rms_ut);
+        self.previous = Some(est.pose);
+        est
+    }
+
+    fn estimate(&self, pose: DualDipole, rotation: Rotation3<f64>, report: FitReport) -> Estimate {
+        Estimate {
+            status: Status::Locked,
+            parameters: self.mode.parameters(),
+            pose,
+            rotation,
+            report,
+            acquired: false,
+            twin_swapped: false,
+            std15: None,
+            std9: None,
+        }
+    }
+
+    fn warm(&self, sample: &[Vec3], previous: &DualDipole) -> Estimate {
+        match self.mode {
+            FitMode::Full15 => {
+                let fit = fit15(&self.geometry, sample, previous, &self.options.fit);
+                self.estimate(fit.pose, Rotation3::identity(), fit.report)
+            }
+            FitMode::Rigid9(s) => {
+                let rotation =
+                    self.previous_rotation.or_else(|| rotation_of(previous, &s.r)).unwrap_or_else(Rotation3::identity);
+                let guess = RigidPose { r_mm: previous.r_mm, b_geo_ut: previous.b_geo_ut, rotation };
+                self.rigid(sample, &s.r, &guess)
+            }
+        }
+    }
+
+    fn rigid(&self, sample: &[Vec3], structure: &Mat3, guess: &RigidPose) -> Estimate {
+        let fit = fit9(&self.geometry, sample, structure, guess, &self.options.fit);
+        self.estimate(fit.pose.to_dual(structure), fit.pose.rotation, fit.report)
+    }
+
+    fn fresh(&self, sample: &[Vec3]) -> Option<Estimate> {
+        let lock = self.locker.lock(sample);
+        if !lock.fit.pose.is_finite() {
+            return None;
+        }
+        Some(match self.mode {
+            FitMode::Full15 => self.estimate(lock.fit.pose, Rotation3::identity(), lock.fit.report),
+            FitMode::Rigid9(s) => {
+                let rotation = rotation_of(&lock.fit.pose, &s.r)?;
+                let guess = RigidPose { r_mm: lock.fit.pose.r_mm, b_geo_ut: lock.fit.pose.b_geo_ut, rotation };
+                self.rigid(sample, &s.r, &guess)
+            }
+        })
+    }
+
+    fn unfitted(&self, status: Status, sample: &[Vec3]) -> Estimate {
+        let zero = Vec3::zeros();
+        let ss: f64 = sample.iter().map(|b| b.norm_squared()).sum();
+        Estimate {
+            status,
+            parameters: self.mode.parameters(),
+            pose: DualDipole { r_mm: zero, b_geo_ut: zero, m1_mam2: zero, d_mm: zero, m2_mam2: zero },
+            rotation: Rotation3::identity(),
+            report: FitReport {
+                rms_ut: (ss / (3 * sample.len().max(1)) as f64).sqrt(),
+                iterations: 0,
+                evaluations: 0,
+                converged: false,
+            },
+            acquired: false,
+            twin_swapped: false,
+            std15: None,
+            std9: None,
+        }
+    }
+}
+
+/// The rotation U with M ≈ U·R for a 15-parameter state and structure R.
+pub fn rotation_of(pose: &DualDipole, structure: &Mat3) -> Option<Rotation3<f64>> {
+    nearest_rotation(&(pose.moment_matrix() * structure.try_inverse()?))
+}
