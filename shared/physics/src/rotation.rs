@@ -18,6 +18,18 @@ pub fn exp_so3(phi: &Vec3) -> Rotation3<f64> {
     Rotation3::new(*phi)
 }
 
+/// log of a rotation: the rotation vector φ with exp([φ]×) = u, |φ| ≤ π. Stable near the
+/// identity (it goes through the quaternion, not the trace).
+pub fn log_so3(u: &Rotation3<f64>) -> Vec3 {
+    let q = quaternion(u);
+    let v = q.imag();
+    let s = v.norm();
+    if s < 1e-300 {
+        return Vec3::zeros();
+    }
+    v * (2.0 * s.atan2(q.w) / s)
+}
+
 /// The left Jacobian J_l(φ) of SO(3): exp([φ + δ]×) ≈ exp([J_l(φ) δ]×) · exp([φ]×).
 /// It makes ∂(exp([φ]×) U₀ v)/∂φ = −[exp([φ]×) U₀ v]× J_l(φ), exact for any φ with |φ| < π.
 pub fn left_jacobian(phi: &Vec3) -> Mat3 {

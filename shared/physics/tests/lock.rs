@@ -34,7 +34,7 @@ fn both_fits_recover_noise_free_truth_from_a_warm_guess() {
         };
         let fit = fit9(&geometry, &sample, &structure, &guess9, &FitOptions::default());
         let err = max_relative_error(&fit.pose.to_dual(&structure), &truth);
-        let angle = (fit.pose.rotation * truth_rigid.rotation.inverse()).angle();
+        let angle = magtrack_physics::rotation::log_so3(&(fit.pose.rotation * truth_rigid.rotation.inverse())).norm();
         assert!(err < 1e-9 && angle < 1e-9, "9-parameter fit: relative error {err:e}, angle {angle:e}");
     }
 }
@@ -86,4 +86,25 @@ fn the_lock_is_deterministic_and_the_multistart_reproducible() {
     // The paper's procedure finds the minimum too, given enough attempts.
     assert!(max_relative_error(&a.fit.pose, &truth) < 1e-6, "multistart: {:?}", a.fit.report);
     let _ = Vec3::zeros();
+}
+
+#[test]
+fn any_sensor_count_from_five_works() {
+    let (config, full) = defaults();
+    let mut rng = rng(11);
+    for k in [5, 6, 7] {
+        let geometry = magtrack_physics::Geometry::new(full.sensors_mm()[..k].to_vec(), full.noise_ut()).unwrap();
+        let locker = Locker::new(&geometry, LockOptions::for_noise(geometry.noise_ut()));
+        let truth = config.reference_dual().unwrap();
+        let sample = geometry.predict(&truth);
+        let mut guess = truth;
+        guess.r_mm += gaussian_vec(&mut rng) * 0.2;
+        let fit = fit15(&geometry, &sample, &guess, &FitOptions::default());
+        assert!(max_relative_error(&fit.pose, &truth) < 1e-9, "K = {k}: warm fit");
+        if k > 5 {
+            // With K = 5 the problem is exactly determined and has several exact solutions.
+            assert!(max_relative_error(&locker.lock(&sample).fit.pose, &truth) < 1e-6, "K = {k}: lock");
+        }
+    }
+    assert!(magtrack_physics::Geometry::new(full.sensors_mm()[..4].to_vec(), 0.025).is_err());
 }
