@@ -32,10 +32,10 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     /// Tolerances chosen so a noisy warm fit stops after its statistically meaningful
-    /// iterations (the ftol left over is < 1e-3 σ of every parameter), while a noise-free fit
-    /// still converges to machine precision through xtol.
+    /// iterations (stopping at a relative reduction of 1e-8 leaves < 1e-3 σ on every
+    /// parameter), while a noise-free fit still converges to machine precision through xtol.
     fn default() -> Self {
-        Self { ftol: 1e-10, xtol: 1e-10, gtol: 1e-12, patience: 50 }
+        Self { ftol: 1e-8, xtol: 1e-10, gtol: 1e-12, patience: 50 }
     }
 }
 

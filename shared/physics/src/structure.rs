@@ -123,6 +123,85 @@ impl Structure {
     }
 }
 
+/// The structure as a JSON document (`magtrack-structure`, version 1), entries named with units.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StructureFile {
+    /// Always "magtrack-structure".
+    pub format: String,
+    /// Format version, 1.
+    pub version: u32,
+    /// R11 = |m1|, mA·m².
+    pub r11_mam2: f64,
+    /// R12 = D·ξ, mm.
+    pub r12_mm: f64,
+    /// R22 = D·η, mm.
+    pub r22_mm: f64,
+    /// R13 = m2·ξ, mA·m².
+    pub r13_mam2: f64,
+    /// R23 = m2·η, mA·m².
+    pub r23_mam2: f64,
+    /// R33 = m2·ζ, mA·m² (negative for a left-handed triplet).
+    pub r33_mam2: f64,
+    /// How ⟨R⟩ was obtained ("median", "mean", "configured"), if known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<String>,
+    /// Samples averaged, if known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples: Option<u64>,
+}
+
+/// The `format` value of a structure document.
+pub const STRUCTURE_FORMAT: &str = "magtrack-structure";
+
+impl Structure {
+    /// The JSON document of this structure.
+    pub fn to_file(&self, method: Option<&str>, samples: Option<u64>) -> StructureFile {
+        let r = &self.r;
+        StructureFile {
+            format: STRUCTURE_FORMAT.into(),
+            version: 1,
+            r11_mam2: r[(0, 0)],
+            r12_mm: r[(0, 1)],
+            r22_mm: r[(1, 1)],
+            r13_mam2: r[(0, 2)],
+            r23_mam2: r[(1, 2)],
+            r33_mam2: r[(2, 2)],
+            method: method.map(str::to_owned),
+            samples,
+        }
+    }
+
+    /// Reads and validates a structure document.
+    pub fn from_json(text: &str) -> Result<Self, crate::Error> {
+        let f: StructureFile =
+            serde_json::from_str(text).map_err(|e| crate::Error::Config(format!("structure JSON: {e}")))?;
+        Self::from_file(&f)
+    }
+
+    /// Validates a structure document.
+    pub fn from_file(f: &StructureFile) -> Result<Self, crate::Error> {
+        use crate::error::invalid;
+        if f.format != STRUCTURE_FORMAT || f.version != 1 {
+            return Err(invalid(
+                "format",
+                format!("{:?} version {} given; expected {STRUCTURE_FORMAT:?} version 1", f.format, f.version),
+            ));
+        }
+        let values = [f.r11_mam2, f.r12_mm, f.r22_mm, f.r13_mam2, f.r23_mam2, f.r33_mam2];
+        if !values.iter().all(|v| v.is_finite()) {
+            return Err(invalid("structure", "every entry must be a finite number"));
+        }
+        if !(f.r11_mam2 > 0.0 && f.r22_mm > 0.0 && f.r33_mam2 != 0.0) {
+            return Err(invalid(
+                "structure",
+                "need r11_mam2 > 0, r22_mm > 0 and r33_mam2 != 0 (a non-coplanar triplet)",
+            ));
+        }
+        Ok(Self { r: Mat3::new(f.r11_mam2, f.r12_mm, f.r13_mam2, 0.0, f.r22_mm, f.r23_mam2, 0.0, 0.0, f.r33_mam2) })
+    }
+}
+
 /// Non-orthogonality of B = M⟨R⟩⁻¹ (paper eq. 6): both zero for an exact rotation.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Precision {
