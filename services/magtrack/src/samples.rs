@@ -43,7 +43,7 @@ pub fn parse_samples(input: impl std::io::Read, sensors: usize) -> anyhow::Resul
         None => bail!("the file is empty; expected the header {}", expected.join(",")),
     };
     let got: Vec<&str> = header.iter().collect();
-    if got.len() != expected.len() && got.len() > 2 && (got.len() - 2) % 3 == 0 {
+    if got.len() != expected.len() && got.len() > 2 && (got.len() - 2).is_multiple_of(3) {
         bail!(
             "line 1: the header has {} sensors ({} field columns); the geometry has {sensors} (expected {} columns)",
             (got.len() - 2) / 3,

@@ -166,7 +166,7 @@ fn bad_input_is_rejected_naming_line_and_column() {
     assert_rejected(&nan, "line 3, column 3 (s0_x_uT)");
     let (good, _, _) = simulate(3);
     let mut lines: Vec<String> = good.lines().map(str::to_owned).collect();
-    lines[3] = lines[3].rsplitn(2, ',').nth(1).unwrap().to_owned();
+    lines[3] = lines[3].rsplit_once(',').unwrap().0.to_owned();
     assert_rejected(&lines.join("\n"), "line 4: 25 values where the header has 26 columns");
     assert_rejected("", "the file is empty");
     assert_rejected(&format!("{h}\n"), "no samples");

@@ -5,7 +5,7 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use magtrack_physics::rotation::exp_so3;
-use magtrack_physics::{Config, DualDipole, FitOptions, LockOptions, Locker, RigidPose, Vec3, fit9, fit15};
+use magtrack_physics::{Config, DualDipole, FitOptions, LockOptions, Locker, RigidPose, Solver, Vec3, fit9, fit15};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -55,14 +55,27 @@ fn benches(c: &mut Criterion) {
     let geometry = config.geometry().unwrap();
     let structure = config.assembly.structure().unwrap();
     let options = FitOptions::default();
+    let minpack = FitOptions { solver: Solver::Minpack, ..options };
     let mut i = 0;
-    c.bench_function("warm_fit9", |b| {
+    c.bench_function("warm_fit9_minpack", |b| {
+        b.iter(|| {
+            i = (i + 1) % cases.len();
+            black_box(fit9(&geometry, &cases[i].sample, &structure, &cases[i].guess9, &minpack))
+        })
+    });
+    c.bench_function("warm_fit15_minpack", |b| {
+        b.iter(|| {
+            i = (i + 1) % cases.len();
+            black_box(fit15(&geometry, &cases[i].sample, &cases[i].guess15, &minpack))
+        })
+    });
+    c.bench_function("warm_fit9_direct", |b| {
         b.iter(|| {
             i = (i + 1) % cases.len();
             black_box(fit9(&geometry, &cases[i].sample, &structure, &cases[i].guess9, &options))
         })
     });
-    c.bench_function("warm_fit15", |b| {
+    c.bench_function("warm_fit15_direct", |b| {
         b.iter(|| {
             i = (i + 1) % cases.len();
             black_box(fit15(&geometry, &cases[i].sample, &cases[i].guess15, &options))

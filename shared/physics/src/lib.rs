@@ -12,6 +12,7 @@ pub mod gaze;
 pub mod lock;
 pub mod model;
 pub mod rotation;
+pub mod solver;
 pub mod stats;
 pub mod structure;
 pub mod track;
@@ -19,7 +20,7 @@ pub mod uncertainty;
 
 pub use config::{Assembly, Config, ReferencePose, SensorArray};
 pub use error::Error;
-pub use fit::{Fit9, Fit15, FitOptions, FitReport, fit9, fit15};
+pub use fit::{Fit9, Fit15, FitOptions, FitReport, Solver, fit9, fit15};
 pub use gaze::{GazeReference, GazeResult};
 pub use lock::{LockOptions, LockOutcome, Locker};
 pub use model::{DIPOLE_CONSTANT, DualDipole, Geometry, RigidPose};

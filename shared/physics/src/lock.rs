@@ -202,10 +202,11 @@ impl Locker {
                                 continue;
                             }
                             let cell = (nx as usize * self.dims[1] + ny as usize) * self.dims[2] + nz as usize;
-                            if let Some(j) = self.cells[cell] {
-                                if allowed(j) && cost[j] < cost[i] {
-                                    is_min = false;
-                                }
+                            if let Some(j) = self.cells[cell]
+                                && allowed(j)
+                                && cost[j] < cost[i]
+                            {
+                                is_min = false;
                             }
                         }
                     }
@@ -359,6 +360,9 @@ struct VarPro<'a> {
     x: DVector<f64>,
 }
 
+/// A, the linear optimum x and the Cholesky factor of AᵀA.
+type LinearSolution = (DMatrix<f64>, DVector<f64>, nalgebra::Cholesky<f64, Dyn>);
+
 impl VarPro<'_> {
     fn dipoles(&self) -> usize {
         self.x.len() / 3
@@ -369,7 +373,7 @@ impl VarPro<'_> {
     }
 
     /// A = [I | G(s − p1) | G(s − p2) …] and the linear optimum (B_geo, m1, m2 …).
-    fn linear(&self) -> Option<(DMatrix<f64>, DVector<f64>, nalgebra::Cholesky<f64, Dyn>)> {
+    fn linear(&self) -> Option<LinearSolution> {
         let k = self.sensors.len();
         let n = self.dipoles();
         let mut a = DMatrix::<f64>::zeros(3 * k, 3 + 3 * n);

@@ -210,12 +210,10 @@ impl Tracker {
     }
 
     fn accept(&mut self, mut est: Estimate, acquired: bool) -> Estimate {
-        if !acquired {
-            if let Some(prev) = self.previous {
-                let (pose, swapped) = est.pose.labelled_by_continuity(&prev.d_mm);
-                est.pose = pose;
-                est.twin_swapped = swapped;
-            }
+        if !acquired && let Some(prev) = self.previous {
+            let (pose, swapped) = est.pose.labelled_by_continuity(&prev.d_mm);
+            est.pose = pose;
+            est.twin_swapped = swapped;
         }
         est.acquired = acquired;
         if est.parameters == 15 {
