@@ -1,0 +1,64 @@
+//! Service names. All live under `magtrack/`; a namespace prefix (config or the
+//! `MAGTRACK_NAMESPACE` environment variable) isolates parallel instances, e.g. tests.
+
+/// The names of every magtrack service for one namespace.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Names {
+    prefix: String,
+}
+
+/// The environment variable that sets the namespace when no configuration does.
+pub const NAMESPACE_ENV: &str = "MAGTRACK_NAMESPACE";
+
+impl Names {
+    /// Names under `namespace` ("" for the default `magtrack/…`).
+    pub fn new(namespace: &str) -> Self {
+        let ns = namespace.trim_matches('/');
+        Self { prefix: if ns.is_empty() { String::new() } else { format!("{ns}/") } }
+    }
+
+    /// Names under the namespace of `MAGTRACK_NAMESPACE`, or the default.
+    pub fn from_env() -> Self {
+        Self::new(&std::env::var(NAMESPACE_ENV).unwrap_or_default())
+    }
+
+    fn name(&self, tail: &str) -> String {
+        format!("{}magtrack/{tail}", self.prefix)
+    }
+
+    /// Calibrated samples, published by acquisition.
+    pub fn samples(&self) -> String {
+        self.name("samples")
+    }
+    /// Poses, published by the tracker.
+    pub fn poses(&self) -> String {
+        self.name("poses")
+    }
+    /// Acquisition control (request–response).
+    pub fn acquisition_control(&self) -> String {
+        self.name("acquisition/control")
+    }
+    /// Acquisition status (publish–subscribe, JSON).
+    pub fn acquisition_status(&self) -> String {
+        self.name("acquisition/status")
+    }
+    /// Tracker control (request–response).
+    pub fn tracker_control(&self) -> String {
+        self.name("tracker/control")
+    }
+    /// Tracker status (publish–subscribe, JSON).
+    pub fn tracker_status(&self) -> String {
+        self.name("tracker/status")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn namespaces_prefix_every_name() {
+        assert_eq!(Names::new("").samples(), "magtrack/samples");
+        assert_eq!(Names::new("/test-7/").tracker_control(), "test-7/magtrack/tracker/control");
+    }
+}

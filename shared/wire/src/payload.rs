@@ -1,0 +1,202 @@
+//! Zero-copy payloads: `#[repr(C)]`, no implicit padding (checked below), explicit type names,
+//! so a Python ctypes or C++ struct with the same fields in the same order opens the service.
+//! Units are in the field names; every float is f64.
+
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Serialize, de::DeserializeOwned};
+
+use crate::error::WireError;
+
+/// Sensors a payload carries (the board's count).
+pub const MAX_SENSORS: usize = 8;
+
+/// Sample flag: `field_ut` went through a calibration (else it is the nominal conversion).
+pub const SAMPLE_CALIBRATED: u32 = 1 << 0;
+/// Sample flag: at least one sensor saturated.
+pub const SAMPLE_SATURATED: u32 = 1 << 1;
+/// Sample flag: at least one sensor had a read error.
+pub const SAMPLE_READ_ERROR: u32 = 1 << 2;
+/// Sample flag: replayed from a recording, not live.
+pub const SAMPLE_REPLAY: u32 = 1 << 3;
+
+/// One calibrated sample of the whole array, on `magtrack/samples`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("magtrack::Sample")]
+#[repr(C)]
+pub struct Sample {
+    /// The board's sequence number, widened across u32 wraps; gaps mean loss.
+    pub seq: u64,
+    /// The board's time of the measurement, µs.
+    pub device_time_us: u64,
+    /// When acquisition received the frame, CLOCK_MONOTONIC ns.
+    pub host_monotonic_ns: u64,
+    /// When acquisition received the frame, UTC ns since the epoch.
+    pub host_utc_ns: u64,
+    /// When acquisition published it, CLOCK_MONOTONIC ns (for end-to-end latency).
+    pub published_monotonic_ns: u64,
+    /// Calibrated field per sensor in the array frame, µT.
+    pub field_ut: [[f64; 3]; MAX_SENSORS],
+    /// Raw ADC counts per sensor as the board sent them.
+    pub raw_counts: [[i16; 3]; MAX_SENSORS],
+    /// Per-sensor status bits (bit 0 saturated, bit 1 read error), as the board sent them.
+    pub sensor_status: [u8; MAX_SENSORS],
+    /// Incremented by every configuration or calibration change.
+    pub config_epoch: u32,
+    /// `SAMPLE_*` flags.
+    pub flags: u32,
+    /// Sample rate in effect, Sa/s.
+    pub rate_hz: u16,
+    /// Field range in effect, ±µT.
+    pub range_ut: u16,
+    /// On-board averaging in effect (1, 2, 4, 8, 16).
+    pub averaging: u16,
+    /// Sensors in use (≤ MAX_SENSORS).
+    pub sensor_count: u16,
+}
+
+/// Pose status: a fit in lock.
+pub const POSE_LOCKED: u8 = 0;
+/// Pose status: no acceptable solution at this sample.
+pub const POSE_NO_LOCK: u8 = 1;
+/// Pose status: the sample was invalid (saturated, NaN, wrong count) and not fitted.
+pub const POSE_INVALID_SAMPLE: u8 = 2;
+/// Pose flag: a fresh lock was taken at this sample.
+pub const POSE_ACQUIRED: u16 = 1 << 0;
+/// Pose flag: twin labels swapped here to keep D continuous.
+pub const POSE_TWIN_SWAPPED: u16 = 1 << 1;
+/// Pose flag: `gaze` and `torsion_deg` are valid (a gaze reference is set).
+pub const POSE_GAZE: u16 = 1 << 2;
+/// Pose flag: `e` and `f` are valid (a structure ⟨R⟩ is known).
+pub const POSE_PRECISION: u16 = 1 << 3;
+
+/// One tracked pose, on `magtrack/poses`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("magtrack::Pose")]
+#[repr(C)]
+pub struct Pose {
+    /// The sample's sequence number.
+    pub seq: u64,
+    /// The sample's device time, µs.
+    pub device_time_us: u64,
+    /// Acquisition's receive time of the sample, CLOCK_MONOTONIC ns.
+    pub sample_host_monotonic_ns: u64,
+    /// When acquisition published the sample, CLOCK_MONOTONIC ns.
+    pub sample_published_monotonic_ns: u64,
+    /// When the fit finished (just before publication), CLOCK_MONOTONIC ns.
+    pub fit_done_monotonic_ns: u64,
+    /// Samples the tracker skipped since it started (it fits the newest when behind).
+    pub skipped: u64,
+    /// Position of m1, mm.
+    pub r_mm: [f64; 3],
+    /// Position of m2 = r + D, mm.
+    pub r2_mm: [f64; 3],
+    /// D, mm.
+    pub d_mm: [f64; 3],
+    /// m1, mA·m².
+    pub m1_mam2: [f64; 3],
+    /// m2, mA·m².
+    pub m2_mam2: [f64; 3],
+    /// Ambient field, µT.
+    pub b_geo_ut: [f64; 3],
+    /// Intrinsic frame → array frame, unit quaternion (w, x, y, z), w ≥ 0.
+    pub quaternion_wxyz: [f64; 4],
+    /// z-x-z Euler angles (θ, φ, ψ), mrad.
+    pub euler_zxz_mrad: [f64; 3],
+    /// Standard deviations: 15 mode (r mm, B_geo µT, m1 mA·m², D mm, m2 mA·m²);
+    /// 9 mode (r mm, B_geo µT, rotation vector mrad) then zeros.
+    pub sd: [f64; 15],
+    /// RMS residual, nT.
+    pub rms_nt: f64,
+    /// SVD anisotropy e of M⟨R⟩⁻¹ (valid with `POSE_PRECISION`).
+    pub e: f64,
+    /// SVD scale f of M⟨R⟩⁻¹ (valid with `POSE_PRECISION`).
+    pub f: f64,
+    /// Gaze unit vector, array frame (valid with `POSE_GAZE`).
+    pub gaze: [f64; 3],
+    /// Torsion about the gaze, degrees (valid with `POSE_GAZE`).
+    pub torsion_deg: f64,
+    /// The head's tilt from the ambient field's direction: pitch and roll, degrees.
+    pub head_tilt_deg: [f64; 2],
+    /// The gaze relative to the ambient field: elevation and azimuth, degrees (with `POSE_GAZE`).
+    pub gaze_vs_field_deg: [f64; 2],
+    /// Solver iterations.
+    pub iterations: u32,
+    /// `POSE_LOCKED`, `POSE_NO_LOCK` or `POSE_INVALID_SAMPLE`.
+    pub status: u8,
+    /// 15 or 9.
+    pub mode: u8,
+    /// `POSE_*` flags.
+    pub flags: u16,
+}
+
+/// Capacity of a JSON message, bytes.
+pub const JSON_CAPACITY: usize = 16 * 1024;
+
+/// A JSON document in a fixed buffer: control requests and replies, status.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("magtrack::JsonMessage")]
+#[repr(C)]
+pub struct JsonMessage {
+    /// Bytes of `bytes` in use.
+    pub len: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// UTF-8 JSON, `len` bytes.
+    pub bytes: [u8; JSON_CAPACITY],
+}
+
+impl JsonMessage {
+    /// `value` as JSON.
+    pub fn encode<T: Serialize>(value: &T) -> Result<Self, WireError> {
+        let text = serde_json::to_vec(value).map_err(|e| WireError::Malformed(e.to_string()))?;
+        if text.len() > JSON_CAPACITY {
+            return Err(WireError::TooLong { len: text.len(), capacity: JSON_CAPACITY });
+        }
+        let mut bytes = [0u8; JSON_CAPACITY];
+        bytes[..text.len()].copy_from_slice(&text);
+        Ok(Self { len: text.len() as u32, reserved: 0, bytes })
+    }
+
+    /// The JSON text.
+    pub fn text(&self) -> Result<&str, WireError> {
+        let len = (self.len as usize).min(JSON_CAPACITY);
+        std::str::from_utf8(&self.bytes[..len]).map_err(|e| WireError::Malformed(e.to_string()))
+    }
+
+    /// The JSON decoded as `T`.
+    pub fn decode<T: DeserializeOwned>(&self) -> Result<T, WireError> {
+        if self.len as usize > JSON_CAPACITY {
+            return Err(WireError::TooLong { len: self.len as usize, capacity: JSON_CAPACITY });
+        }
+        serde_json::from_str(self.text()?).map_err(|e| WireError::Malformed(e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::mem::{offset_of, size_of};
+
+    use super::*;
+
+    #[test]
+    fn layouts_have_no_implicit_padding() {
+        // The sum of the fields' sizes equals the struct's size: other languages can mirror it.
+        assert_eq!(size_of::<Sample>(), 5 * 8 + 24 * 8 + 24 * 2 + 8 + 4 + 4 + 4 * 2);
+        assert_eq!(offset_of!(Sample, field_ut), 40);
+        assert_eq!(offset_of!(Sample, raw_counts), 232);
+        assert_eq!(offset_of!(Sample, rate_hz), 296);
+        assert_eq!(size_of::<Pose>(), 464);
+        assert_eq!(offset_of!(Pose, iterations), 456);
+        assert_eq!(size_of::<JsonMessage>(), 8 + JSON_CAPACITY);
+    }
+
+    #[test]
+    fn json_messages_round_trip_and_refuse_overflow() {
+        let m = JsonMessage::encode(&serde_json::json!({"op": "start"})).unwrap();
+        assert_eq!(m.text().unwrap(), r#"{"op":"start"}"#);
+        let back: serde_json::Value = m.decode().unwrap();
+        assert_eq!(back["op"], "start");
+        let big = "x".repeat(JSON_CAPACITY);
+        assert!(matches!(JsonMessage::encode(&big), Err(WireError::TooLong { .. })));
+    }
+}

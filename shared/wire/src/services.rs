@@ -1,0 +1,125 @@
+//! Opening magtrack's services with the agreed settings. Every process opens them through
+//! these functions, so creators and openers never disagree on a setting (iceoryx2 refuses to
+//! open a service whose settings do not satisfy the opener's).
+//!
+//! `magtrack/samples` and `magtrack/poses`: safe overflow on (a slow subscriber loses its
+//! oldest samples, never blocks the publisher; loss shows as sequence gaps); a subscriber
+//! buffer of 256 samples (1.3 s at 200 Sa/s: a consumer stalled for a second loses nothing);
+//! history 0 (a consumer that joins late starts at the live edge: stale poses or samples are
+//! worse than none for a tracker); up to 32 subscribers and 2 publishers (a restarted
+//! publisher can appear before its dead predecessor is cleaned up).
+//! Status services: history 1, so whoever opens one gets the latest status at once.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::client::Client;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
+use iceoryx2::service::port_factory::request_response::PortFactory as ReqRes;
+use serde::Serialize;
+
+use crate::control::Reply;
+use crate::error::WireError;
+use crate::payload::{JsonMessage, Pose, Sample};
+
+/// The process-local iceoryx2 service flavour used everywhere.
+pub type Service = ipc::Service;
+/// A node.
+pub type IpcNode = Node<Service>;
+/// The samples or poses service.
+pub type StreamService<T> = PubSub<Service, T, ()>;
+/// A JSON status service.
+pub type StatusService = PubSub<Service, JsonMessage, ()>;
+/// A JSON control service.
+pub type ControlService = ReqRes<Service, JsonMessage, (), JsonMessage, ()>;
+
+/// Subscriber buffer of the stream services, samples.
+pub const STREAM_BUFFER: usize = 256;
+/// Subscribers a stream service admits.
+pub const STREAM_SUBSCRIBERS: usize = 32;
+
+/// A node named `name`; first removes what dead magtrack nodes left behind.
+pub fn node(name: &str) -> Result<IpcNode, WireError> {
+    let node_name = NodeName::new(name).map_err(WireError::ipc)?;
+    let node = NodeBuilder::new().name(&node_name).create::<Service>().map_err(WireError::ipc)?;
+    let _ = node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+fn service_name(name: &str) -> Result<ServiceName, WireError> {
+    ServiceName::new(name).map_err(WireError::ipc)
+}
+
+fn stream<T: std::fmt::Debug + ZeroCopySend>(node: &IpcNode, name: &str) -> Result<StreamService<T>, WireError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(STREAM_BUFFER)
+        .history_size(0)
+        .max_subscribers(STREAM_SUBSCRIBERS)
+        .max_publishers(2)
+        .max_nodes(STREAM_SUBSCRIBERS + 4)
+        .open_or_create()
+        .map_err(WireError::ipc)
+}
+
+/// `magtrack/samples`.
+pub fn samples(node: &IpcNode, name: &str) -> Result<StreamService<Sample>, WireError> {
+    stream(node, name)
+}
+
+/// `magtrack/poses`.
+pub fn poses(node: &IpcNode, name: &str) -> Result<StreamService<Pose>, WireError> {
+    stream(node, name)
+}
+
+/// A JSON status service.
+pub fn status(node: &IpcNode, name: &str) -> Result<StatusService, WireError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<JsonMessage>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(4)
+        .history_size(1)
+        .max_subscribers(STREAM_SUBSCRIBERS)
+        .max_publishers(2)
+        .max_nodes(STREAM_SUBSCRIBERS + 4)
+        .open_or_create()
+        .map_err(WireError::ipc)
+}
+
+/// A JSON control service.
+pub fn control(node: &IpcNode, name: &str) -> Result<ControlService, WireError> {
+    node.service_builder(&service_name(name)?)
+        .request_response::<JsonMessage, JsonMessage>()
+        .max_clients(16)
+        .max_servers(2)
+        .max_active_requests_per_client(4)
+        .max_nodes(24)
+        .open_or_create()
+        .map_err(WireError::ipc)
+}
+
+/// Sends `request` and waits up to `timeout` for the reply. `Err` when no server answered
+/// in time (the service is not running) or the IPC failed.
+pub fn call(
+    node: &IpcNode,
+    client: &Client<Service, JsonMessage, (), JsonMessage, ()>,
+    request: &impl Serialize,
+    timeout: Duration,
+) -> Result<Reply, WireError> {
+    let message = JsonMessage::encode(request)?;
+    let pending =
+        client.loan_uninit().map_err(WireError::ipc)?.write_payload(message).send().map_err(WireError::ipc)?;
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(response) = pending.receive().map_err(WireError::ipc)? {
+            return response.payload().decode();
+        }
+        if Instant::now() >= deadline {
+            return Err(WireError::Ipc(format!("no reply within {} ms", timeout.as_millis())));
+        }
+        if node.wait(Duration::from_millis(1)).is_err() {
+            return Err(WireError::Ipc("interrupted".into()));
+        }
+    }
+}
