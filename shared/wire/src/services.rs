@@ -32,6 +32,10 @@ pub type StreamService<T> = PubSub<Service, T, ()>;
 pub type StatusService = PubSub<Service, JsonMessage, ()>;
 /// A JSON control service.
 pub type ControlService = ReqRes<Service, JsonMessage, (), JsonMessage, ()>;
+/// A control request received by a server, to be answered.
+pub type ActiveControlRequest = iceoryx2::active_request::ActiveRequest<Service, JsonMessage, (), JsonMessage, ()>;
+/// A control client.
+pub type ControlClient = Client<Service, JsonMessage, (), JsonMessage, ()>;
 
 /// Subscriber buffer of the stream services, samples.
 pub const STREAM_BUFFER: usize = 256;
@@ -40,6 +44,8 @@ pub const STREAM_SUBSCRIBERS: usize = 32;
 
 /// A node named `name`; first removes what dead magtrack nodes left behind.
 pub fn node(name: &str) -> Result<IpcNode, WireError> {
+    // iceoryx2 warns on every start that it found no config file; its defaults are ours.
+    set_log_level_from_env_or(LogLevel::Error);
     let node_name = NodeName::new(name).map_err(WireError::ipc)?;
     let node = NodeBuilder::new().name(&node_name).create::<Service>().map_err(WireError::ipc)?;
     let _ = node.try_cleanup_dead_nodes();
@@ -97,6 +103,11 @@ pub fn control(node: &IpcNode, name: &str) -> Result<ControlService, WireError> 
         .max_nodes(24)
         .open_or_create()
         .map_err(WireError::ipc)
+}
+
+/// Answers a control request; a client that went away is not an error worth more than a log.
+pub fn reply(request: &ActiveControlRequest, reply: &Reply) -> Result<(), WireError> {
+    request.send_copy(JsonMessage::encode(reply)?).map_err(WireError::ipc)
 }
 
 /// Sends `request` and waits up to `timeout` for the reply. `Err` when no server answered

@@ -1,0 +1,56 @@
+//! The offline mode: N samples of a scenario written as the samples CSV `magtrack track` reads
+//! (calibrated field = true field + Gaussian noise, no offsets or gains), plus the truth file.
+
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::Context;
+
+use crate::sampler::Sampler;
+use crate::truth::{TruthLine, TruthWriter};
+
+/// Header of a samples CSV for `sensors` sensors: `seq,t_s,s0_x_uT,…`.
+pub fn csv_header(sensors: usize) -> String {
+    let mut h = String::from("seq,t_s");
+    for k in 0..sensors {
+        for axis in ["x", "y", "z"] {
+            h.push_str(&format!(",s{k}_{axis}_uT"));
+        }
+    }
+    h
+}
+
+/// Writes `samples` samples at `rate_hz` (no averaging) to `csv`, sample n at t = n / rate,
+/// and their truth to `truth` if given. The sampler should be calibrated (`Sampler::new(…, true)`).
+pub fn write_samples_csv(
+    sampler: &mut Sampler,
+    rate_hz: u16,
+    samples: u64,
+    csv: &Path,
+    mut truth: Option<&mut TruthWriter>,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(rate_hz > 0, "the rate must be at least 1 Sa/s");
+    let file = std::fs::File::create(csv).with_context(|| format!("cannot create {}", csv.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    writeln!(out, "{}", csv_header(sampler.geometry().len()))?;
+    if let Some(t) = truth.as_deref_mut() {
+        t.write(&TruthLine::Sensors(sampler.truth_header()))?;
+    }
+    let rate = u64::from(rate_hz);
+    for n in 0..samples {
+        let time_us = n * 1_000_000 / rate;
+        let period_us = ((n + 1) * 1_000_000 / rate - time_us) as f64;
+        let m = sampler.measure(n, time_us, period_us, 1);
+        write!(out, "{n},{}", time_us as f64 * 1e-6)?;
+        for b in &m.reading_ut {
+            write!(out, ",{},{},{}", b.x, b.y, b.z)?;
+        }
+        writeln!(out)?;
+        if let Some(t) = truth.as_deref_mut() {
+            // Offline samples carry no counts: the range field is 0.
+            t.write(&TruthLine::Frame(m.truth(rate_hz, 0, 1, false)))?;
+        }
+    }
+    out.flush()?;
+    Ok(())
+}

@@ -1,0 +1,154 @@
+//! One sample from (sequence, device time): the motion gives the world, the model the true
+//! field per sensor, the sensor model the reading; averaging N takes N conversions spread
+//! evenly over the sample period, each with its own noise, and reports their mean.
+
+use magtrack_physics::rotation::quaternion;
+use magtrack_physics::{Config, DualDipole, Geometry, Mat3, Vec3};
+use nalgebra::Rotation3;
+
+use crate::motion::{Motion, WorldState};
+use crate::scenario::{MotionSpec, Scenario};
+use crate::sensor::SensorModel;
+use crate::truth::{TRUTH_FORMAT, TruthFrame, TruthHeader, TruthPose, TruthSensor, rows};
+
+/// Scenario + geometry + sensor model: everything needed to produce samples.
+#[derive(Clone, Debug)]
+pub struct Sampler {
+    motion: Motion,
+    geometry: Geometry,
+    structure: Mat3,
+    magnets: bool,
+    pub model: SensorModel,
+    scenario_name: String,
+    seed: u64,
+    calibrated: bool,
+}
+
+/// One sample, measured and true.
+#[derive(Clone, Debug)]
+pub struct Measurement {
+    pub seq: u64,
+    pub time_us: u64,
+    /// The world at the trigger time.
+    pub state: WorldState,
+    pub dual: DualDipole,
+    /// True field per sensor, µT: the mean over the conversions.
+    pub true_field_ut: Vec<Vec3>,
+    /// The reading per sensor, µT: raw (A·B + o + noise) or, calibrated, B + noise; averaged.
+    pub reading_ut: Vec<Vec3>,
+}
+
+impl Sampler {
+    /// `calibrated`: perfect sensors (the offline CSV mode), else imperfections from the seed.
+    pub fn new(scenario: &Scenario, physics: &Config, seed: u64, calibrated: bool) -> anyhow::Result<Sampler> {
+        let geometry = physics.geometry()?;
+        let structure = physics.assembly.structure()?;
+        let reference = physics.reference_rigid_pose();
+        let noise_ut = scenario.sensors.noise_ut.unwrap_or(geometry.noise_ut());
+        let model = if calibrated {
+            SensorModel::ideal(geometry.len(), noise_ut, seed)
+        } else {
+            SensorModel::draw(&scenario.sensors, geometry.len(), noise_ut, seed)
+        };
+        let motion = Motion::new(&scenario.motion, &reference, &structure, scenario.sensors.drift_ut_per_min, seed);
+        Ok(Sampler {
+            motion,
+            geometry,
+            structure,
+            magnets: !matches!(scenario.motion, MotionSpec::Calibration(_)),
+            model,
+            scenario_name: scenario.name.clone(),
+            seed,
+            calibrated,
+        })
+    }
+
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// Sample `seq` triggered at `time_us`; `averaging` conversions over `period_us`.
+    pub fn measure(&mut self, seq: u64, time_us: u64, period_us: f64, averaging: u8) -> Measurement {
+        let n = usize::from(averaging.max(1));
+        let k = self.geometry.len();
+        let mut rng = self.model.noise_rng(seq);
+        let mut true_sum = vec![Vec3::zeros(); k];
+        let mut reading_sum = vec![Vec3::zeros(); k];
+        let t0 = time_us as f64 * 1e-6;
+        let mut first = None;
+        for j in 0..n {
+            let t = t0 + j as f64 * period_us * 1e-6 / n as f64;
+            let state = self.motion.state(t);
+            let dual = state.dual(&self.structure);
+            let field = self.geometry.predict(&dual);
+            for (s, b) in field.iter().enumerate() {
+                true_sum[s] += b;
+                reading_sum[s] += self.model.errors[s].raw_ut(b) + self.model.noise(&mut rng);
+            }
+            first.get_or_insert((state, dual));
+        }
+        let (state, dual) = first.expect("at least one conversion");
+        let scale = 1.0 / n as f64;
+        Measurement {
+            seq,
+            time_us,
+            state,
+            dual,
+            true_field_ut: true_sum.into_iter().map(|b| b * scale).collect(),
+            reading_ut: reading_sum.into_iter().map(|b| b * scale).collect(),
+        }
+    }
+
+    /// The truth file's first line.
+    pub fn truth_header(&self) -> TruthHeader {
+        TruthHeader {
+            format: TRUTH_FORMAT.to_owned(),
+            scenario: self.scenario_name.clone(),
+            seed: self.seed,
+            calibrated: self.calibrated,
+            noise_ut: self.model.noise_ut,
+            model: "raw_ut = matrix · field_ut + offset_ut + noise (σ = noise_ut per conversion, mean of \
+                    `averaging` conversions); counts = round(raw_ut · 8192 / range_ut) clamped to −8192..=8191"
+                .to_owned(),
+            sensors: self
+                .geometry
+                .sensors_mm()
+                .iter()
+                .zip(&self.model.errors)
+                .enumerate()
+                .map(|(i, (p, e))| TruthSensor::new(i, p, e))
+                .collect(),
+            structure: rows(&self.structure),
+            magnets: self.magnets,
+        }
+    }
+}
+
+impl Measurement {
+    /// The truth line of this sample as sent with these settings.
+    pub fn truth(&self, rate_hz: u16, range_ut: u16, averaging: u8, corrupted: bool) -> TruthFrame {
+        let q = |r: &Rotation3<f64>| {
+            let q = quaternion(r);
+            [q.w, q.i, q.j, q.k]
+        };
+        TruthFrame {
+            seq: self.seq,
+            time_us: self.time_us,
+            t_s: self.time_us as f64 * 1e-6,
+            rate_hz,
+            range_ut,
+            averaging,
+            corrupted,
+            pose: TruthPose {
+                r_mm: self.dual.r_mm.into(),
+                b_geo_ut: self.dual.b_geo_ut.into(),
+                m1_mam2: self.dual.m1_mam2.into(),
+                d_mm: self.dual.d_mm.into(),
+                m2_mam2: self.dual.m2_mam2.into(),
+                quaternion_wxyz: q(&self.state.rotation),
+                array_quaternion_wxyz: q(&self.state.array_rotation),
+            },
+            field_ut: self.true_field_ut.iter().map(|b| (*b).into()).collect(),
+        }
+    }
+}

@@ -1,0 +1,436 @@
+//! The tracking engine, free of IPC: one `Sample` in, one `Pose` out, plus the tracker's
+//! control requests — mode, structure identification, gaze reference — some of which complete
+//! only after N more samples (their replies are returned when they do).
+
+use magtrack_physics::rotation::{EulerZxz, quaternion};
+use magtrack_physics::stats::Summary;
+use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet_angles};
+use magtrack_physics::{
+    Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
+};
+use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest};
+use magtrack_wire::payload::{
+    POSE_ACQUIRED, POSE_GAZE, POSE_INVALID_SAMPLE, POSE_LOCKED, POSE_NO_LOCK, POSE_PRECISION, POSE_TWIN_SWAPPED,
+    SAMPLE_READ_ERROR, SAMPLE_SATURATED,
+};
+use magtrack_wire::{Pose, Sample};
+use serde_json::json;
+
+/// Samples of the auto mode's stability windows, and their tolerance.
+pub const AUTO_WINDOW: usize = 200;
+/// Relative (Frobenius) agreement of the two windows' median ⟨R⟩.
+pub const AUTO_TOLERANCE: f64 = 0.01;
+/// Bounds of N for the collecting requests.
+const MAX_COLLECT: u32 = 100_000;
+
+/// A request that completes after more samples: its id and what to reply then.
+#[derive(Debug)]
+pub struct Completion {
+    /// The id `request` returned.
+    pub id: u64,
+    /// The reply.
+    pub reply: Reply,
+}
+
+/// What `request` did: replied at once, or will reply with this id later.
+#[derive(Debug, PartialEq)]
+pub enum Outcome {
+    /// The reply now.
+    Now(Reply),
+    /// The reply comes as a `Completion` with this id.
+    Deferred(u64),
+}
+
+#[derive(Debug)]
+struct Collect {
+    id: u64,
+    wanted: usize,
+    ms: Vec<Mat3>,
+}
+
+#[derive(Debug)]
+struct GazeCollect {
+    id: u64,
+    wanted: usize,
+    direction: Vec3,
+    ms: Vec<Mat3>,
+}
+
+/// The engine.
+#[derive(Debug)]
+pub struct Engine {
+    geometry: Geometry,
+    tracker: Tracker,
+    requested: TrackMode,
+    configured: Structure,
+    structure: Option<Structure>,
+    stability: StructureEstimator,
+    identify: Option<Collect>,
+    gaze_collect: Option<GazeCollect>,
+    gaze: Option<GazeReference>,
+    next_id: u64,
+    state: &'static str,
+}
+
+impl Engine {
+    /// An engine for `geometry`, fitting `mode`; `configured` is the assembly's nominal structure
+    /// (used by mode 9 until one is identified or loaded).
+    pub fn new(geometry: &Geometry, configured: Structure, mode: TrackMode) -> Self {
+        let options = TrackerOptions::for_noise(geometry.noise_ut());
+        Self {
+            geometry: geometry.clone(),
+            tracker: Tracker::new(geometry, FitMode::Full15, options),
+            requested: mode,
+            configured,
+            structure: None,
+            stability: StructureEstimator::new(AUTO_WINDOW, AUTO_TOLERANCE),
+            identify: None,
+            gaze_collect: None,
+            gaze: None,
+            next_id: 1,
+            state: "waiting",
+        }
+    }
+
+    /// "waiting", "acquiring", "tracking" or "lost".
+    pub fn state(&self) -> &'static str {
+        self.state
+    }
+
+    /// The requested mode.
+    pub fn mode(&self) -> TrackMode {
+        self.requested
+    }
+
+    /// 15 or 9: what the next fit will be.
+    pub fn fitting(&self) -> u8 {
+        self.fit_mode().parameters()
+    }
+
+    /// Lock losses so far.
+    pub fn lock_losses(&self) -> u64 {
+        self.tracker.lock_losses()
+    }
+
+    /// An identified or loaded ⟨R⟩ is in use.
+    pub fn structure_known(&self) -> bool {
+        self.structure.is_some()
+    }
+
+    /// A gaze reference is set.
+    pub fn gaze_reference(&self) -> bool {
+        self.gaze.is_some()
+    }
+
+    fn fit_mode(&self) -> FitMode {
+        if self.identify.is_some() {
+            // Identification needs the free triplet: under 9 parameters R⁽ⁿ⁾ would be ⟨R⟩ itself.
+            return FitMode::Full15;
+        }
+        match (self.requested, self.structure) {
+            (TrackMode::Full, _) | (TrackMode::Auto, None) => FitMode::Full15,
+            (TrackMode::Rigid, s) => FitMode::Rigid9(s.unwrap_or(self.configured)),
+            (TrackMode::Auto, Some(s)) => FitMode::Rigid9(s),
+        }
+    }
+
+    /// Tracks one sample: the pose to publish and the requests that completed with it.
+    pub fn process(
+        &mut self,
+        sample: &Sample,
+        skipped: u64,
+        fit_done: impl FnOnce() -> u64,
+    ) -> (Pose, Vec<Completion>) {
+        let mode = self.fit_mode();
+        if mode != self.tracker.mode() {
+            self.tracker.set_mode(mode);
+        }
+        let k = sample.sensor_count as usize;
+        let usable = k == self.geometry.len() && sample.flags & (SAMPLE_SATURATED | SAMPLE_READ_ERROR) == 0;
+        let estimate = if usable {
+            let field: Vec<Vec3> = sample.field_ut[..k].iter().map(|b| Vec3::from(*b)).collect();
+            Some(self.tracker.update(&field))
+        } else {
+            None
+        };
+        let completions = match &estimate {
+            Some(e) => self.observe(e),
+            None => Vec::new(),
+        };
+        self.state = match estimate.map(|e| e.status) {
+            Some(Status::Locked) => "tracking",
+            Some(Status::NoLock) if self.state == "tracking" => "lost",
+            Some(Status::NoLock) => "acquiring",
+            _ => self.state,
+        };
+        let mut pose = self.pose(sample, skipped, estimate.as_ref());
+        pose.fit_done_monotonic_ns = fit_done();
+        (pose, completions)
+    }
+
+    /// Feeds the collecting requests and the auto mode with a locked estimate.
+    fn observe(&mut self, e: &Estimate) -> Vec<Completion> {
+        let mut done = Vec::new();
+        if e.status != Status::Locked {
+            self.stability.clear();
+            return done;
+        }
+        let m = e.pose.moment_matrix();
+        if e.parameters == 15
+            && self.requested == TrackMode::Auto
+            && self.structure.is_none()
+            && self.identify.is_none()
+            && let Some(d) = qr(&m)
+        {
+            self.stability.push(d.r);
+            if let Some(s) = self.stability.stable() {
+                self.structure = Some(s);
+            }
+        }
+        if let Some(c) = &mut self.identify
+            && e.parameters == 15
+        {
+            c.ms.push(m);
+            if c.ms.len() >= c.wanted {
+                let c = self.identify.take().unwrap();
+                let reply = match identification(&c.ms) {
+                    Some((structure, table)) => {
+                        self.structure = Some(structure);
+                        Reply::done(table)
+                    }
+                    None => {
+                        Reply::Error(ControlError::new(ErrorKind::Internal, "the collected triplets were degenerate"))
+                    }
+                };
+                done.push(Completion { id: c.id, reply });
+            }
+        }
+        if let Some(g) = &mut self.gaze_collect {
+            g.ms.push(m);
+            if g.ms.len() >= g.wanted {
+                let g = self.gaze_collect.take().unwrap();
+                let reply = match GazeReference::from_fixation(&g.ms, g.direction) {
+                    Some(r) => {
+                        self.gaze = Some(r);
+                        Reply::done(json!({"samples": g.ms.len(), "direction": [r.u0.x, r.u0.y, r.u0.z]}))
+                    }
+                    None => Reply::Error(ControlError::new(
+                        ErrorKind::Internal,
+                        "the fixation's mean (m1, D, m2) is singular",
+                    )),
+                };
+                done.push(Completion { id: g.id, reply });
+            }
+        }
+        done
+    }
+
+    fn pose(&self, sample: &Sample, skipped: u64, e: Option<&Estimate>) -> Pose {
+        let nan3 = [f64::NAN; 3];
+        let mut pose = Pose {
+            seq: sample.seq,
+            device_time_us: sample.device_time_us,
+            sample_host_monotonic_ns: sample.host_monotonic_ns,
+            sample_published_monotonic_ns: sample.published_monotonic_ns,
+            fit_done_monotonic_ns: 0,
+            skipped,
+            r_mm: nan3,
+            r2_mm: nan3,
+            d_mm: nan3,
+            m1_mam2: nan3,
+            m2_mam2: nan3,
+            b_geo_ut: nan3,
+            quaternion_wxyz: [f64::NAN; 4],
+            euler_zxz_mrad: nan3,
+            sd: [f64::NAN; 15],
+            rms_nt: f64::NAN,
+            e: f64::NAN,
+            f: f64::NAN,
+            gaze: nan3,
+            torsion_deg: f64::NAN,
+            head_tilt_deg: [f64::NAN; 2],
+            gaze_vs_field_deg: [f64::NAN; 2],
+            iterations: 0,
+            status: POSE_INVALID_SAMPLE,
+            mode: self.fitting(),
+            flags: 0,
+        };
+        let Some(e) = e else { return pose };
+        pose.mode = e.parameters;
+        pose.iterations = e.report.iterations;
+        pose.rms_nt = e.report.rms_ut * 1e3;
+        if e.status != Status::Locked {
+            pose.status = if e.status == Status::NoLock { POSE_NO_LOCK } else { POSE_INVALID_SAMPLE };
+            return pose;
+        }
+        pose.status = POSE_LOCKED;
+        let p = &e.pose;
+        let arr = |v: Vec3| [v.x, v.y, v.z];
+        (pose.r_mm, pose.r2_mm, pose.d_mm) = (arr(p.r_mm), arr(p.r2_mm()), arr(p.d_mm));
+        (pose.m1_mam2, pose.m2_mam2, pose.b_geo_ut) = (arr(p.m1_mam2), arr(p.m2_mam2), arr(p.b_geo_ut));
+        let q = quaternion(&e.rotation);
+        pose.quaternion_wxyz = [q.w, q.i, q.j, q.k];
+        let euler = EulerZxz::from_rotation(&e.rotation);
+        pose.euler_zxz_mrad = [euler.theta_rad * 1e3, euler.phi_rad * 1e3, euler.psi_rad * 1e3];
+        if let Some(s) = e.std15 {
+            pose.sd.copy_from_slice(s.as_slice());
+        }
+        if let Some(s) = e.std9 {
+            pose.sd = [0.0; 15];
+            for i in 0..9 {
+                pose.sd[i] = if i >= 6 { s[i] * 1e3 } else { s[i] };
+            }
+        }
+        if e.acquired {
+            pose.flags |= POSE_ACQUIRED;
+        }
+        if e.twin_swapped {
+            pose.flags |= POSE_TWIN_SWAPPED;
+        }
+        if e.parameters == 15
+            && let Some(prec) = self.structure.and_then(|s| s.precision(&p.moment_matrix()))
+        {
+            (pose.e, pose.f) = (prec.e, prec.f);
+            pose.flags |= POSE_PRECISION;
+        }
+        let b_hat = p.b_geo_ut.try_normalize(1e-9);
+        if let Some(b) = b_hat {
+            pose.head_tilt_deg = head_tilt_deg(&b);
+        }
+        if let Some(g) = self.gaze.and_then(|g| g.evaluate(&p.moment_matrix())) {
+            pose.gaze = arr(g.gaze);
+            pose.torsion_deg = g.torsion_deg;
+            pose.flags |= POSE_GAZE;
+            if let Some(b) = b_hat {
+                pose.gaze_vs_field_deg = gaze_vs_field_deg(&g.gaze, &b);
+            }
+        }
+        pose
+    }
+
+    /// Handles a control request.
+    pub fn request(&mut self, request: TrackerRequest) -> Outcome {
+        match request {
+            TrackerRequest::GetMode => {
+                Outcome::Now(Reply::done(json!({"mode": self.requested, "fitting": self.fitting()})))
+            }
+            TrackerRequest::SetMode { mode } => {
+                self.requested = mode;
+                if mode == TrackMode::Auto && self.structure.is_none() {
+                    self.stability.clear();
+                }
+                Outcome::Now(Reply::done(json!({"mode": mode, "fitting": self.fitting()})))
+            }
+            TrackerRequest::IdentifyStructure { samples } => {
+                if !(10..=MAX_COLLECT).contains(&samples) {
+                    return Outcome::Now(invalid("samples", format!("{samples} given; allowed 10–{MAX_COLLECT}")));
+                }
+                if self.identify.is_some() {
+                    return Outcome::Now(Reply::Error(ControlError::new(
+                        ErrorKind::Conflict,
+                        "an identification is already running",
+                    )));
+                }
+                let id = self.id();
+                self.identify =
+                    Some(Collect { id, wanted: samples as usize, ms: Vec::with_capacity(samples as usize) });
+                Outcome::Deferred(id)
+            }
+            TrackerRequest::GetStructure => Outcome::Now(Reply::done(self.structure.map(|s| s.to_file(None, None)))),
+            TrackerRequest::PutStructure { structure } => match serde_json::from_value::<StructureFile>(structure)
+                .map_err(|e| e.to_string())
+                .and_then(|f| Structure::from_file(&f).map_err(|e| e.to_string()))
+            {
+                Ok(s) => {
+                    self.structure = Some(s);
+                    Outcome::Now(Reply::done(s.to_file(None, None)))
+                }
+                Err(e) => Outcome::Now(invalid("structure", format!("{e}; expected a magtrack-structure v1 document"))),
+            },
+            TrackerRequest::SetGazeReference { samples, direction } => {
+                if !(1..=MAX_COLLECT).contains(&samples) {
+                    return Outcome::Now(invalid("samples", format!("{samples} given; allowed 1–{MAX_COLLECT}")));
+                }
+                let u = Vec3::from(direction);
+                if !(u.iter().all(|v| v.is_finite()) && u.norm() > 0.0) {
+                    return Outcome::Now(invalid("direction", "need three finite numbers, not all zero".into()));
+                }
+                let id = self.id();
+                self.gaze_collect = Some(GazeCollect { id, wanted: samples as usize, direction: u, ms: Vec::new() });
+                Outcome::Deferred(id)
+            }
+            TrackerRequest::ClearGazeReference => {
+                self.gaze = None;
+                self.gaze_collect = None;
+                Outcome::Now(Reply::done(serde_json::Value::Null))
+            }
+            TrackerRequest::ResetLock => {
+                self.tracker.reset();
+                self.state = "acquiring";
+                Outcome::Now(Reply::done(serde_json::Value::Null))
+            }
+        }
+    }
+
+    fn id(&mut self) -> u64 {
+        self.next_id += 1;
+        self.next_id
+    }
+}
+
+fn invalid(field: &str, detail: String) -> Reply {
+    Reply::Error(ControlError::invalid(field, detail))
+}
+
+/// ⟨R⟩ (median) of the collected triplets and the Table II summary.
+fn identification(ms: &[Mat3]) -> Option<(Structure, serde_json::Value)> {
+    let rs: Vec<Mat3> = ms.iter().filter_map(|m| qr(m).map(|d| d.r)).collect();
+    let median = Structure::median(&rs)?;
+    let mean = Structure::mean(&rs)?;
+    let column = |f: &dyn Fn(&Mat3) -> f64| Summary::of(&rs.iter().map(f).collect::<Vec<_>>());
+    let angles: Vec<_> = rs.iter().map(triplet_angles).collect();
+    let ang = |f: &dyn Fn(&magtrack_physics::structure::TripletAngles) -> f64| {
+        Summary::of(&angles.iter().map(f).collect::<Vec<_>>())
+    };
+    let table = json!({
+        "samples": rs.len(),
+        "structure": median.to_file(Some("median"), Some(rs.len() as u64)),
+        "structure_mean": mean.to_file(Some("mean"), Some(rs.len() as u64)),
+        "angles_rad": {
+            "alpha": triplet_angles(&median.r).alpha_rad,
+            "beta": triplet_angles(&median.r).beta_rad,
+            "gamma": triplet_angles(&median.r).gamma_rad,
+        },
+        "table": {
+            "m1_mam2": column(&|r| r[(0, 0)]),
+            "m2_mam2": column(&|r| Vec3::new(r[(0, 2)], r[(1, 2)], r[(2, 2)]).norm()),
+            "d_mm": column(&|r| Vec3::new(r[(0, 1)], r[(1, 1)], 0.0).norm()),
+            "alpha_rad": ang(&|a| a.alpha_rad),
+            "beta_rad": ang(&|a| a.beta_rad),
+            "gamma_rad": ang(&|a| a.gamma_rad),
+            "r11_mam2": column(&|r| r[(0, 0)]),
+            "r12_mm": column(&|r| r[(0, 1)]),
+            "r22_mm": column(&|r| r[(1, 1)]),
+            "r13_mam2": column(&|r| r[(0, 2)]),
+            "r23_mam2": column(&|r| r[(1, 2)]),
+            "r33_mam2": column(&|r| r[(2, 2)]),
+        },
+    });
+    Some((median, table))
+}
+
+/// The ambient field's direction in the head (array) frame: its elevation from the y–z plane
+/// (toward +x, vertical) and its azimuth in that plane from −z (forward), degrees. A head tilt
+/// changes both; a turn about the field's own axis changes neither (Section V of the paper).
+pub fn head_tilt_deg(b: &Vec3) -> [f64; 2] {
+    [b.x.clamp(-1.0, 1.0).asin().to_degrees(), b.y.atan2(-b.z).to_degrees()]
+}
+
+/// The gaze relative to the ambient field: its angle from the field and its azimuth about the
+/// field from the plane containing the field and the array's vertical (x), degrees.
+pub fn gaze_vs_field_deg(gaze: &Vec3, b: &Vec3) -> [f64; 2] {
+    let angle = gaze.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
+    let e1 = (Vec3::x() - b * b.x).try_normalize(1e-9).unwrap_or_else(|| (Vec3::y() - b * b.y).normalize());
+    let e2 = b.cross(&e1);
+    [angle, gaze.dot(&e2).atan2(gaze.dot(&e1)).to_degrees()]
+}

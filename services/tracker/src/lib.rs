@@ -1,0 +1,192 @@
+//! magtrack-tracker: subscribes to `magtrack/samples` as the paper's lossy queue (when behind,
+//! it fits the newest sample and counts the skipped ones), publishes `magtrack/poses`, serves
+//! `magtrack/tracker/control` and publishes `magtrack/tracker/status`.
+
+pub mod engine;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use magtrack_physics::{Config as PhysicsConfig, Structure};
+use magtrack_wire::clock::monotonic_ns;
+use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerStatus};
+use magtrack_wire::{JsonMessage, Names, services};
+
+use crate::engine::{Engine, Outcome};
+
+/// The tracker's configuration.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Config {
+    /// Namespace of the iceoryx2 services (default: $MAGTRACK_NAMESPACE, else none).
+    #[arg(long)]
+    pub namespace: Option<String>,
+    /// Configuration TOML (sensor array, assembly); the shipped defaults if absent.
+    #[arg(long)]
+    pub geometry: Option<PathBuf>,
+    /// Structure JSON (magtrack-structure v1) to start with.
+    #[arg(long)]
+    pub structure: Option<PathBuf>,
+    /// Fit mode at start: 15, 9 or auto.
+    #[arg(long, default_value = "auto", value_parser = parse_mode)]
+    pub mode: TrackMode,
+    /// Sleep between polls when idle, µs (bounds the added latency).
+    #[arg(long, default_value_t = 100)]
+    pub poll_us: u64,
+    /// Status publications per second.
+    #[arg(long, default_value_t = 2.0)]
+    pub status_hz: f64,
+}
+
+fn parse_mode(text: &str) -> Result<TrackMode, String> {
+    serde_json::from_value(serde_json::Value::String(text.to_owned()))
+        .map_err(|_| format!("{text:?}: expected 15, 9 or auto"))
+}
+
+/// Runs the tracker until `shutdown` is set.
+pub fn run(config: &Config, shutdown: &AtomicBool) -> anyhow::Result<()> {
+    let physics = match &config.geometry {
+        Some(path) => PhysicsConfig::from_toml(
+            &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
+        )
+        .with_context(|| format!("in {}", path.display()))?,
+        None => PhysicsConfig::defaults(),
+    };
+    let geometry = physics.geometry()?;
+    let configured = Structure { r: physics.assembly.structure()? };
+    let mut engine = Engine::new(&geometry, configured, config.mode);
+    if let Some(path) = &config.structure {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let value: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("in {}", path.display()))?;
+        if let Outcome::Now(Reply::Error(e)) = engine.request(TrackerRequest::PutStructure { structure: value }) {
+            anyhow::bail!("{}: {}", path.display(), e.detail);
+        }
+    }
+    let names = config.namespace.as_deref().map(Names::new).unwrap_or_else(Names::from_env);
+    let node = services::node("magtrack-tracker")?;
+    let subscriber = services::samples(&node, &names.samples())?
+        .subscriber_builder()
+        .buffer_size(services::STREAM_BUFFER)
+        .create()
+        .map_err(|e| anyhow::anyhow!("samples subscriber: {e:?}"))?;
+    let publisher = services::poses(&node, &names.poses())?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("poses publisher: {e:?}"))?;
+    let status = services::status(&node, &names.tracker_status())?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("status publisher: {e:?}"))?;
+    let server = services::control(&node, &names.tracker_control())?
+        .server_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
+    tracing::info!(services = %names.poses(), "tracker running");
+
+    let mut pending = Vec::new();
+    let (mut skipped, mut poses) = (0u64, 0u64);
+    let status_period = Duration::from_secs_f64(1.0 / config.status_hz.clamp(0.1, 10.0));
+    let mut next_status = Instant::now();
+    let mut window = RateWindow::default();
+    while !shutdown.load(Ordering::Relaxed) {
+        let mut busy = false;
+        // The lossy queue: take everything waiting, fit only the newest.
+        let mut newest = None;
+        let mut waiting = 0u64;
+        while let Some(sample) = subscriber.receive().map_err(|e| anyhow::anyhow!("receive: {e:?}"))? {
+            newest = Some(*sample.payload());
+            waiting += 1;
+        }
+        if let Some(sample) = newest {
+            busy = true;
+            skipped += waiting - 1;
+            let (pose, completions) = engine.process(&sample, skipped, monotonic_ns);
+            publisher.send_copy(pose).map_err(|e| anyhow::anyhow!("publish: {e:?}"))?;
+            poses += 1;
+            window.add(pose.iterations);
+            for c in completions {
+                if let Some(i) = pending.iter().position(|(id, _)| *id == c.id) {
+                    let (_, request): (u64, _) = pending.swap_remove(i);
+                    respond(&request, &c.reply);
+                }
+            }
+        }
+        while let Some(request) = server.receive().map_err(|e| anyhow::anyhow!("control: {e:?}"))? {
+            busy = true;
+            match request.payload().decode::<TrackerRequest>() {
+                Ok(req) => match engine.request(req) {
+                    Outcome::Now(reply) => respond(&request, &reply),
+                    Outcome::Deferred(id) => pending.push((id, request)),
+                },
+                Err(e) => respond(
+                    &request,
+                    &Reply::Error(ControlError::new(ErrorKind::InvalidValue, format!("not a tracker request: {e}"))),
+                ),
+            }
+        }
+        // A client that gave up on a collecting request: forget it.
+        pending.retain(|(_, request)| request.is_connected());
+        if Instant::now() >= next_status {
+            next_status += status_period;
+            let (rate, iterations) = window.take();
+            let doc = TrackerStatus {
+                time_monotonic_ns: monotonic_ns(),
+                pid: std::process::id(),
+                state: engine.state().to_owned(),
+                mode: engine.mode(),
+                fitting: engine.fitting(),
+                fit_rate_hz: rate,
+                skipped,
+                lock_losses: engine.lock_losses(),
+                mean_iterations: iterations,
+                structure_known: engine.structure_known(),
+                gaze_reference: engine.gaze_reference(),
+                poses,
+            };
+            if let Ok(message) = JsonMessage::encode(&doc) {
+                let _ = status.send_copy(message);
+            }
+        }
+        if !busy {
+            std::thread::sleep(Duration::from_micros(config.poll_us));
+        }
+    }
+    tracing::info!(poses, skipped, "tracker stopped");
+    Ok(())
+}
+
+fn respond(request: &services::ActiveControlRequest, reply: &Reply) {
+    if let Err(e) = services::reply(request, reply) {
+        tracing::warn!("reply not sent: {e}");
+    }
+}
+
+/// Fits and iterations over the time since the last `take`.
+#[derive(Debug)]
+struct RateWindow {
+    since: Instant,
+    fits: u64,
+    iterations: u64,
+}
+
+impl Default for RateWindow {
+    fn default() -> Self {
+        Self { since: Instant::now(), fits: 0, iterations: 0 }
+    }
+}
+
+impl RateWindow {
+    fn add(&mut self, iterations: u32) {
+        self.fits += 1;
+        self.iterations += iterations as u64;
+    }
+
+    /// (fits per second, mean iterations), and a new window.
+    fn take(&mut self) -> (f64, f64) {
+        let dt = self.since.elapsed().as_secs_f64().max(1e-3);
+        let out = (self.fits as f64 / dt, if self.fits > 0 { self.iterations as f64 / self.fits as f64 } else { 0.0 });
+        *self = Self::default();
+        out
+    }
+}
