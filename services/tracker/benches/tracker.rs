@@ -29,7 +29,11 @@ fn main() {
     let namespace = format!("bench-tracker-{}", std::process::id());
     let names = Names::new(&namespace);
     let node = services::node("tracker-bench").unwrap();
-    let publisher = services::samples(&node, &names.samples()).unwrap().publisher_builder().create().unwrap();
+    let publisher = services::StreamPublisher::new(
+        &services::samples(&node, &names.samples()).unwrap(),
+        &services::wake(&node, &names.samples_wake()).unwrap(),
+    )
+    .unwrap();
     let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_magtrack-tracker"))
         .env("MAGTRACK_NAMESPACE", &namespace)
@@ -69,7 +73,7 @@ fn main() {
         }
         let now = magtrack_wire::clock::monotonic_ns();
         publisher
-            .send_copy(Sample {
+            .send(Sample {
                 seq,
                 device_time_us: (t * 1e6) as u64,
                 host_monotonic_ns: now,

@@ -31,8 +31,9 @@ pub struct Config {
     /// Fit mode at start: 15, 9 or auto.
     #[arg(long, default_value = "auto", value_parser = parse_mode)]
     pub mode: TrackMode,
-    /// Sleep between polls when idle, µs (bounds the added latency).
-    #[arg(long, default_value_t = 100)]
+    /// Longest sleep between polls when no sample wakes the tracker, µs: bounds the delay of
+    /// control replies and of samples from publishers that do not notify.
+    #[arg(long, default_value_t = 5000)]
     pub poll_us: u64,
     /// Status publications per second.
     #[arg(long, default_value_t = 2.0)]
@@ -70,10 +71,14 @@ pub fn run(config: &Config, shutdown: &AtomicBool) -> anyhow::Result<()> {
         .buffer_size(services::STREAM_BUFFER)
         .create()
         .map_err(|e| anyhow::anyhow!("samples subscriber: {e:?}"))?;
-    let publisher = services::poses(&node, &names.poses())?
-        .publisher_builder()
+    let publisher = services::StreamPublisher::new(
+        &services::poses(&node, &names.poses())?,
+        &services::wake(&node, &names.poses_wake())?,
+    )?;
+    let wake = services::wake(&node, &names.samples_wake())?
+        .listener_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("poses publisher: {e:?}"))?;
+        .map_err(|e| anyhow::anyhow!("samples wake listener: {e:?}"))?;
     let status = services::status(&node, &names.tracker_status())?
         .publisher_builder()
         .create()
@@ -102,7 +107,7 @@ pub fn run(config: &Config, shutdown: &AtomicBool) -> anyhow::Result<()> {
             busy = true;
             skipped += waiting - 1;
             let (pose, completions) = engine.process(&sample, skipped, monotonic_ns);
-            publisher.send_copy(pose).map_err(|e| anyhow::anyhow!("publish: {e:?}"))?;
+            publisher.send(pose)?;
             poses += 1;
             window.add(pose.iterations);
             for c in completions {
@@ -149,7 +154,10 @@ pub fn run(config: &Config, shutdown: &AtomicBool) -> anyhow::Result<()> {
             }
         }
         if !busy {
-            std::thread::sleep(Duration::from_micros(config.poll_us));
+            // Sleep until the next sample wakes us; the timeout bounds how late control
+            // requests, status and samples of a publisher that does not notify are seen.
+            let until_status = next_status.saturating_duration_since(Instant::now());
+            services::wait_for_wake(&wake, until_status.min(Duration::from_micros(config.poll_us)))?;
         }
     }
     tracing::info!(poses, skipped, "tracker stopped");

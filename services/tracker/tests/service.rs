@@ -78,16 +78,15 @@ fn the_tracker_binary_tracks_answers_and_survives_restarts() {
     let names = Names::new(&namespace);
     let node = services::node("tracker-test").unwrap();
     let samples = services::samples(&node, &names.samples()).unwrap();
-    let mut publisher = samples.publisher_builder().create().unwrap();
+    let wake = services::wake(&node, &names.samples_wake()).unwrap();
+    let mut publisher = services::StreamPublisher::new(&samples, &wake).unwrap();
     let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
     let client = services::control(&node, &names.tracker_control()).unwrap().client_builder().create().unwrap();
     let mut source = Source::new();
     let mut tracker = spawn_tracker(&namespace);
 
     // Play at 200 Sa/s until `until` says stop; returns the poses received.
-    let mut play = |publisher: &iceoryx2::port::publisher::Publisher<services::Service, Sample, ()>,
-                    seconds: f64,
-                    stop_at_lock: bool| {
+    let mut play = |publisher: &services::StreamPublisher<Sample>, seconds: f64, stop_at_lock: bool| {
         let start = Instant::now();
         let mut got = Vec::new();
         let mut n = 0u64;
@@ -96,7 +95,7 @@ fn the_tracker_binary_tracks_answers_and_survives_restarts() {
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
-            publisher.send_copy(source.sample()).unwrap();
+            publisher.send(source.sample()).unwrap();
             n += 1;
             while let Some(p) = poses.receive().unwrap() {
                 got.push((*p.payload(), start.elapsed()));
@@ -146,7 +145,7 @@ fn the_tracker_binary_tracks_answers_and_survives_restarts() {
 
     // The publisher (acquisition) restarts: the stream resumes.
     drop(publisher);
-    publisher = samples.publisher_builder().create().unwrap();
+    publisher = services::StreamPublisher::new(&samples, &wake).unwrap();
     let got = play(&publisher, 1.0, false);
     assert!(got.iter().filter(|(p, _)| p.status == POSE_LOCKED).count() > 100, "stream resumed");
 

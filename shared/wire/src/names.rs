@@ -30,6 +30,14 @@ impl Names {
     pub fn samples(&self) -> String {
         self.name("samples")
     }
+    /// Event that wakes the consumers of `samples` (publishers notify after each sample).
+    pub fn samples_wake(&self) -> String {
+        self.name("samples/wake")
+    }
+    /// Event that wakes the consumers of `poses`.
+    pub fn poses_wake(&self) -> String {
+        self.name("poses/wake")
+    }
     /// Poses, published by the tracker.
     pub fn poses(&self) -> String {
         self.name("poses")

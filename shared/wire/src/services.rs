@@ -9,6 +9,9 @@
 //! worse than none for a tracker); up to 32 subscribers and 2 publishers (a restarted
 //! publisher can appear before its dead predecessor is cleaned up).
 //! Status services: history 1, so whoever opens one gets the latest status at once.
+//! Each stream has a wake event (`…/wake`) its publishers notify after every send, so
+//! consumers sleep in the kernel until data arrives instead of polling; a consumer must still
+//! poll at a modest period for publishers that do not notify (e.g. a Python script).
 
 use std::time::{Duration, Instant};
 
@@ -108,6 +111,53 @@ pub fn control(node: &IpcNode, name: &str) -> Result<ControlService, WireError> 
 /// Answers a control request; a client that went away is not an error worth more than a log.
 pub fn reply(request: &ActiveControlRequest, reply: &Reply) -> Result<(), WireError> {
     request.send_copy(JsonMessage::encode(reply)?).map_err(WireError::ipc)
+}
+
+/// A stream's wake event.
+pub type WakeService = iceoryx2::service::port_factory::event::PortFactory<Service>;
+
+/// The wake event named `name`.
+pub fn wake(node: &IpcNode, name: &str) -> Result<WakeService, WireError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_listeners(STREAM_SUBSCRIBERS)
+        .max_notifiers(4)
+        .max_nodes(STREAM_SUBSCRIBERS + 4)
+        .open_or_create()
+        .map_err(WireError::ipc)
+}
+
+/// A stream publisher that wakes the stream's consumers after every send.
+#[derive(Debug)]
+pub struct StreamPublisher<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    publisher: iceoryx2::port::publisher::Publisher<Service, T, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<Service>,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> StreamPublisher<T> {
+    /// A publisher on `stream` that notifies `wake`.
+    pub fn new(stream: &StreamService<T>, wake: &WakeService) -> Result<Self, WireError> {
+        Ok(Self {
+            publisher: stream.publisher_builder().create().map_err(WireError::ipc)?,
+            notifier: wake.notifier_builder().create().map_err(WireError::ipc)?,
+        })
+    }
+
+    /// Publishes `value` and wakes the consumers.
+    pub fn send(&self, value: T) -> Result<(), WireError> {
+        self.publisher.send_copy(value).map_err(WireError::ipc)?;
+        // A consumer that misses a wake-up still finds the data at its next poll.
+        let _ = self.notifier.notify();
+        Ok(())
+    }
+}
+
+/// Sleeps until a stream's publisher notifies, or `timeout` passes.
+pub fn wait_for_wake(
+    listener: &iceoryx2::port::listener::Listener<Service>,
+    timeout: Duration,
+) -> Result<(), WireError> {
+    listener.timed_wait(|_| {}, timeout).map(|_| ()).map_err(WireError::ipc)
 }
 
 /// Sends `request` and waits up to `timeout` for the reply. `Err` when no server answered
