@@ -3,6 +3,7 @@
 //! Other crates start it in-process (`Simulator::start`) or spawn the binary.
 
 pub mod board;
+pub mod cli;
 pub mod link;
 pub mod motion;
 pub mod offline;

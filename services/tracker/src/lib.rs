@@ -2,6 +2,7 @@
 //! it fits the newest sample and counts the skipped ones), publishes `magtrack/poses`, serves
 //! `magtrack/tracker/control` and publishes `magtrack/tracker/status`.
 
+pub mod cli;
 pub mod engine;
 
 use std::path::PathBuf;

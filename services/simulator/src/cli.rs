@@ -1,0 +1,134 @@
+//! The simulator's command line (`magtrack-simulator`, and `magtrack up` runs the same): a board
+//! on a pseudo-terminal (first stdout line `device /dev/pts/N`, again after each reconnect), or
+//! `--csv` for an offline samples CSV.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use crate::{Scenario, SimConfig, SimEvent, Window};
+use anyhow::Context;
+use clap::Parser;
+
+/// A simulated magtrack magnetometer board (protocol v1) with ground truth.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    /// Built-in scenario (static, circular, helical, eye, calibration) or a scenario TOML file.
+    #[arg(long, default_value = "static")]
+    scenario: String,
+    /// Configuration TOML (sensor array, assembly, reference pose); the shipped defaults if absent.
+    #[arg(long)]
+    geometry: Option<PathBuf>,
+    /// Seed of every random choice (imperfections, noise, eye schedule, faults).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Device time per real time (e.g. 10 = ten times faster than real time).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Keep a symlink here pointing at the current pty.
+    #[arg(long)]
+    link: Option<PathBuf>,
+    /// Ground-truth JSON-lines file.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Offline mode: write a samples CSV (calibrated field + noise) and exit.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Samples to write in the offline mode.
+    #[arg(long, default_value_t = 1000)]
+    samples: u64,
+    /// Sample rate of the offline mode, Sa/s.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u16).range(1..))]
+    rate: u16,
+    /// Per-axis noise σ of one conversion, µT (overrides the scenario).
+    #[arg(long)]
+    noise_ut: Option<f64>,
+    /// Fault: probability that a sample is not sent (overrides the scenario).
+    #[arg(long)]
+    drop_rate: Option<f64>,
+    /// Fault: probability per byte sent of being corrupted (overrides the scenario).
+    #[arg(long)]
+    corrupt_rate: Option<f64>,
+    /// Fault: no data from AT_S for DURATION_S (device time); repeatable, adds to the scenario's.
+    #[arg(long, value_parser = Window::parse)]
+    stall: Vec<Window>,
+    /// Fault: pty closed at AT_S, a new one after DURATION_S; repeatable, adds to the scenario's.
+    #[arg(long, value_parser = Window::parse)]
+    disconnect: Vec<Window>,
+}
+
+fn config_from(cli: &Cli) -> anyhow::Result<SimConfig> {
+    let mut scenario = Scenario::load(&cli.scenario)?;
+    if let Some(n) = cli.noise_ut {
+        scenario.sensors.noise_ut = Some(n);
+    }
+    if let Some(p) = cli.drop_rate {
+        scenario.faults.drop_rate = p;
+    }
+    if let Some(p) = cli.corrupt_rate {
+        scenario.faults.corrupt_byte_rate = p;
+    }
+    scenario.faults.stalls.extend(cli.stall.iter().copied());
+    scenario.faults.disconnects.extend(cli.disconnect.iter().copied());
+    scenario.validate()?;
+    let physics = match &cli.geometry {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            magtrack_physics::Config::from_toml(&text).with_context(|| format!("in {}", path.display()))?
+        }
+        None => magtrack_physics::Config::defaults(),
+    };
+    anyhow::ensure!(cli.speed.is_finite() && cli.speed > 0.0, "--speed must be a positive number");
+    Ok(SimConfig {
+        scenario,
+        physics,
+        seed: cli.seed,
+        speed: cli.speed,
+        link: cli.link.clone(),
+        truth: cli.truth.clone(),
+    })
+}
+
+fn run(cli: &Cli) -> anyhow::Result<()> {
+    let config = config_from(cli)?;
+    if let Some(csv) = &cli.csv {
+        crate::run_offline(&config, cli.rate, cli.samples, csv)?;
+        tracing::info!(samples = cli.samples, csv = %csv.display(), "samples written");
+        return Ok(());
+    }
+    let shutdown = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, shutdown.clone()).context("cannot install the signal handler")?;
+    }
+    let summary = crate::run(&config, &shutdown, &mut |event| {
+        if let SimEvent::Device(path) = event {
+            let mut out = std::io::stdout().lock();
+            let _ = writeln!(out, "device {}", path.display());
+            let _ = out.flush();
+        }
+    })?;
+    tracing::info!(?summary, "stopped");
+    Ok(())
+}
+
+/// Runs the command line `args` (the program name first) to its exit code.
+pub fn main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .try_init();
+    let cli = Cli::parse_from(args);
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("magtrack-simulator: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
