@@ -2,6 +2,7 @@
 //! (the simulator keeps the slave open so the master never sees a hang-up between hosts) and
 //! the optional stable symlink (`--link`) re-pointed atomically at each new pty.
 
+use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -19,6 +20,11 @@ pub struct Pty {
 impl Pty {
     pub fn open() -> anyhow::Result<Pty> {
         let (master, slave) = TTYPort::pair().context("cannot open a pseudo-terminal pair")?;
+        // serialport opens the pair without close-on-exec: a child spawned by whoever runs the
+        // simulator in-process would inherit the master and keep the pty from ever hanging up.
+        for port in [&master, &slave] {
+            set_cloexec(port.as_raw_fd()).context("cannot mark the pty close-on-exec")?;
+        }
         let device = PathBuf::from(slave.name().context("the pty slave has no name")?);
         Ok(Pty { master, _slave: slave, device })
     }
@@ -27,6 +33,13 @@ impl Pty {
     pub fn device(&self) -> &Path {
         &self.device
     }
+}
+
+#[allow(unsafe_code)]
+fn set_cloexec(fd: std::os::fd::RawFd) -> std::io::Result<()> {
+    // SAFETY: `fd` belongs to a TTYPort that outlives this call; it is only borrowed for it.
+    let fd = unsafe { std::os::fd::BorrowedFd::borrow_raw(fd) };
+    rustix::io::fcntl_setfd(fd, rustix::io::FdFlags::CLOEXEC).map_err(std::io::Error::from)
 }
 
 /// Points `link` at `target`, replacing any existing link atomically (symlink then rename).

@@ -5,6 +5,7 @@
 //! Units at this API are the paper's: positions in mm, fields in µT, moments in mA·m²,
 //! angles in rad unless a name says otherwise.
 
+pub mod calibration;
 pub mod config;
 pub mod error;
 pub mod fit;

@@ -1,0 +1,280 @@
+//! Applying a calibration: the versioned calibration document, the per-sensor correction of
+//! every sample, the collector of a calibration session and the offline fit of a recording.
+//! The maths is `magtrack_physics::calibration`.
+
+use std::path::Path;
+
+use anyhow::Context;
+use magtrack_board::{DataFrame, Range, SENSORS, counts_to_ut};
+use magtrack_physics::calibration::{CalibrationFit, CalibrationOptions, SensorCorrection, calibrate};
+use magtrack_physics::{Mat3, Vec3};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::recording::{Reader, Record};
+
+/// `format` of a calibration document.
+pub const FORMAT: &str = "magtrack-calibration";
+/// Samples a session keeps at most (≈ 19 MB); later samples are not collected.
+pub const MAX_SESSION_SAMPLES: usize = 100_000;
+
+/// One sensor in the document: `corrected = matrix · (raw − offset_ut)`, matrix row-major.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SensorDoc {
+    /// Sensor index.
+    pub index: usize,
+    /// Offset, µT.
+    pub offset_ut: [f64; 3],
+    /// Rows of the correction matrix.
+    pub matrix: [[f64; 3]; 3],
+}
+
+/// Quality figures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Quality {
+    /// RMS of |B| about its mean before, µT.
+    pub rms_before_ut: f64,
+    /// RMS of |B| about the scale after, µT.
+    pub rms_after_ut: f64,
+    /// Fraction of 50 direction bins visited.
+    pub coverage: f64,
+    /// 3 × smallest eigenvalue of the direction scatter (1 = isotropic).
+    pub isotropy: f64,
+    /// Worst RMS angle between a sensor and sensor 0 after alignment, mrad.
+    pub alignment_rms_mrad: f64,
+    /// The corrected |B| (mean |raw − o| over all sensors and samples), µT.
+    pub scale_ut: f64,
+    /// Samples fitted.
+    pub samples: usize,
+}
+
+/// The calibration document (JSON).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationDoc {
+    /// "magtrack-calibration".
+    pub format: String,
+    /// 1.
+    pub version: u32,
+    /// RFC 3339 UTC.
+    pub created_utc: String,
+    /// The calibrated frame: "sensor 0" (uniform-field calibration cannot see the array's
+    /// absolute orientation).
+    #[serde(default)]
+    pub frame: Option<String>,
+    /// Per sensor.
+    pub sensors: Vec<SensorDoc>,
+    /// Quality figures (absent for hand-made documents).
+    #[serde(default)]
+    pub quality: Option<Quality>,
+}
+
+fn rows(m: &Mat3) -> [[f64; 3]; 3] {
+    [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]])
+}
+
+impl CalibrationDoc {
+    /// The document of a fit.
+    pub fn from_fit(fit: &CalibrationFit) -> CalibrationDoc {
+        CalibrationDoc {
+            format: FORMAT.into(),
+            version: 1,
+            created_utc: rfc3339(magtrack_wire::clock::utc_ns()),
+            frame: Some("sensor 0".into()),
+            sensors: fit
+                .sensors
+                .iter()
+                .enumerate()
+                .map(|(index, c)| SensorDoc { index, offset_ut: c.offset_ut.into(), matrix: rows(&c.matrix) })
+                .collect(),
+            quality: Some(Quality {
+                rms_before_ut: fit.rms_before_ut,
+                rms_after_ut: fit.rms_after_ut,
+                coverage: fit.coverage,
+                isotropy: fit.isotropy,
+                alignment_rms_mrad: fit.alignment_rms_mrad,
+                scale_ut: fit.scale_ut,
+                samples: fit.samples,
+            }),
+        }
+    }
+
+    /// The summary the status carries.
+    pub fn summary(&self) -> Value {
+        serde_json::json!({"created_utc": self.created_utc, "quality": self.quality})
+    }
+}
+
+/// A checked calibration, ready to apply.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibration {
+    /// The document.
+    pub doc: CalibrationDoc,
+    corrections: Vec<SensorCorrection>,
+}
+
+impl Calibration {
+    /// Checks a document: format, version, one entry per sensor 0–7, finite invertible matrices.
+    pub fn from_doc(doc: CalibrationDoc) -> Result<Calibration, String> {
+        if doc.format != FORMAT {
+            return Err(format!("format {:?}; expected {FORMAT:?}", doc.format));
+        }
+        if doc.version != 1 {
+            return Err(format!("version {}; this service reads version 1", doc.version));
+        }
+        if doc.sensors.len() != SENSORS {
+            return Err(format!("{} sensors; the board has {SENSORS}", doc.sensors.len()));
+        }
+        let mut corrections = vec![SensorCorrection::IDENTITY; SENSORS];
+        let mut seen = [false; SENSORS];
+        for s in &doc.sensors {
+            if s.index >= SENSORS || seen[s.index] {
+                return Err(format!("sensor index {} repeated or out of 0–{}", s.index, SENSORS - 1));
+            }
+            seen[s.index] = true;
+            let m = &s.matrix;
+            let matrix = Mat3::new(m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2]);
+            let offset = Vec3::from(s.offset_ut);
+            if matrix.iter().chain(offset.iter()).any(|v| !v.is_finite()) || matrix.determinant().abs() < 1e-6 {
+                return Err(format!("sensor {}: matrix or offset not finite or not invertible", s.index));
+            }
+            corrections[s.index] = SensorCorrection { offset_ut: offset, matrix };
+        }
+        Ok(Calibration { doc, corrections })
+    }
+
+    /// Parses and checks a JSON document.
+    pub fn from_value(value: Value) -> Result<Calibration, String> {
+        let doc: CalibrationDoc =
+            serde_json::from_value(value).map_err(|e| format!("not a calibration document: {e}"))?;
+        Calibration::from_doc(doc)
+    }
+
+    /// Reads a document file.
+    pub fn load(path: &Path) -> anyhow::Result<Calibration> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let value: Value = serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?;
+        Calibration::from_value(value).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    }
+
+    /// Sensor k's corrected field for a raw field, µT.
+    pub fn apply(&self, k: usize, raw_ut: [f64; 3]) -> [f64; 3] {
+        self.corrections[k].apply(&Vec3::from(raw_ut)).into()
+    }
+}
+
+/// Raw µT of a frame, `None` when a sensor is saturated or failed its read.
+pub fn frame_raw_ut(frame: &DataFrame, range: Range) -> Option<Vec<Vec3>> {
+    if frame.status.iter().any(|s| s.saturated() || s.read_error()) {
+        return None;
+    }
+    Some(frame.counts.iter().map(|c| Vec3::from(c.map(|v| counts_to_ut(v, range)))).collect())
+}
+
+/// The samples of a calibration session.
+#[derive(Debug, Default)]
+pub struct Collector {
+    samples: Vec<Vec<Vec3>>,
+    /// Frames skipped (saturated, read error, or beyond `MAX_SESSION_SAMPLES`).
+    pub skipped: u64,
+}
+
+impl Collector {
+    /// Adds a frame.
+    pub fn push(&mut self, frame: &DataFrame, range: Range) {
+        match frame_raw_ut(frame, range) {
+            Some(s) if self.samples.len() < MAX_SESSION_SAMPLES => self.samples.push(s),
+            _ => self.skipped += 1,
+        }
+    }
+
+    /// Samples collected.
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// No sample yet.
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+
+    /// Fits the session.
+    pub fn fit(&self) -> Result<CalibrationDoc, magtrack_physics::calibration::CalibrationError> {
+        calibrate(&self.samples, &CalibrationOptions::default()).map(|fit| CalibrationDoc::from_fit(&fit))
+    }
+}
+
+/// Fits a calibration from a recording of a calibration session (every DATA frame, with the
+/// range in effect when it was recorded).
+pub fn calibrate_recording(path: &Path) -> anyhow::Result<CalibrationDoc> {
+    let reader = Reader::open(path)?;
+    let mut range = range_of(&reader.header.config).unwrap_or(Range::Ut500);
+    let mut collector = Collector::default();
+    for record in reader {
+        match record {
+            Record::Data { frame, .. } => collector.push(&frame, range),
+            Record::Config(v) => range = range_of(&v["config"]).unwrap_or(range),
+            _ => {}
+        }
+    }
+    collector.fit().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+fn range_of(config: &Value) -> Option<Range> {
+    Range::from_range_ut(u16::try_from(config.get("range_ut")?.as_u64()?).ok()?)
+}
+
+/// RFC 3339 UTC with milliseconds for ns since the epoch.
+pub fn rfc3339(utc_ns: u64) -> String {
+    let secs = utc_ns / 1_000_000_000;
+    let ms = (utc_ns / 1_000_000) % 1000;
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    // Civil from days (H. Hinnant).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{ms:03}Z", rem / 3600, (rem / 60) % 60, rem % 60)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dates_are_rfc3339() {
+        assert_eq!(rfc3339(0), "1970-01-01T00:00:00.000Z");
+        assert_eq!(rfc3339(1_709_210_096_123_000_000), "2024-02-29T12:34:56.123Z");
+    }
+
+    #[test]
+    fn documents_are_checked() {
+        let doc = CalibrationDoc {
+            format: FORMAT.into(),
+            version: 1,
+            created_utc: rfc3339(0),
+            frame: None,
+            sensors: (0..8)
+                .map(|index| SensorDoc {
+                    index,
+                    offset_ut: [1.0, 0.0, 0.0],
+                    matrix: [[2.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                })
+                .collect(),
+            quality: None,
+        };
+        let cal = Calibration::from_doc(doc.clone()).unwrap();
+        assert_eq!(cal.apply(3, [2.0, 1.0, 1.0]), [2.0, 1.0, 1.0]);
+        let mut bad = doc.clone();
+        bad.sensors.pop();
+        assert!(Calibration::from_doc(bad).is_err());
+        let mut bad = doc;
+        bad.version = 2;
+        assert!(Calibration::from_doc(bad).unwrap_err().contains("version"));
+    }
+}

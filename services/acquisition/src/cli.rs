@@ -1,0 +1,96 @@
+//! The acquisition's command line (`magtrack-acquisition`, and `magtrack up` runs the same):
+//! the board (or a recording) → calibrated samples on iceoryx2.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use crate::{Config, SourceConfig};
+use anyhow::Context;
+use clap::Parser;
+use magtrack_board::RawConfig;
+use magtrack_wire::Names;
+
+/// The acquisition service: reads the magnetometer board or replays a recording, publishes
+/// calibrated samples and status, answers control requests, records and calibrates.
+#[derive(Debug, Parser)]
+#[command(name = "magtrack-acquisition", version, about)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["device", "replay"])))]
+struct Cli {
+    /// Serial device, the simulator's pty or its --link (re-opened after a disconnect).
+    #[arg(long)]
+    device: Option<PathBuf>,
+    /// Replay a recording instead of reading a device.
+    #[arg(long)]
+    replay: Option<PathBuf>,
+    /// With --replay: no pacing.
+    #[arg(long, requires = "replay")]
+    as_fast_as_possible: bool,
+    /// Folder of the recordings.
+    #[arg(long, default_value = "recordings")]
+    recordings: PathBuf,
+    /// A calibration document applied from the start.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// Sample rate, Sa/s (1–200).
+    #[arg(long, default_value_t = 200)]
+    rate: u16,
+    /// Field range, ±µT (200 or 500).
+    #[arg(long, default_value_t = 500)]
+    range: u16,
+    /// On-board averaging (1, 2, 4, 8, 16).
+    #[arg(long, default_value_t = 1)]
+    filter: u8,
+    /// Do not start streaming at connection.
+    #[arg(long)]
+    no_stream: bool,
+    /// Service namespace (default: $MAGTRACK_NAMESPACE, else none).
+    #[arg(long)]
+    namespace: Option<String>,
+}
+
+fn config_from(cli: Cli) -> anyhow::Result<Config> {
+    let raw = RawConfig { rate_hz: cli.rate, range_ut: cli.range, averaging: cli.filter, streaming: !cli.no_stream };
+    let board = raw.validate().map_err(|code| {
+        anyhow::anyhow!("invalid board settings ({code:?}): --rate 1–200, --range 200 or 500, --filter 1, 2, 4, 8, 16")
+    })?;
+    let source = match (cli.device, cli.replay) {
+        (Some(d), None) => SourceConfig::Device(d),
+        (None, Some(path)) => SourceConfig::Replay { path, as_fast_as_possible: cli.as_fast_as_possible },
+        _ => anyhow::bail!("give exactly one of --device and --replay"),
+    };
+    Ok(Config {
+        source,
+        names: cli.namespace.as_deref().map(Names::new).unwrap_or_else(Names::from_env),
+        recordings: cli.recordings,
+        calibration: cli.calibration,
+        board,
+    })
+}
+
+/// Runs the command line `args` (the program name first) to its exit code.
+pub fn main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .try_init();
+    let result = (|| {
+        let config = config_from(Cli::try_parse_from(args).unwrap_or_else(|e| e.exit()))?;
+        let shutdown = Arc::new(AtomicBool::new(false));
+        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register(signal, shutdown.clone()).context("cannot install the signal handler")?;
+        }
+        crate::run(config, shutdown)
+    })();
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("magtrack-acquisition: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,54 @@
+//! The service's settings, independent of how they were given (the binary fills them from
+//! its command line).
+
+use std::path::PathBuf;
+
+use magtrack_board::{BoardConfig, RawConfig};
+use magtrack_wire::Names;
+
+/// Where the frames come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SourceConfig {
+    /// A serial device, the simulator's pty or its `--link` (re-opened on reconnect).
+    Device(PathBuf),
+    /// A recording, re-published at its recorded pace or as fast as possible.
+    Replay {
+        /// The recording.
+        path: PathBuf,
+        /// No pacing.
+        as_fast_as_possible: bool,
+    },
+}
+
+/// Everything `run` needs.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// The source.
+    pub source: SourceConfig,
+    /// Service names (namespace).
+    pub names: Names,
+    /// Folder of the recordings.
+    pub recordings: PathBuf,
+    /// A calibration document applied from the start.
+    pub calibration: Option<PathBuf>,
+    /// Board settings applied at every (re)connection; streaming = start streaming.
+    pub board: BoardConfig,
+}
+
+impl Config {
+    /// A device source with the default settings: 200 Sa/s, ±500 µT, averaging 1, streaming.
+    pub fn device(path: impl Into<PathBuf>) -> Config {
+        Config {
+            source: SourceConfig::Device(path.into()),
+            names: Names::from_env(),
+            recordings: PathBuf::from("recordings"),
+            calibration: None,
+            board: default_board(),
+        }
+    }
+}
+
+/// 200 Sa/s, ±500 µT, averaging 1, streaming.
+pub fn default_board() -> BoardConfig {
+    RawConfig { rate_hz: 200, range_ut: 500, averaging: 1, streaming: true }.validate().unwrap_or(BoardConfig::DEFAULT)
+}

@@ -1,0 +1,290 @@
+//! Control requests: every `AcquisitionRequest` gets a `Reply`. Values are validated with the
+//! board's own rule (`RawConfig::validate`) before the device is touched; a refused request
+//! changes nothing.
+
+use magtrack_board::{NackCode, RawConfig};
+use magtrack_wire::control::{AcquisitionRequest, ControlError, ErrorKind, Reply};
+use serde_json::{Value, json};
+use tracing::info;
+
+use crate::board::BoardError;
+use crate::calibration::{Calibration, Collector};
+use crate::publish::Ports;
+use crate::recording::{self, Header};
+use crate::{Acquisition, SourceConfig, acquisition_config};
+
+fn not_connected(what: &str) -> Reply {
+    Reply::Error(ControlError::new(ErrorKind::NotConnected, format!("no device connected; cannot {what}")))
+}
+
+fn replay_refusal(what: &str) -> Reply {
+    Reply::Error(ControlError::new(
+        ErrorKind::NotConnected,
+        format!("the source is a replay, not a device; cannot {what}"),
+    ))
+}
+
+fn board_error(e: &BoardError) -> Reply {
+    match e {
+        BoardError::Disconnected(_) => Reply::Error(ControlError::new(ErrorKind::NotConnected, e.to_string())),
+        _ => Reply::Error(ControlError::new(ErrorKind::Internal, e.to_string())),
+    }
+}
+
+fn rate_error(v: impl std::fmt::Display) -> ControlError {
+    ControlError::invalid("rate_hz", format!("{v} given; allowed 1–200 Sa/s"))
+}
+fn range_error(v: impl std::fmt::Display) -> ControlError {
+    ControlError::invalid("range_ut", format!("{v} given; allowed 200 or 500 (±µT)"))
+}
+fn filter_error(v: impl std::fmt::Display) -> ControlError {
+    ControlError::invalid("filter", format!("{v} given; allowed 1, 2, 4, 8, 16"))
+}
+
+/// The settings `set_config` asks for, on top of `current`, validated by the board's rule.
+pub fn requested_config(
+    current: &RawConfig,
+    rate_hz: Option<u32>,
+    range_ut: Option<u32>,
+    filter: Option<u32>,
+) -> Result<RawConfig, ControlError> {
+    let mut raw = *current;
+    if let Some(v) = rate_hz {
+        raw.rate_hz = u16::try_from(v).map_err(|_| rate_error(v))?;
+    }
+    if let Some(v) = range_ut {
+        raw.range_ut = u16::try_from(v).map_err(|_| range_error(v))?;
+    }
+    if let Some(v) = filter {
+        raw.averaging = u8::try_from(v).map_err(|_| filter_error(v))?;
+    }
+    match raw.validate() {
+        Ok(_) => Ok(raw),
+        Err(NackCode::RateOutOfRange) => Err(rate_error(raw.rate_hz)),
+        Err(NackCode::RangeInvalid) => Err(range_error(raw.range_ut)),
+        Err(NackCode::AveragingInvalid) => Err(filter_error(raw.averaging)),
+        Err(code) => Err(ControlError::new(ErrorKind::InvalidValue, format!("refused: {code:?}"))),
+    }
+}
+
+impl Acquisition {
+    /// Answers one request.
+    pub(crate) fn handle(&mut self, request: AcquisitionRequest, ports: &Ports) -> Reply {
+        info!(?request, "control");
+        let replay = matches!(self.config.source, SourceConfig::Replay { .. });
+        match request {
+            AcquisitionRequest::GetConfig => {
+                if replay {
+                    return Reply::done(self.pipe.config);
+                }
+                match self.with_link(ports, |b, l, rx, other| b.config_get(l, rx, other)) {
+                    None => not_connected("read the configuration"),
+                    Some(Ok(raw)) => Reply::done(acquisition_config(&raw)),
+                    Some(Err(e)) => board_error(&e),
+                }
+            }
+            AcquisitionRequest::SetConfig { rate_hz, range_ut, filter } => {
+                let raw = match requested_config(&self.wanted.to_raw(), rate_hz, range_ut, filter) {
+                    Ok(raw) => raw,
+                    Err(e) => return Reply::Error(e),
+                };
+                if replay {
+                    return replay_refusal("configure");
+                }
+                let Ok(next) = raw.validate() else {
+                    return Reply::Error(ControlError::new(ErrorKind::Internal, "validation disagrees"));
+                };
+                match self.with_link(ports, |b, l, rx, other| b.reconfigure(l, rx, next, other)) {
+                    None => not_connected("configure"),
+                    Some(Ok(confirmed)) => {
+                        self.wanted = next;
+                        self.pipe.set_config(acquisition_config(&confirmed));
+                        Reply::done(acquisition_config(&confirmed))
+                    }
+                    Some(Err(e)) => board_error(&e),
+                }
+            }
+            AcquisitionRequest::Start | AcquisitionRequest::Stop => {
+                let on = matches!(request, AcquisitionRequest::Start);
+                if replay {
+                    return replay_refusal(if on { "start" } else { "stop" });
+                }
+                let result = self.with_link(ports, |b, l, rx, other| {
+                    if on {
+                        b.start(l, rx, other)?
+                    } else {
+                        b.stop(l, rx, other)?
+                    }
+                    b.config_get(l, rx, other)
+                });
+                match result {
+                    None => not_connected(if on { "start" } else { "stop" }),
+                    Some(Ok(confirmed)) => {
+                        self.wanted = self.wanted.with_streaming(on);
+                        self.pipe.set_config(acquisition_config(&confirmed));
+                        Reply::done(acquisition_config(&confirmed))
+                    }
+                    Some(Err(e)) => board_error(&e),
+                }
+            }
+            AcquisitionRequest::CalibrationStart => {
+                if self.pipe.collector.is_some() {
+                    return conflict("a calibration session is already collecting; finish it first");
+                }
+                self.pipe.collector = Some(Collector::default());
+                Reply::done(json!({"calibrating": true}))
+            }
+            AcquisitionRequest::CalibrationFinish => {
+                let Some(collector) = self.pipe.collector.as_ref() else {
+                    return conflict("no calibration session; send calibration_start first");
+                };
+                match collector.fit() {
+                    Ok(doc) => {
+                        self.pipe.collector = None;
+                        let cal = match Calibration::from_doc(doc) {
+                            Ok(c) => c,
+                            Err(e) => return Reply::Error(ControlError::new(ErrorKind::Internal, e)),
+                        };
+                        let value = serde_json::to_value(&cal.doc).unwrap_or(Value::Null);
+                        self.pipe.calibration_fixed = true;
+                        self.pipe.set_calibration(Some(cal));
+                        Reply::Done { value }
+                    }
+                    // The session goes on collecting: turn the array some more and finish again.
+                    Err(e @ magtrack_physics::calibration::CalibrationError::TooFewSamples { .. }) => {
+                        conflict(&format!("{e}; the session continues"))
+                    }
+                    Err(e) => Reply::Error(ControlError::invalid("calibration", format!("{e}; the session continues"))),
+                }
+            }
+            AcquisitionRequest::CalibrationGet => {
+                Reply::done(self.pipe.calibration.as_ref().map(|c| serde_json::to_value(&c.doc).unwrap_or(Value::Null)))
+            }
+            AcquisitionRequest::CalibrationLoad { calibration } => match Calibration::from_value(calibration) {
+                Ok(cal) => {
+                    let value = serde_json::to_value(&cal.doc).unwrap_or(Value::Null);
+                    self.pipe.calibration_fixed = true;
+                    self.pipe.set_calibration(Some(cal));
+                    Reply::Done { value }
+                }
+                Err(e) => Reply::Error(ControlError::invalid(
+                    "calibration",
+                    format!("{e}; expected a magtrack-calibration version 1 document with 8 sensors"),
+                )),
+            },
+            AcquisitionRequest::CalibrationClear => {
+                self.pipe.calibration_fixed = true;
+                self.pipe.set_calibration(None);
+                Reply::Done { value: Value::Null }
+            }
+            AcquisitionRequest::RecordingStart { name } => self.recording_start(name),
+            AcquisitionRequest::RecordingStop => match self.pipe.recorder.take() {
+                None => conflict("not recording"),
+                Some(w) => {
+                    let file = w.path().display().to_string();
+                    let duration_s = w.elapsed().as_secs_f64();
+                    match w.finish() {
+                        Ok((frames, bytes)) => Reply::done(
+                            json!({"file": file, "frames": frames, "bytes": bytes, "duration_s": duration_s}),
+                        ),
+                        Err(e) => Reply::Error(ControlError::new(ErrorKind::Internal, format!("{file}: {e}"))),
+                    }
+                }
+            },
+            AcquisitionRequest::RecordingStatus => Reply::done(self.pipe.recording_state()),
+            AcquisitionRequest::RecordingList => {
+                let dir = &self.config.recordings;
+                let mut list = Vec::new();
+                if let Ok(entries) = std::fs::read_dir(dir) {
+                    for e in entries.flatten() {
+                        if let (Ok(meta), Some(name)) = (e.metadata(), e.file_name().to_str())
+                            && meta.is_file()
+                        {
+                            list.push(json!({"name": name, "bytes": meta.len()}));
+                        }
+                    }
+                }
+                list.sort_by(|a, b| a["name"].as_str().cmp(&b["name"].as_str()));
+                Reply::done(json!({"folder": dir.display().to_string(), "recordings": list}))
+            }
+        }
+    }
+
+    fn recording_start(&mut self, name: Option<String>) -> Reply {
+        if self.pipe.recorder.is_some() {
+            return conflict("already recording; stop the current recording first");
+        }
+        let name = name.unwrap_or_else(|| {
+            let stamp = crate::calibration::rfc3339(magtrack_wire::clock::utc_ns()).replace([':', '-'], "");
+            format!("rec-{}.mtrec", stamp.replace('.', "_"))
+        });
+        if !recording::valid_name(&name) {
+            return Reply::Error(ControlError::invalid(
+                "name",
+                format!(
+                    "{name:?}: allowed 1–128 characters of A–Z a–z 0–9 . _ - (no directories, not starting with a dot)"
+                ),
+            ));
+        }
+        if let Err(e) = std::fs::create_dir_all(&self.config.recordings) {
+            return Reply::Error(ControlError::new(
+                ErrorKind::Internal,
+                format!("{}: {e}", self.config.recordings.display()),
+            ));
+        }
+        let path = self.config.recordings.join(&name);
+        if path.exists() {
+            return conflict(&format!("{name} exists; choose another name"));
+        }
+        let geometry = magtrack_physics::Config::defaults();
+        let now = magtrack_wire::clock::utc_ns();
+        let header = Header {
+            format: "magtrack-recording".into(),
+            version: 1,
+            created_utc: crate::calibration::rfc3339(now),
+            created_utc_ns: now,
+            source: self.source_name(),
+            device_info: self.device_info(),
+            geometry: json!({"sensors_mm": geometry.array.sensors_mm, "noise_ut": geometry.array.noise_ut}),
+            config: serde_json::to_value(self.pipe.config).unwrap_or(Value::Null),
+            calibration: self.pipe.calibration.as_ref().map(|c| serde_json::to_value(&c.doc).unwrap_or(Value::Null)),
+            config_epoch: self.pipe.epoch,
+        };
+        match recording::Writer::create(&path, &header) {
+            Ok(w) => {
+                info!(file = %path.display(), "recording");
+                self.pipe.recorder = Some(w);
+                Reply::done(self.pipe.recording_state())
+            }
+            Err(e) => Reply::Error(ControlError::new(ErrorKind::Internal, format!("{e:#}"))),
+        }
+    }
+}
+
+fn conflict(detail: &str) -> Reply {
+    Reply::Error(ControlError::new(ErrorKind::Conflict, detail))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_values_name_the_field_and_the_allowed_values() {
+        let cur = RawConfig { rate_hz: 200, range_ut: 500, averaging: 1, streaming: true };
+        for (req, field, allowed) in [
+            ((Some(0), None, None), "rate_hz", "allowed 1–200 Sa/s"),
+            ((Some(500), None, None), "rate_hz", "allowed 1–200 Sa/s"),
+            ((Some(70_000), None, None), "rate_hz", "allowed 1–200 Sa/s"),
+            ((None, Some(300), None), "range_ut", "allowed 200 or 500"),
+            ((None, None, Some(3)), "filter", "allowed 1, 2, 4, 8, 16"),
+        ] {
+            let e = requested_config(&cur, req.0, req.1, req.2).unwrap_err();
+            assert_eq!(e.kind, ErrorKind::InvalidValue);
+            assert_eq!(e.field.as_deref(), Some(field));
+            assert!(e.detail.contains(allowed), "{}", e.detail);
+        }
+        let ok = requested_config(&cur, Some(50), Some(200), Some(4)).unwrap();
+        assert_eq!(ok, RawConfig { rate_hz: 50, range_ut: 200, averaging: 4, streaming: true });
+    }
+}

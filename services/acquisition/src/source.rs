@@ -1,0 +1,182 @@
+//! Sources of frames: a serial device (or pty) read on its own thread, and a recording
+//! replayed on its own thread. Both feed one std channel of `Event`s that the main loop
+//! drains: iceoryx2 ports are not `Send`, so they all stay on the main thread, and a blocking
+//! serial read can never delay a control reply or a status by more than one loop turn.
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use magtrack_board::{CorruptReason, Decoded, Decoder, Packet};
+use magtrack_wire::clock::{monotonic_ns, utc_ns};
+use serialport::TTYPort;
+use tracing::debug;
+
+use crate::recording::{Reader, Record};
+
+/// How long a serial read blocks before it looks at the stop flag.
+const READ_TIMEOUT: Duration = Duration::from_millis(20);
+
+/// What a source thread tells the main loop. `link` is the connection's generation, so
+/// events of a link already dropped are recognised and ignored.
+#[derive(Debug, Clone)]
+pub enum Event {
+    /// A good packet, with the host time of the read that completed it.
+    Packet { link: u64, packet: Packet, host_monotonic_ns: u64, host_utc_ns: u64 },
+    /// A frame dropped by the decoder.
+    Corrupt { link: u64, reason: CorruptReason },
+    /// The device went away (read error, EOF, hang-up).
+    Closed { link: u64, why: String },
+    /// The header of the replayed recording (sent first).
+    ReplayHeader { header: Box<crate::recording::Header> },
+    /// A record of the replayed recording.
+    Replay { record: Record },
+    /// The replay reached the end of the recording (`ignored` bytes of torn tail).
+    ReplayEnd { ignored: u64, error: Option<String> },
+}
+
+/// An open device: the writer half here, the reader thread feeding the channel.
+#[derive(Debug)]
+pub struct DeviceLink {
+    /// Generation of this link.
+    pub id: u64,
+    /// The path it was opened from.
+    pub path: PathBuf,
+    writer: TTYPort,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl DeviceLink {
+    /// Opens `path` (non-exclusive: the simulator holds its pty slave open too) and starts
+    /// the reader thread.
+    pub fn open(path: &Path, id: u64, events: SyncSender<Event>) -> std::io::Result<DeviceLink> {
+        let port = serialport::new(path.to_string_lossy(), 115_200)
+            .timeout(READ_TIMEOUT)
+            .exclusive(false)
+            .open_native()
+            .map_err(std::io::Error::other)?;
+        let reader = port.try_clone_native().map_err(std::io::Error::other)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = std::thread::Builder::new().name("acq-serial".into()).spawn({
+            let stop = stop.clone();
+            move || read_loop(reader, id, &events, &stop)
+        })?;
+        Ok(DeviceLink { id, path: path.to_path_buf(), writer: port, stop, thread: Some(thread) })
+    }
+
+    /// Writes `bytes` in full.
+    pub fn send(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        self.writer.write_all(bytes)?;
+        self.writer.flush()
+    }
+}
+
+impl Drop for DeviceLink {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn read_loop(mut port: TTYPort, link: u64, events: &SyncSender<Event>, stop: &AtomicBool) {
+    let mut decoder = Decoder::new();
+    let mut buf = [0u8; 4096];
+    while !stop.load(Ordering::Relaxed) {
+        match port.read(&mut buf) {
+            Ok(0) => {
+                let _ = events.send(Event::Closed { link, why: "end of file".into() });
+                return;
+            }
+            Ok(n) => {
+                let host_monotonic_ns = monotonic_ns();
+                let host_utc_ns = utc_ns();
+                let mut gone = false;
+                decoder.push_each(&buf[..n], |item| {
+                    let event = match item {
+                        Decoded::Packet(packet) => Event::Packet { link, packet, host_monotonic_ns, host_utc_ns },
+                        Decoded::Corrupt { reason } => Event::Corrupt { link, reason },
+                    };
+                    gone |= !gone && !send_or_stop(events, event, stop);
+                });
+                if gone {
+                    return;
+                }
+            }
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::Interrupted) => {}
+            Err(e) => {
+                debug!("serial read: {e}");
+                let _ = events.send(Event::Closed { link, why: e.to_string() });
+                return;
+            }
+        }
+    }
+}
+
+/// Sends `event`, waiting while the channel is full unless `stop` is set; false when the
+/// event could not be delivered (the receiver is gone or the link is stopping).
+fn send_or_stop(events: &SyncSender<Event>, mut event: Event, stop: &AtomicBool) -> bool {
+    loop {
+        match events.try_send(event) {
+            Ok(()) => return true,
+            Err(TrySendError::Full(back)) => {
+                if stop.load(Ordering::Relaxed) {
+                    return false;
+                }
+                event = back;
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            Err(TrySendError::Disconnected(_)) => return false,
+        }
+    }
+}
+
+/// Replays `path` on a thread: every record in order, DATA records paced by their recorded
+/// host monotonic times unless `fast`. Ends with `ReplayEnd`.
+pub fn spawn_replay(
+    path: PathBuf,
+    fast: bool,
+    events: SyncSender<Event>,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<JoinHandle<()>> {
+    std::thread::Builder::new().name("acq-replay".into()).spawn(move || {
+        let mut reader = match Reader::open(&path) {
+            Ok(r) => r,
+            Err(e) => {
+                let _ = events.send(Event::ReplayEnd { ignored: 0, error: Some(format!("{e:#}")) });
+                return;
+            }
+        };
+        if !send_or_stop(&events, Event::ReplayHeader { header: Box::new(reader.header.clone()) }, &stop) {
+            return;
+        }
+        let start = monotonic_ns();
+        let mut first: Option<u64> = None;
+        for record in reader.by_ref() {
+            if stop.load(Ordering::Relaxed) {
+                return;
+            }
+            if let (false, Record::Data { host_monotonic_ns, .. }) = (fast, &record) {
+                let t0 = *first.get_or_insert(*host_monotonic_ns);
+                let due = start + host_monotonic_ns.saturating_sub(t0);
+                loop {
+                    let now = monotonic_ns();
+                    if now >= due || stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_nanos((due - now).min(50_000_000)));
+                }
+            }
+            if !send_or_stop(&events, Event::Replay { record }, &stop) {
+                return;
+            }
+        }
+        let _ = events.send(Event::ReplayEnd { ignored: reader.ignored_bytes(), error: None });
+    })
+}
