@@ -36,8 +36,8 @@ struct Cli {
     /// Sample rate, Sa/s (1–200).
     #[arg(long, default_value_t = 200)]
     rate: u16,
-    /// Field range, ±µT (200 or 500).
-    #[arg(long, default_value_t = 500)]
+    /// Field range, ±µT (200 or 500). The paper's application uses the smaller, finer one.
+    #[arg(long, default_value_t = 200)]
     range: u16,
     /// On-board averaging (1, 2, 4, 8, 16).
     #[arg(long, default_value_t = 1)]

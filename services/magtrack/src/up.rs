@@ -177,6 +177,11 @@ impl UpConfig {
         if self.board.device.is_empty() { self.run_dir.join("board") } else { PathBuf::from(&self.board.device) }
     }
 
+    /// Where the simulated board writes its factory calibration.
+    fn factory_calibration(&self) -> PathBuf {
+        self.run_dir.join("factory-calibration.json")
+    }
+
     /// Every child in start order: (name, arguments).
     pub fn children(&self) -> Vec<(&'static str, Vec<String>)> {
         let mut out = Vec::new();
@@ -195,6 +200,8 @@ impl UpConfig {
                 self.board.speed.to_string(),
                 "--link".into(),
                 self.device().display().to_string(),
+                "--factory-calibration".into(),
+                self.factory_calibration().display().to_string(),
             ];
             geometry(&mut args);
             out.push(("simulator", args));
@@ -207,6 +214,9 @@ impl UpConfig {
         ];
         if !self.acquisition.calibration.is_empty() {
             args.extend(["--calibration".into(), self.acquisition.calibration.clone()]);
+        } else if self.board.device.is_empty() {
+            // The simulated board ships with its factory calibration, as a precalibrated board would.
+            args.extend(["--calibration".into(), self.factory_calibration().display().to_string()]);
         }
         out.push(("acquisition", args));
         let mut args = vec!["--mode".into(), self.tracker.mode.clone()];
@@ -257,6 +267,8 @@ fn spawn(
         .arg(name)
         .args(args)
         .env("MAGTRACK_NAMESPACE", &config.namespace)
+        // The children's logs go through our stderr with a prefix: no colour codes.
+        .env("NO_COLOR", "1")
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

@@ -34,6 +34,10 @@ struct Cli {
     /// Ground-truth JSON-lines file.
     #[arg(long)]
     truth: Option<PathBuf>,
+    /// Write the board's factory calibration (the document that inverts its true sensor
+    /// imperfections, for the acquisition's --calibration) to this file before starting.
+    #[arg(long)]
+    factory_calibration: Option<PathBuf>,
     /// Offline mode: write a samples CSV (calibrated field + noise) and exit.
     #[arg(long)]
     csv: Option<PathBuf>,
@@ -94,6 +98,14 @@ fn config_from(cli: &Cli) -> anyhow::Result<SimConfig> {
 
 fn run(cli: &Cli) -> anyhow::Result<()> {
     let config = config_from(cli)?;
+    if let Some(path) = &cli.factory_calibration {
+        let sampler = crate::Sampler::new(&config.scenario, &config.physics, config.seed, false)?;
+        let doc = crate::truth::factory_calibration(&sampler.truth_header()).context("a sensor matrix is singular")?;
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, serde_json::to_string_pretty(&doc)?)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    }
     if let Some(csv) = &cli.csv {
         crate::run_offline(&config, cli.rate, cli.samples, csv)?;
         tracing::info!(samples = cli.samples, csv = %csv.display(), "samples written");

@@ -169,3 +169,21 @@ pub fn truth_frames(lines: &[TruthLine]) -> Vec<&TruthFrame> {
         })
         .collect()
 }
+
+/// The board's factory calibration: the document (`magtrack-calibration` v1, the acquisition's
+/// format) that inverts the true imperfections, B = A⁻¹·(raw − o), as a real board's
+/// precalibration would. `None` if a sensor's matrix is singular.
+pub fn factory_calibration(header: &TruthHeader) -> Option<serde_json::Value> {
+    let mut sensors = Vec::new();
+    for s in &header.sensors {
+        let inverse = s.error().matrix.try_inverse()?;
+        sensors.push(serde_json::json!({"index": s.index, "offset_ut": s.offset_ut, "matrix": rows(&inverse)}));
+    }
+    Some(serde_json::json!({
+        "format": "magtrack-calibration",
+        "version": 1,
+        "created_utc": "factory",
+        "frame": "array",
+        "sensors": sensors,
+    }))
+}
