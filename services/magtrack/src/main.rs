@@ -1,8 +1,10 @@
-//! `magtrack`: the user's command. Subcommands: `track` (samples CSV → poses CSV).
-//! More (`up`, `analyze`, `export`) join as the services land.
+//! `magtrack`: the user's command — `up` (the whole system), `track` (samples CSV → poses CSV),
+//! `analyze` (offline tables, figures, report); `__service` runs one service (used by `up`).
 
+mod analyze;
 mod samples;
 mod track;
+mod up;
 
 use clap::{Parser, Subcommand};
 
@@ -16,14 +18,46 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Start the whole system: (simulated) board, acquisition, tracker, gateway.
+    Up(up::UpArgs),
     /// Track every sample of a samples CSV and write a poses CSV.
     Track(track::TrackArgs),
+    /// Track every sample with 15 then 9 parameters and write tables, figures and a report.
+    Analyze(analyze::AnalyzeArgs),
+    /// Run one service with its own arguments (what `up` starts).
+    #[command(name = "__service", hide = true)]
+    Service {
+        /// simulator, acquisition, tracker or gateway.
+        name: String,
+        /// The service's arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
+}
+
+/// Runs one service's command line in this process.
+fn service(name: &str, args: Vec<std::ffi::OsString>) -> std::process::ExitCode {
+    let argv = |program: &str| std::iter::once(std::ffi::OsString::from(program)).chain(args.clone());
+    match name {
+        "simulator" => magtrack_simulator::cli::main(argv("magtrack-simulator")),
+        "tracker" => magtrack_tracker::cli::main(argv("magtrack-tracker")),
+        "acquisition" => magtrack_acquisition::cli::main(argv("magtrack-acquisition")),
+        other => {
+            eprintln!(
+                "magtrack: error: no service {other:?}; the services are simulator, acquisition, tracker, gateway"
+            );
+            std::process::ExitCode::FAILURE
+        }
+    }
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Service { name, args } => return service(&name, args),
+        Command::Up(args) => up::run(&args),
         Command::Track(args) => track::run(&args),
+        Command::Analyze(args) => analyze::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

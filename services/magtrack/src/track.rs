@@ -62,7 +62,7 @@ pub struct TrackArgs {
     pub stable_tolerance: f64,
 }
 
-fn parse_vec3(text: &str) -> Result<Vec3, String> {
+pub(crate) fn parse_vec3(text: &str) -> Result<Vec3, String> {
     let parts: Vec<f64> = text
         .split(',')
         .map(|p| p.trim().parse::<f64>().map_err(|_| format!("{p:?} is not a number; expected x,y,z")))
@@ -160,12 +160,12 @@ pub fn run(args: &TrackArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-struct Tracked {
-    estimates: Vec<Estimate>,
+pub(crate) struct Tracked {
+    pub(crate) estimates: Vec<Estimate>,
     /// e, f of each sample's 15-parameter fit against ⟨R⟩, where there is one.
-    ef: Vec<Option<(f64, f64)>>,
+    pub(crate) ef: Vec<Option<(f64, f64)>>,
     /// ⟨R⟩ identified here (not given).
-    identified: Option<Structure>,
+    pub(crate) identified: Option<Structure>,
 }
 
 fn track(geometry: &Geometry, mode: FitMode, options: TrackerOptions, rows: &[SampleRow]) -> Vec<Estimate> {
@@ -173,18 +173,18 @@ fn track(geometry: &Geometry, mode: FitMode, options: TrackerOptions, rows: &[Sa
     rows.iter().map(|row| tracker.update(&row.field_ut)).collect()
 }
 
-fn structure_of(e: &Estimate) -> Option<Mat3> {
+pub(crate) fn structure_of(e: &Estimate) -> Option<Mat3> {
     (e.status == Status::Locked)
         .then(|| magtrack_physics::structure::qr(&e.pose.moment_matrix()).map(|d| d.r))
         .flatten()
 }
 
-fn median_structure(estimates: &[Estimate]) -> Option<Structure> {
+pub(crate) fn median_structure(estimates: &[Estimate]) -> Option<Structure> {
     let rs: Vec<Mat3> = estimates.iter().filter_map(structure_of).collect();
     Structure::median(&rs)
 }
 
-fn precision(estimates: &[Estimate], structure: Option<&Structure>) -> Vec<Option<(f64, f64)>> {
+pub(crate) fn precision(estimates: &[Estimate], structure: Option<&Structure>) -> Vec<Option<(f64, f64)>> {
     estimates
         .iter()
         .map(|e| {
@@ -243,7 +243,7 @@ fn auto(
     })
 }
 
-fn gaze_reference(estimates: &[Estimate], u0: Vec3, samples: usize) -> anyhow::Result<GazeReference> {
+pub(crate) fn gaze_reference(estimates: &[Estimate], u0: Vec3, samples: usize) -> anyhow::Result<GazeReference> {
     let ms: Vec<Mat3> =
         estimates.iter().filter(|e| e.status == Status::Locked).take(samples).map(|e| e.pose.moment_matrix()).collect();
     if ms.len() < samples {
@@ -252,7 +252,7 @@ fn gaze_reference(estimates: &[Estimate], u0: Vec3, samples: usize) -> anyhow::R
     GazeReference::from_fixation(&ms, u0).context("the fixation's mean (m1, D, m2) is singular")
 }
 
-fn write_poses(
+pub(crate) fn write_poses(
     w: &mut dyn std::io::Write,
     rows: &[SampleRow],
     result: &Tracked,

@@ -330,8 +330,7 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
     let board_link = config.board.device.is_empty().then(|| config.device());
     let (mut url, mut token, mut announced) = (None, None, false);
     while !shutdown.load(Ordering::Relaxed) {
-        for i in 0..children.len() {
-            let c = &mut children[i];
+        for c in children.iter_mut() {
             if let Some(child) = &mut c.child
                 && let Ok(Some(status)) = child.try_wait()
             {
