@@ -158,7 +158,8 @@ pub fn run(config: &Config, shutdown: &AtomicBool) -> anyhow::Result<()> {
             // Sleep until the next sample wakes us; the timeout bounds how late control
             // requests, status and samples of a publisher that does not notify are seen.
             let until_status = next_status.saturating_duration_since(Instant::now());
-            services::wait_for_wake(&wake, until_status.min(Duration::from_micros(config.poll_us)))?;
+            // A signal interrupts the wait; the shutdown flag is checked at the loop's top.
+            let _ = services::wait_for_wake(&wake, until_status.min(Duration::from_micros(config.poll_us)));
         }
     }
     tracing::info!(poses, skipped, "tracker stopped");
