@@ -1,0 +1,81 @@
+//! `magtrack up` as a user runs it: the whole system comes up, kill -9 of any child is
+//! repaired within 2 s with the stream resuming, and SIGINT stops every child and leaves no
+//! iceoryx2 resources behind.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use magtrack_system_tests::{alive, binary, child_pid, namespace, signal, wait_for};
+use magtrack_wire::payload::POSE_LOCKED;
+use magtrack_wire::{Names, services};
+use rustix::process::Signal;
+
+fn iceoryx2_entries() -> usize {
+    ["/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services", "/dev/shm"]
+        .iter()
+        .map(|d| std::fs::read_dir(d).map(|r| r.count()).unwrap_or(0))
+        .sum()
+}
+
+#[test]
+fn up_repairs_killed_children_and_stops_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = namespace("up");
+    let names = Names::new(&ns);
+    let before = iceoryx2_entries();
+    let mut up = Command::new(binary("magtrack"))
+        .args(["up", "--namespace", &ns, "--listen", "127.0.0.1:0"])
+        .current_dir(dir.path())
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let pid = up.id();
+    let children = ["simulator", "acquisition", "tracker"];
+
+    let node = services::node("e2e-up").unwrap();
+    let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
+    let locked_within = |timeout: Duration| {
+        wait_for(timeout, || {
+            let mut locked = None;
+            while let Some(p) = poses.receive().unwrap() {
+                if p.payload().status == POSE_LOCKED {
+                    locked = Some(());
+                }
+            }
+            locked
+        })
+        .is_some()
+    };
+    assert!(locked_within(Duration::from_secs(20)), "locked poses from the whole system");
+    let mut pids = Vec::new();
+    for name in children {
+        let old = wait_for(Duration::from_secs(5), || child_pid(pid, &["__service", name]))
+            .unwrap_or_else(|| panic!("{name} runs"));
+        signal(old, Signal::KILL);
+        let killed = Instant::now();
+        let new = wait_for(Duration::from_secs(5), || child_pid(pid, &["__service", name]).filter(|p| *p != old))
+            .unwrap_or_else(|| panic!("{name} restarted"));
+        let back = killed.elapsed();
+        eprintln!("up: {name} back {:.0} ms after kill -9", back.as_secs_f64() * 1e3);
+        assert!(back <= Duration::from_secs(2), "{name} back after {back:?}");
+        while poses.receive().unwrap().is_some() {}
+        assert!(locked_within(Duration::from_secs(10)), "the stream resumes after {name}'s restart");
+        pids.push(new);
+    }
+    pids.extend(["gateway"].iter().filter_map(|name| child_pid(pid, &["__service", name])));
+
+    signal(pid, Signal::INT);
+    let stopped = wait_for(Duration::from_secs(8), || up.try_wait().unwrap()).expect("up stops on SIGINT");
+    assert!(stopped.success(), "up exits 0: {stopped}");
+    for p in pids {
+        assert!(!alive(p), "child {p} is gone");
+    }
+    drop(poses);
+    drop(node);
+    // What magtrack created in shared memory is gone with it (our own node is dropped too).
+    let after = wait_for(Duration::from_secs(3), || (iceoryx2_entries() <= before).then_some(())).is_some();
+    assert!(after, "iceoryx2 entries before {before}, after {}", iceoryx2_entries());
+}
