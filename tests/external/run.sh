@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# The external-client suite: third-party clients against the real system.
+#  1. Python's iceoryx2 (PyPI) subscribes to magtrack/samples and magtrack/poses of a running
+#     `magtrack up` (simulated board) and checks the values.
+#  2. The gateway's suite (services/gateway/tests/external/run.sh): Python websockets,
+#     schemathesis against /api/openapi.json, Playwright driving Debian's chromium.
+# It installs what it needs: a Python virtual environment under target/pyenv, and chromium
+# from Debian when missing. With CI=true a part that cannot run is a failure; otherwise it is
+# skipped with the command that would install it.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/../.." && pwd)"
+cd "$root"
+venv="$root/target/pyenv"
+ci="${CI:-}"
+failed=0
+
+skip_or_fail() { # $1: what, $2: how to install
+  if [ -n "$ci" ]; then echo "FAIL: $1 cannot run (CI=true): $2"; exit 1; fi
+  echo "SKIPPED: $1 — install with: $2"
+}
+
+if [ ! -x "$venv/bin/python" ]; then
+  python3 -m venv "$venv" || skip_or_fail "the Python clients" "apt-get install -y python3-venv"
+fi
+if [ -x "$venv/bin/python" ]; then
+  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis playwright \
+    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis playwright"
+fi
+
+# 1. iceoryx2 from Python against `magtrack up`.
+if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/null; then
+  cargo build --quiet --locked -p magtrack
+  work="$(mktemp -d)"
+  ns="ext-iox-$$"
+  (cd "$work" && exec "$root/target/debug/magtrack" up --namespace "$ns" --listen 127.0.0.1:0 >"$work/up.out" 2>"$work/up.err") &
+  up_pid=$!
+  trap 'kill -INT $up_pid 2>/dev/null || true; wait $up_pid 2>/dev/null || true' EXIT
+  if out="$(cd tests/external && "$venv/bin/python" iox_subscriber.py "$ns" --count 400 --timeout 40)"; then
+    echo "python iceoryx2 subscriber: $out"
+    echo "external: 1 passed, 0 failed"
+  else
+    echo "python iceoryx2 subscriber FAILED: $out"; tail -20 "$work/up.err"; failed=1
+  fi
+  kill -INT $up_pid; wait $up_pid || true
+  trap - EXIT
+  rm -rf "$work"
+else
+  skip_or_fail "the Python iceoryx2 subscriber" "$venv/bin/pip install iceoryx2==0.10.0"
+fi
+
+# 2. The gateway's clients.
+if [ -x services/gateway/tests/external/run.sh ]; then
+  services/gateway/tests/external/run.sh || failed=1
+fi
+exit $failed
