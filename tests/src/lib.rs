@@ -43,6 +43,35 @@ pub fn spawn(name: &str, args: &[&str], namespace: &str, dir: &Path) -> Child {
         .unwrap_or_else(|e| panic!("cannot start {name}: {e}"))
 }
 
+/// Starts binary `name` like [`spawn`], returning it with the stdout line that starts with
+/// `prefix` (waiting up to 20 s); the rest of stdout is drained in the background.
+pub fn spawn_reading(name: &str, args: &[&str], namespace: &str, dir: &Path, prefix: &str) -> (Child, String) {
+    use std::io::BufRead;
+    let mut child = Command::new(binary(name))
+        .args(args)
+        .current_dir(dir)
+        .env("MAGTRACK_NAMESPACE", namespace)
+        .env("RUST_LOG", "warn")
+        .env("NO_COLOR", "1")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let wanted = prefix.to_owned();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(rest) = line.strip_prefix(&wanted) {
+                let _ = tx.send(rest.trim().to_owned());
+            }
+        }
+    });
+    let line = rx.recv_timeout(Duration::from_secs(20)).unwrap_or_else(|_| panic!("{name} never printed {prefix:?}"));
+    (child, line)
+}
+
 /// Sends `signal` to `pid`.
 pub fn signal(pid: u32, signal: rustix::process::Signal) {
     if let Some(pid) = rustix::process::Pid::from_raw(pid as i32) {

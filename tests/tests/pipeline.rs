@@ -1,4 +1,5 @@
-//! The real binaries chained — simulator (pty) → acquisition → tracker — in their own
+//! The real binaries chained — simulator (pty) → acquisition → tracker → gateway → a WebSocket
+//! client — in their own
 //! namespace: accuracy against the simulator's ground truth, a recording with no lost sample
 //! across a tracker kill, and the stream resuming after kill -9 of the tracker and of the
 //! acquisition.
@@ -16,6 +17,29 @@ use nalgebra::{Quaternion, UnitQuaternion};
 
 fn quaternion(q: [f64; 4]) -> UnitQuaternion<f64> {
     UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
+}
+
+/// Reads `count` pose messages from the gateway at `url` on a thread of its own.
+fn ws_poses(url: &str, count: usize) -> std::thread::JoinHandle<Vec<serde_json::Value>> {
+    let url = format!("{}/api/v1/stream/poses?token=e2e-token", url.replacen("http://", "ws://", 1));
+    std::thread::spawn(move || {
+        use futures_util::StreamExt;
+        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        runtime.block_on(async {
+            let (mut ws, _) = tokio_tungstenite::connect_async(&url).await.expect("WebSocket connects");
+            let mut out = Vec::new();
+            while out.len() < count {
+                match tokio::time::timeout(Duration::from_secs(20), ws.next()).await {
+                    Ok(Some(Ok(tokio_tungstenite::tungstenite::Message::Text(text)))) => {
+                        out.push(serde_json::from_str::<serde_json::Value>(&text).unwrap())
+                    }
+                    Ok(Some(Ok(_))) => {}
+                    other => panic!("WebSocket ended early: {other:?}"),
+                }
+            }
+            out
+        })
+    })
 }
 
 #[test]
@@ -51,6 +75,14 @@ fn simulator_acquisition_tracker_against_ground_truth_and_restarts() {
         ["--device", &s(&link), "--calibration", &s(&calibration), "--recordings", &s(&d.join("rec"))];
     let mut acquisition = spawn("magtrack-acquisition", &acquisition_args, &ns, d);
     let mut tracker = spawn("magtrack-tracker", &[], &ns, d);
+    let (mut gateway, url) = magtrack_system_tests::spawn_reading(
+        "magtrack-gateway",
+        &["--listen", "127.0.0.1:0", "--recordings", &s(&d.join("rec")), "--token", "e2e-token"],
+        &ns,
+        d,
+        "listening ",
+    );
+    let ws_poses = ws_poses(&url, 400);
 
     let node = services::node("e2e-pipeline").unwrap();
     let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
@@ -95,7 +127,8 @@ fn simulator_acquisition_tracker_against_ground_truth_and_restarts() {
     acquisition = spawn("magtrack-acquisition", &acquisition_args, &ns, d);
     assert!(collect(4.0, &mut collected) > 200, "poses resume after the acquisition's restart");
 
-    for child in [&mut tracker, &mut acquisition, &mut simulator] {
+    let ws_poses = ws_poses.join().unwrap();
+    for child in [&mut gateway, &mut tracker, &mut acquisition, &mut simulator] {
         assert!(stop(child), "a service did not stop on SIGTERM");
     }
 
@@ -131,4 +164,40 @@ fn simulator_acquisition_tracker_against_ground_truth_and_restarts() {
     );
     assert!(p50 < 0.05, "median position error {p50} mm");
     assert!(a50 < 0.2, "median orientation error {a50}°");
+
+    // The same poses through the gateway's WebSocket, a browser's view of the system.
+    let mut ws_errors = Vec::new();
+    for p in ws_poses.iter().filter(|p| p["status"] == 0) {
+        let t = &truth[&p["seq"].as_u64().unwrap()];
+        let r: Vec<f64> = p["r_mm"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        ws_errors.push((0..3).map(|i| (r[i] - t.r_mm[i]).powi(2)).sum::<f64>().sqrt());
+    }
+    assert!(ws_errors.len() > 300, "{} locked poses over the WebSocket", ws_errors.len());
+    ws_errors.sort_by(f64::total_cmp);
+    let ws50 = ws_errors[ws_errors.len() / 2];
+    eprintln!("pipeline: WebSocket, {} poses, position error median {ws50:.4} mm", ws_errors.len());
+    assert!(ws50 < 0.05, "median position error over the WebSocket {ws50} mm");
+
+    // The recording, offline: export → track, and analyze straight from it.
+    let rec = d.join("rec").join("e2e.rec");
+    let csv = d.join("samples.csv");
+    let magtrack = |args: &[&str]| {
+        let out = std::process::Command::new(magtrack_system_tests::binary("magtrack"))
+            .args(args)
+            .current_dir(d)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "magtrack {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        out
+    };
+    magtrack(&["export", &s(&rec), "--csv", &s(&csv)]);
+    let exported = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(exported.lines().count(), seqs.len() + 1, "one CSV row per recorded frame");
+    magtrack(&["track", "--input", &s(&csv), "--output", &s(&d.join("poses.csv")), "--mode", "auto"]);
+    let poses_csv = std::fs::read_to_string(d.join("poses.csv")).unwrap();
+    let status_column = poses_csv.lines().next().unwrap().split(',').position(|c| c == "status").unwrap();
+    let locked = poses_csv.lines().skip(1).filter(|l| l.split(',').nth(status_column) == Some("0")).count();
+    assert_eq!(locked, seqs.len(), "every exported sample tracks in lock offline");
+    magtrack(&["analyze", &s(&rec), "--out", &s(&d.join("report"))]);
+    assert!(d.join("report").join("index.html").exists());
 }

@@ -33,7 +33,7 @@ fn up_repairs_killed_children_and_stops_cleanly() {
         .spawn()
         .unwrap();
     let pid = up.id();
-    let children = ["simulator", "acquisition", "tracker"];
+    let children = ["simulator", "acquisition", "tracker", "gateway"];
 
     let node = services::node("e2e-up").unwrap();
     let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
@@ -65,7 +65,6 @@ fn up_repairs_killed_children_and_stops_cleanly() {
         assert!(locked_within(Duration::from_secs(10)), "the stream resumes after {name}'s restart");
         pids.push(new);
     }
-    pids.extend(["gateway"].iter().filter_map(|name| child_pid(pid, &["__service", name])));
 
     signal(pid, Signal::INT);
     let stopped = wait_for(Duration::from_secs(8), || up.try_wait().unwrap()).expect("up stops on SIGINT");

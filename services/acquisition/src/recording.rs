@@ -419,3 +419,70 @@ mod tests {
         }
     }
 }
+
+/// One recorded sample as the acquisition published it: sequence, device time and the
+/// calibrated field per sensor (µT), or `None` for a sensor that saturated or failed its read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedSample {
+    /// The board's sequence number, widened across u32 wraps.
+    pub seq: u64,
+    /// Device time, s.
+    pub t_s: f64,
+    /// Field per sensor, µT, array frame (calibration in effect applied), `None` if invalid.
+    pub field_ut: Vec<Option<[f64; 3]>>,
+}
+
+/// Every DATA frame of a recording converted as it was published: counts → µT with the range
+/// in effect, then the calibration in effect (header, then calibration records). Also the
+/// torn-tail bytes the reader ignored.
+pub fn recorded_samples(path: &Path) -> anyhow::Result<(Vec<RecordedSample>, u64)> {
+    use crate::calibration::Calibration;
+    let mut reader = Reader::open(path)?;
+    let range_of = |config: &Value| {
+        config
+            .get("range_ut")
+            .and_then(Value::as_u64)
+            .and_then(|v| u16::try_from(v).ok())
+            .and_then(magtrack_board::Range::from_range_ut)
+    };
+    let mut range = range_of(&reader.header.config).unwrap_or(magtrack_board::Range::Ut500);
+    let calibration_of = |v: &Option<Value>| -> anyhow::Result<Option<Calibration>> {
+        match v {
+            Some(v) if !v.is_null() => {
+                Calibration::from_value(v.clone()).map(Some).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+            }
+            _ => Ok(None),
+        }
+    };
+    let mut calibration = calibration_of(&reader.header.calibration)?;
+    let mut widen = crate::SeqTracker::default();
+    let mut out = Vec::new();
+    for record in reader.by_ref() {
+        match record {
+            Record::Data { frame, .. } => {
+                let Some((seq, _)) = widen.next(frame.sequence) else { continue };
+                let field_ut = frame
+                    .counts
+                    .iter()
+                    .zip(&frame.status)
+                    .enumerate()
+                    .map(|(k, (c, status))| {
+                        if status.saturated() || status.read_error() {
+                            return None;
+                        }
+                        let raw = c.map(|v| magtrack_board::counts_to_ut(v, range));
+                        Some(match &calibration {
+                            Some(cal) => cal.apply(k, raw),
+                            None => raw,
+                        })
+                    })
+                    .collect();
+                out.push(RecordedSample { seq, t_s: frame.time_us as f64 * 1e-6, field_ut });
+            }
+            Record::Config(v) => range = range_of(&v["config"]).unwrap_or(range),
+            Record::Calibration(v) => calibration = calibration_of(&v.get("calibration").cloned())?,
+            _ => {}
+        }
+    }
+    Ok((out, reader.ignored_bytes()))
+}

@@ -1,7 +1,8 @@
 //! `magtrack`: the user's command — `up` (the whole system), `track` (samples CSV → poses CSV),
-//! `analyze` (offline tables, figures, report); `__service` runs one service (used by `up`).
+//! `analyze` (offline tables, figures, report), `export` and `calibrate` (recordings); `__service` runs one service (used by `up`).
 
 mod analyze;
+mod recordings;
 mod samples;
 mod track;
 mod up;
@@ -24,6 +25,10 @@ enum Command {
     Track(track::TrackArgs),
     /// Track every sample with 15 then 9 parameters and write tables, figures and a report.
     Analyze(analyze::AnalyzeArgs),
+    /// Convert a recording into the samples CSV that track and analyze read.
+    Export(recordings::ExportArgs),
+    /// Fit a calibration from the recording of a calibration session.
+    Calibrate(recordings::CalibrateArgs),
     /// Run one service with its own arguments (what `up` starts).
     #[command(name = "__service", hide = true)]
     Service {
@@ -42,6 +47,7 @@ fn service(name: &str, args: Vec<std::ffi::OsString>) -> std::process::ExitCode 
         "simulator" => magtrack_simulator::cli::main(argv("magtrack-simulator")),
         "tracker" => magtrack_tracker::cli::main(argv("magtrack-tracker")),
         "acquisition" => magtrack_acquisition::cli::main(argv("magtrack-acquisition")),
+        "gateway" => magtrack_gateway::cli::main(argv("magtrack-gateway")),
         other => {
             eprintln!(
                 "magtrack: error: no service {other:?}; the services are simulator, acquisition, tracker, gateway"
@@ -56,6 +62,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Service { name, args } => return service(&name, args),
         Command::Up(args) => up::run(&args),
+        Command::Export(args) => recordings::export(&args),
+        Command::Calibrate(args) => recordings::calibrate(&args),
         Command::Track(args) => track::run(&args),
         Command::Analyze(args) => analyze::run(&args),
     };

@@ -1,5 +1,5 @@
-//! Where `analyze` gets its samples from. Today a samples CSV; the acquisition service's
-//! recordings join as a second `Source` variant without touching the analysis.
+//! Where `analyze` gets its samples from: a samples CSV or a recording of the acquisition
+//! service (told apart by the recording's magic bytes).
 
 use std::path::{Path, PathBuf};
 
@@ -10,19 +10,25 @@ use crate::samples::{SampleRow, read_samples};
 pub enum Source {
     /// A samples CSV (`seq,t_s,s0_x_uT,…`), the format `magtrack track` reads.
     SamplesCsv(PathBuf),
+    /// A recording (`*.rec`), converted as the acquisition published it.
+    Recording(PathBuf),
 }
 
 impl Source {
-    /// The source at `path`. Every input is a samples CSV for now; a recording will be told
-    /// apart here (by its extension or its first bytes) when the acquisition service defines it.
+    /// The source at `path`.
     pub fn from_path(path: &Path) -> Self {
-        Self::SamplesCsv(path.to_owned())
+        if crate::recordings::is_recording(path) {
+            Self::Recording(path.to_owned())
+        } else {
+            Self::SamplesCsv(path.to_owned())
+        }
     }
 
     /// What the report calls this input.
     pub fn describe(&self) -> String {
         match self {
             Self::SamplesCsv(path) => format!("samples CSV {}", path.display()),
+            Self::Recording(path) => format!("recording {}", path.display()),
         }
     }
 
@@ -31,6 +37,17 @@ impl Source {
     pub fn read(&self, sensors: usize) -> anyhow::Result<Vec<SampleRow>> {
         let rows = match self {
             Self::SamplesCsv(path) => read_samples(path, sensors)?,
+            Self::Recording(path) => {
+                let (rows, _) = crate::recordings::rows(path)?;
+                if let Some(r) = rows.first().filter(|r| r.field_ut.len() != sensors) {
+                    anyhow::bail!(
+                        "{}: {} sensors recorded, the geometry has {sensors}",
+                        path.display(),
+                        r.field_ut.len()
+                    );
+                }
+                rows
+            }
         };
         if rows.is_empty() {
             anyhow::bail!("{}: no samples after the header", self.describe());

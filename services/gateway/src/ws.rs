@@ -1,0 +1,299 @@
+//! The WebSocket streams `/api/v1/stream/poses` and `/api/v1/stream/samples`: JSON text
+//! messages (API.md), one bounded latest-wins queue per client, stuck clients closed (1008),
+//! every client closed with 1001 at shutdown.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
+use axum::extract::{Query, State};
+use axum::http::HeaderMap;
+use axum::response::Response;
+use futures_util::{SinkExt, StreamExt};
+use magtrack_wire::payload::{POSE_ACQUIRED, POSE_GAZE, POSE_PRECISION, POSE_TWIN_SWAPPED};
+use magtrack_wire::payload::{SAMPLE_CALIBRATED, SAMPLE_READ_ERROR, SAMPLE_REPLAY, SAMPLE_SATURATED};
+use magtrack_wire::{Pose, Sample};
+use serde::Serialize;
+
+use crate::AppState;
+use crate::bridge::{ClientQueue, Hub};
+use crate::error::ApiError;
+
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+fn finite3(v: [f64; 3]) -> [Option<f64>; 3] {
+    v.map(finite)
+}
+
+#[derive(Serialize)]
+struct PoseOut<'a> {
+    seq: u64,
+    device_time_us: u64,
+    sample_host_monotonic_ns: u64,
+    sample_published_monotonic_ns: u64,
+    fit_done_monotonic_ns: u64,
+    skipped: u64,
+    status: u8,
+    status_name: &'a str,
+    mode: u8,
+    flags: u16,
+    acquired: bool,
+    twin_swapped: bool,
+    iterations: u32,
+    r_mm: [Option<f64>; 3],
+    r2_mm: [Option<f64>; 3],
+    d_mm: [Option<f64>; 3],
+    m1_mam2: [Option<f64>; 3],
+    m2_mam2: [Option<f64>; 3],
+    b_geo_ut: [Option<f64>; 3],
+    quaternion_wxyz: [Option<f64>; 4],
+    euler_zxz_mrad: [Option<f64>; 3],
+    sd: Vec<Option<f64>>,
+    rms_nt: Option<f64>,
+    e: Option<f64>,
+    f: Option<f64>,
+    gaze: Option<[Option<f64>; 3]>,
+    torsion_deg: Option<f64>,
+    head_tilt_deg: [Option<f64>; 2],
+    gaze_vs_field_deg: Option<[Option<f64>; 2]>,
+}
+
+/// A pose as the JSON text the clients receive, without the leading `missed`.
+pub fn pose_json(p: &Pose) -> String {
+    let gaze = p.flags & POSE_GAZE != 0;
+    let precision = p.flags & POSE_PRECISION != 0;
+    let out = PoseOut {
+        seq: p.seq,
+        device_time_us: p.device_time_us,
+        sample_host_monotonic_ns: p.sample_host_monotonic_ns,
+        sample_published_monotonic_ns: p.sample_published_monotonic_ns,
+        fit_done_monotonic_ns: p.fit_done_monotonic_ns,
+        skipped: p.skipped,
+        status: p.status,
+        status_name: match p.status {
+            0 => "locked",
+            1 => "no_lock",
+            2 => "invalid_sample",
+            _ => "unknown",
+        },
+        mode: p.mode,
+        flags: p.flags,
+        acquired: p.flags & POSE_ACQUIRED != 0,
+        twin_swapped: p.flags & POSE_TWIN_SWAPPED != 0,
+        iterations: p.iterations,
+        r_mm: finite3(p.r_mm),
+        r2_mm: finite3(p.r2_mm),
+        d_mm: finite3(p.d_mm),
+        m1_mam2: finite3(p.m1_mam2),
+        m2_mam2: finite3(p.m2_mam2),
+        b_geo_ut: finite3(p.b_geo_ut),
+        quaternion_wxyz: p.quaternion_wxyz.map(finite),
+        euler_zxz_mrad: finite3(p.euler_zxz_mrad),
+        sd: p.sd.iter().copied().map(finite).collect(),
+        rms_nt: finite(p.rms_nt),
+        e: if precision { finite(p.e) } else { None },
+        f: if precision { finite(p.f) } else { None },
+        gaze: gaze.then(|| finite3(p.gaze)),
+        torsion_deg: if gaze { finite(p.torsion_deg) } else { None },
+        head_tilt_deg: p.head_tilt_deg.map(finite),
+        gaze_vs_field_deg: gaze.then(|| p.gaze_vs_field_deg.map(finite)),
+    };
+    serde_json::to_string(&out).unwrap_or_else(|_| "{}".into())
+}
+
+#[derive(Serialize)]
+struct SampleOut {
+    seq: u64,
+    device_time_us: u64,
+    host_monotonic_ns: u64,
+    host_utc_ns: u64,
+    published_monotonic_ns: u64,
+    sensor_count: u16,
+    field_ut: Vec<[Option<f64>; 3]>,
+    raw_counts: Vec<[i16; 3]>,
+    sensor_status: Vec<u8>,
+    config_epoch: u32,
+    flags: u32,
+    calibrated: bool,
+    saturated: bool,
+    read_error: bool,
+    replay: bool,
+    rate_hz: u16,
+    range_ut: u16,
+    averaging: u16,
+}
+
+/// A sample as the JSON text the clients receive, without the leading `missed`.
+pub fn sample_json(s: &Sample) -> String {
+    let n = (s.sensor_count as usize).min(magtrack_wire::MAX_SENSORS);
+    let out = SampleOut {
+        seq: s.seq,
+        device_time_us: s.device_time_us,
+        host_monotonic_ns: s.host_monotonic_ns,
+        host_utc_ns: s.host_utc_ns,
+        published_monotonic_ns: s.published_monotonic_ns,
+        sensor_count: s.sensor_count,
+        field_ut: s.field_ut[..n].iter().map(|v| finite3(*v)).collect(),
+        raw_counts: s.raw_counts[..n].to_vec(),
+        sensor_status: s.sensor_status[..n].to_vec(),
+        config_epoch: s.config_epoch,
+        flags: s.flags,
+        calibrated: s.flags & SAMPLE_CALIBRATED != 0,
+        saturated: s.flags & SAMPLE_SATURATED != 0,
+        read_error: s.flags & SAMPLE_READ_ERROR != 0,
+        replay: s.flags & SAMPLE_REPLAY != 0,
+        rate_hz: s.rate_hz,
+        range_ut: s.range_ut,
+        averaging: s.averaging,
+    };
+    serde_json::to_string(&out).unwrap_or_else(|_| "{}".into())
+}
+
+/// The handshake's checks: Origin allowlist (403), token if given (401), decimate (400).
+fn handshake(state: &AppState, headers: &HeaderMap, query: &HashMap<String, String>) -> Result<u64, ApiError> {
+    if let Some(origin) = headers.get(axum::http::header::ORIGIN) {
+        let origin = origin.to_str().unwrap_or("");
+        if !state.origins.iter().any(|o| o == origin) {
+            return Err(ApiError::forbidden(format!(
+                "Origin {origin:?} is not allowed; allowed: {}",
+                state.origins.join(", ")
+            )));
+        }
+    }
+    if let Some(token) = query.get("token")
+        && !crate::auth::token_matches(&state.token, token)
+    {
+        return Err(ApiError::unauthorized("token: wrong token (omit it, or give the gateway's token)"));
+    }
+    for key in query.keys() {
+        if key != "token" && key != "decimate" {
+            return Err(ApiError::invalid(key, "unknown parameter; allowed: decimate, token"));
+        }
+    }
+    match query.get("decimate") {
+        None => Ok(1),
+        Some(text) => match text.parse::<u64>() {
+            Ok(n) if (1..=1000).contains(&n) => Ok(n),
+            _ => Err(ApiError::invalid("decimate", format!("{text:?} given; allowed an integer 1–1000"))),
+        },
+    }
+}
+
+async fn stream(
+    state: AppState,
+    hub: Arc<Hub>,
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+    headers: HeaderMap,
+    query: Result<Query<HashMap<String, String>>, axum::extract::rejection::QueryRejection>,
+) -> Result<Response, ApiError> {
+    let Query(query) = query.map_err(|e| ApiError::bad_request(format!("query: {}", e.body_text())))?;
+    let decimate = handshake(&state, &headers, &query)?;
+    let ws = ws.map_err(|e| ApiError::bad_request(format!("not a WebSocket handshake: {}", e.body_text())))?;
+    if state.counters.ws_clients.load(Ordering::Relaxed) >= state.config.max_clients as u64 {
+        return Err(ApiError::new(
+            axum::http::StatusCode::SERVICE_UNAVAILABLE,
+            "overloaded",
+            format!("{} WebSocket clients connected, the most allowed", state.config.max_clients),
+        ));
+    }
+    let queue = hub.subscribe(state.config.queue, decimate);
+    Ok(ws.on_upgrade(move |socket| serve_client(state, queue, socket)))
+}
+
+#[utoipa::path(get, path = "/api/v1/stream/poses", tag = "streams",
+    params(("decimate" = Option<u32>, Query, minimum = 1, maximum = 1000, description = "Send every Nth pose"),
+           ("token" = Option<String>, Query, description = "Optional; a wrong token is refused")),
+    responses((status = 101, description = "WebSocket of pose messages (API.md)"),
+              (status = 400, description = "Not a WebSocket handshake, or a bad parameter", body = crate::error::ErrorBody),
+              (status = 401, description = "Wrong token", body = crate::error::ErrorBody),
+              (status = 403, description = "Origin not allowed", body = crate::error::ErrorBody),
+              (status = 503, description = "Too many clients", body = crate::error::ErrorBody)))]
+/// The pose stream.
+pub async fn poses(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    query: Result<Query<HashMap<String, String>>, axum::extract::rejection::QueryRejection>,
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+) -> Result<Response, ApiError> {
+    let hub = state.bridge.poses.clone();
+    stream(state, hub, ws, headers, query).await
+}
+
+#[utoipa::path(get, path = "/api/v1/stream/samples", tag = "streams",
+    params(("decimate" = Option<u32>, Query, minimum = 1, maximum = 1000, description = "Send every Nth sample"),
+           ("token" = Option<String>, Query, description = "Optional; a wrong token is refused")),
+    responses((status = 101, description = "WebSocket of sample messages (API.md)"),
+              (status = 400, description = "Not a WebSocket handshake, or a bad parameter", body = crate::error::ErrorBody),
+              (status = 401, description = "Wrong token", body = crate::error::ErrorBody),
+              (status = 403, description = "Origin not allowed", body = crate::error::ErrorBody),
+              (status = 503, description = "Too many clients", body = crate::error::ErrorBody)))]
+/// The sample stream.
+pub async fn samples(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    query: Result<Query<HashMap<String, String>>, axum::extract::rejection::QueryRejection>,
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+) -> Result<Response, ApiError> {
+    let hub = state.bridge.samples.clone();
+    stream(state, hub, ws, headers, query).await
+}
+
+async fn serve_client(state: AppState, queue: Arc<ClientQueue>, socket: WebSocket) {
+    let counters = &state.counters;
+    counters.ws_clients.fetch_add(1, Ordering::Relaxed);
+    let _guard = crate::Leave(&counters.ws_clients);
+    let (mut sink, mut incoming) = socket.split();
+    let stall = state.config.stall();
+    let mut shutdown = state.shutdown.clone();
+    let mut tick = tokio::time::interval(Duration::from_millis(250));
+    // Reads (and discards) what the client sends; ends when it closes or goes away.
+    let reader = tokio::spawn(async move {
+        while let Some(Ok(m)) = incoming.next().await {
+            if matches!(m, Message::Close(_)) {
+                break;
+            }
+        }
+    });
+    let mut reader = reader;
+    let close = |code, reason: &'static str| Message::Close(Some(CloseFrame { code, reason: reason.into() }));
+    let outcome: Option<Message> = 'serve: loop {
+        tokio::select! {
+            biased;
+            _ = shutdown.wait_for(|s| *s) => break 'serve Some(close(close_code::AWAY, "gateway shutting down")),
+            _ = &mut reader => break 'serve None,
+            _ = queue.notify.notified() => {}
+            _ = tick.tick() => {}
+        }
+        if queue.stuck(stall) {
+            counters.ws_closed_stuck.fetch_add(1, Ordering::Relaxed);
+            break 'serve Some(close(close_code::POLICY, "client too slow: queue full for 5 s"));
+        }
+        while let Some((body, missed)) = queue.pop() {
+            let mut text = String::with_capacity(body.len() + 16);
+            text.push_str("{\"missed\":");
+            text.push_str(&missed.to_string());
+            if body.len() > 2 {
+                text.push(',');
+            }
+            text.push_str(&body[1..]);
+            match tokio::time::timeout(stall, sink.send(Message::Text(text.into()))).await {
+                Ok(Ok(())) => {
+                    counters.ws_sent.fetch_add(1, Ordering::Relaxed);
+                }
+                Ok(Err(_)) => break 'serve None,
+                Err(_) => {
+                    counters.ws_closed_stuck.fetch_add(1, Ordering::Relaxed);
+                    break 'serve Some(close(close_code::POLICY, "client too slow: send blocked for 5 s"));
+                }
+            }
+        }
+    };
+    if let Some(frame) = outcome {
+        let _ = tokio::time::timeout(Duration::from_secs(1), sink.send(frame)).await;
+        let _ = tokio::time::timeout(Duration::from_secs(1), sink.close()).await;
+    }
+    reader.abort();
+}

@@ -1,0 +1,492 @@
+//! In-test fakes of magtrack-acquisition and magtrack-tracker: control servers answering per
+//! the contract (magtrack-wire `control`), status publishers, and pose/sample publishers.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use magtrack_wire::clock::{monotonic_ns, utc_ns};
+use magtrack_wire::control::{
+    AcquisitionConfig, AcquisitionRequest, AcquisitionStatus, ControlError, ErrorKind, RecordingState, Reply,
+    TrackMode, TrackerRequest, TrackerStatus,
+};
+use magtrack_wire::payload::{POSE_GAZE, POSE_PRECISION};
+use magtrack_wire::{JsonMessage, Names, Pose, Sample, services};
+use serde_json::{Value, json};
+
+/// Which fakes to run.
+#[derive(Debug, Clone)]
+pub struct Options {
+    pub acquisition: bool,
+    pub tracker: bool,
+    /// Poses per second (0: none).
+    pub pose_hz: f64,
+    /// Samples per second (0: none).
+    pub sample_hz: f64,
+    /// Where the fake acquisition writes recordings.
+    pub recordings: PathBuf,
+    /// Print control requests on stdout.
+    pub verbose: bool,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            acquisition: true,
+            tracker: true,
+            pose_hz: 0.0,
+            sample_hz: 0.0,
+            recordings: std::env::temp_dir(),
+            verbose: false,
+        }
+    }
+}
+
+/// What the fakes saw, for the tests to check.
+#[derive(Debug)]
+pub struct Shared {
+    pub config: Mutex<AcquisitionConfig>,
+    /// false: config requests reply not_connected.
+    pub connected: AtomicBool,
+    pub requests: Mutex<Vec<Value>>,
+    pub poses_sent: AtomicU64,
+}
+
+/// The running fakes; stopped when dropped.
+#[derive(Debug)]
+pub struct Fakes {
+    pub shared: Arc<Shared>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Drop for Fakes {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Fakes {
+    pub fn config(&self) -> AcquisitionConfig {
+        *self.shared.config.lock().unwrap()
+    }
+}
+
+/// Starts the fakes in `namespace`; returns once their ports exist.
+pub fn start(namespace: &str, options: Options) -> Fakes {
+    let names = Names::new(namespace);
+    let stop = Arc::new(AtomicBool::new(false));
+    let shared = Arc::new(Shared {
+        config: Mutex::new(AcquisitionConfig { rate_hz: 200, range_ut: 500, filter: 1, streaming: true }),
+        connected: AtomicBool::new(true),
+        requests: Mutex::new(Vec::new()),
+        poses_sent: AtomicU64::new(0),
+    });
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let mut threads = Vec::new();
+    let mut expected = 0;
+    if options.acquisition {
+        let (names, stop, shared, ready, options) =
+            (names.clone(), stop.clone(), shared.clone(), ready_tx.clone(), options.clone());
+        threads.push(std::thread::spawn(move || acquisition(&names, &stop, &shared, &options, ready)));
+        expected += 1;
+    }
+    if options.tracker {
+        let (names, stop, shared, ready, options) =
+            (names.clone(), stop.clone(), shared.clone(), ready_tx.clone(), options.clone());
+        threads.push(std::thread::spawn(move || tracker(&names, &stop, &shared, &options, ready)));
+        expected += 1;
+    }
+    if options.pose_hz > 0.0 {
+        let (names, stop, shared, ready, hz) =
+            (names.clone(), stop.clone(), shared.clone(), ready_tx.clone(), options.pose_hz);
+        threads.push(std::thread::spawn(move || pose_publisher(&names, &stop, &shared, hz, ready)));
+        expected += 1;
+    }
+    if options.sample_hz > 0.0 {
+        let (names, stop, ready, hz) = (names.clone(), stop.clone(), ready_tx.clone(), options.sample_hz);
+        threads.push(std::thread::spawn(move || sample_publisher(&names, &stop, hz, ready)));
+        expected += 1;
+    }
+    for _ in 0..expected {
+        ready_rx.recv_timeout(Duration::from_secs(20)).expect("fake did not start");
+    }
+    Fakes { shared, stop, threads }
+}
+
+fn conflict(detail: &str) -> Reply {
+    Reply::Error(ControlError::new(ErrorKind::Conflict, detail))
+}
+
+fn acquisition(
+    names: &Names,
+    stop: &AtomicBool,
+    shared: &Shared,
+    options: &Options,
+    ready: std::sync::mpsc::Sender<()>,
+) {
+    let node = services::node("fake-acquisition").unwrap();
+    let server = services::control(&node, &names.acquisition_control()).unwrap().server_builder().create().unwrap();
+    let status = services::status(&node, &names.acquisition_status()).unwrap().publisher_builder().create().unwrap();
+    ready.send(()).unwrap();
+    let (mut recording, mut calibrating, mut calibration): (Option<(String, u64)>, bool, Option<Value>) =
+        (None, false, None);
+    let mut next_status = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        while let Some(request) = server.receive().unwrap() {
+            let text = request.payload().text().unwrap_or("").to_owned();
+            if options.verbose {
+                println!("acquisition {text}");
+            }
+            shared.requests.lock().unwrap().push(serde_json::from_str(&text).unwrap_or(Value::Null));
+            let mut config = shared.config.lock().unwrap();
+            let reply = match request.payload().decode::<AcquisitionRequest>() {
+                Err(e) => Reply::Error(ControlError::new(ErrorKind::InvalidValue, format!("not a request: {e}"))),
+                Ok(r) => match r {
+                    AcquisitionRequest::GetConfig
+                    | AcquisitionRequest::SetConfig { .. }
+                    | AcquisitionRequest::Start
+                    | AcquisitionRequest::Stop
+                        if !shared.connected.load(Ordering::Relaxed) =>
+                    {
+                        Reply::Error(ControlError::new(ErrorKind::NotConnected, "the board is not connected"))
+                    }
+                    AcquisitionRequest::GetConfig => Reply::done(*config),
+                    AcquisitionRequest::SetConfig { rate_hz, range_ut, filter } => {
+                        if let Some(r) = rate_hz.filter(|r| !(1..=200).contains(r)) {
+                            Reply::Error(ControlError::invalid("rate_hz", format!("{r} given; allowed 1–200 Sa/s")))
+                        } else {
+                            if let Some(r) = rate_hz {
+                                config.rate_hz = r;
+                            }
+                            if let Some(r) = range_ut {
+                                config.range_ut = r;
+                            }
+                            if let Some(f) = filter {
+                                config.filter = f;
+                            }
+                            Reply::done(*config)
+                        }
+                    }
+                    AcquisitionRequest::Start => {
+                        config.streaming = true;
+                        Reply::done(*config)
+                    }
+                    AcquisitionRequest::Stop => {
+                        config.streaming = false;
+                        Reply::done(*config)
+                    }
+                    AcquisitionRequest::CalibrationStart if calibrating => {
+                        conflict("a calibration session is already collecting; finish it first")
+                    }
+                    AcquisitionRequest::CalibrationStart => {
+                        calibrating = true;
+                        Reply::done(json!({"calibrating": true}))
+                    }
+                    AcquisitionRequest::CalibrationFinish if !calibrating => {
+                        conflict("no calibration session; send calibration_start first")
+                    }
+                    AcquisitionRequest::CalibrationFinish => {
+                        calibrating = false;
+                        let doc = json!({"format": "magtrack-calibration", "version": 1, "id": "fake", "sensors": []});
+                        calibration = Some(doc.clone());
+                        Reply::done(doc)
+                    }
+                    AcquisitionRequest::CalibrationGet => Reply::done(calibration.clone()),
+                    AcquisitionRequest::CalibrationLoad { calibration: doc } => {
+                        if doc.get("format").and_then(Value::as_str) == Some("magtrack-calibration")
+                            && doc.get("bad").is_none()
+                        {
+                            calibration = Some(doc.clone());
+                            Reply::done(doc)
+                        } else {
+                            Reply::Error(ControlError::invalid(
+                                "calibration",
+                                "expected a magtrack-calibration version 1 document with 8 sensors",
+                            ))
+                        }
+                    }
+                    AcquisitionRequest::CalibrationClear => {
+                        calibration = None;
+                        Reply::Done { value: Value::Null }
+                    }
+                    AcquisitionRequest::RecordingStart { .. } if recording.is_some() => {
+                        conflict("already recording; stop the current recording first")
+                    }
+                    AcquisitionRequest::RecordingStart { name } => {
+                        let name = name.unwrap_or_else(|| format!("rec-{}.mtrec", utc_ns()));
+                        let path = options.recordings.join(&name);
+                        if path.exists() {
+                            conflict(&format!("{name} exists; choose another name"))
+                        } else {
+                            let _ = std::fs::create_dir_all(&options.recordings);
+                            let _ = std::fs::write(&path, b"magtrack-recording fake\n");
+                            recording = Some((path.display().to_string(), 0));
+                            Reply::done(RecordingState {
+                                active: true,
+                                file: Some(path.display().to_string()),
+                                frames: 0,
+                                bytes: 24,
+                            })
+                        }
+                    }
+                    AcquisitionRequest::RecordingStop => match recording.take() {
+                        None => conflict("not recording"),
+                        Some((file, frames)) => {
+                            Reply::done(json!({"file": file, "frames": frames, "bytes": 24, "duration_s": 1.0}))
+                        }
+                    },
+                    AcquisitionRequest::RecordingStatus => Reply::done(RecordingState {
+                        active: recording.is_some(),
+                        file: recording.as_ref().map(|r| r.0.clone()),
+                        frames: 0,
+                        bytes: 0,
+                    }),
+                    AcquisitionRequest::RecordingList => {
+                        Reply::done(json!({"folder": options.recordings, "recordings": []}))
+                    }
+                },
+            };
+            drop(config);
+            let _ = services::reply(&request, &reply);
+        }
+        if Instant::now() >= next_status {
+            next_status += Duration::from_millis(200);
+            let doc = AcquisitionStatus {
+                time_monotonic_ns: monotonic_ns(),
+                pid: std::process::id(),
+                connected: shared.connected.load(Ordering::Relaxed),
+                source: "fake".into(),
+                device_info: None,
+                config: *shared.config.lock().unwrap(),
+                measured_rate_hz: 200.0,
+                frames: 0,
+                crc_errors: 0,
+                corrupt_frames: 0,
+                sequence_gaps: 0,
+                lost_samples: 0,
+                reconnects: 0,
+                recording: RecordingState {
+                    active: recording.is_some(),
+                    file: recording.as_ref().map(|r| r.0.clone()),
+                    frames: 0,
+                    bytes: 0,
+                },
+                calibration: calibration.clone(),
+                calibrating,
+                config_epoch: 1,
+            };
+            let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
+        }
+        let _ = node.wait(Duration::from_millis(1));
+    }
+}
+
+fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options, ready: std::sync::mpsc::Sender<()>) {
+    let node = services::node("fake-tracker").unwrap();
+    let server = services::control(&node, &names.tracker_control()).unwrap().server_builder().create().unwrap();
+    let status = services::status(&node, &names.tracker_status()).unwrap().publisher_builder().create().unwrap();
+    ready.send(()).unwrap();
+    let (mut mode, mut structure, mut gaze) = (TrackMode::Auto, None::<Value>, false);
+    let mut pending: Vec<(Instant, services::ActiveControlRequest, Reply)> = Vec::new();
+    let mut next_status = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        while let Some(request) = server.receive().unwrap() {
+            let text = request.payload().text().unwrap_or("").to_owned();
+            if options.verbose {
+                println!("tracker {text}");
+            }
+            shared.requests.lock().unwrap().push(serde_json::from_str(&text).unwrap_or(Value::Null));
+            let now = Instant::now();
+            let reply = match request.payload().decode::<TrackerRequest>() {
+                Err(e) => Reply::Error(ControlError::new(ErrorKind::InvalidValue, format!("not a request: {e}"))),
+                Ok(r) => match r {
+                    TrackerRequest::GetMode => Reply::done(json!({"mode": mode})),
+                    TrackerRequest::SetMode { mode: m } => {
+                        mode = m;
+                        Reply::done(json!({"mode": mode}))
+                    }
+                    TrackerRequest::IdentifyStructure { samples } => {
+                        let doc = json!({"format": "magtrack-structure", "version": 1, "r11_mam2": 2.6, "r12_mm": 3.0,
+                            "r22_mm": 18.0, "r13_mam2": 0.4, "r23_mam2": 1.0, "r33_mam2": 0.8, "samples": samples});
+                        structure = Some(doc.clone());
+                        pending.push((
+                            now + Duration::from_millis((samples as u64 * 5).min(500)),
+                            request,
+                            Reply::done(json!({"structure": doc})),
+                        ));
+                        continue;
+                    }
+                    TrackerRequest::GetStructure => Reply::done(structure.clone()),
+                    TrackerRequest::PutStructure { structure: doc } => {
+                        if doc.get("format").and_then(Value::as_str) == Some("magtrack-structure") {
+                            structure = Some(doc.clone());
+                            Reply::done(json!({"structure": doc}))
+                        } else {
+                            Reply::Error(ControlError::invalid(
+                                "structure",
+                                "expected a magtrack-structure version 1 document",
+                            ))
+                        }
+                    }
+                    TrackerRequest::SetGazeReference { samples, .. } => {
+                        gaze = true;
+                        pending.push((
+                            now + Duration::from_millis((samples as u64 * 5).min(500)),
+                            request,
+                            Reply::done(json!({"gaze_reference": true})),
+                        ));
+                        continue;
+                    }
+                    TrackerRequest::ClearGazeReference if !gaze => {
+                        Reply::Error(ControlError::new(ErrorKind::NotFound, "no gaze reference is set"))
+                    }
+                    TrackerRequest::ClearGazeReference => {
+                        gaze = false;
+                        Reply::Done { value: Value::Null }
+                    }
+                    TrackerRequest::ResetLock => Reply::Done { value: Value::Null },
+                },
+            };
+            let _ = services::reply(&request, &reply);
+        }
+        let now = Instant::now();
+        pending.retain(|(due, request, reply)| {
+            if now >= *due {
+                let _ = services::reply(request, reply);
+                false
+            } else {
+                true
+            }
+        });
+        if now >= next_status {
+            next_status += Duration::from_millis(200);
+            let doc = TrackerStatus {
+                time_monotonic_ns: monotonic_ns(),
+                pid: std::process::id(),
+                state: "tracking".into(),
+                mode,
+                fitting: 15,
+                fit_rate_hz: 200.0,
+                skipped: 0,
+                lock_losses: 0,
+                mean_iterations: 4.0,
+                structure_known: structure.is_some(),
+                gaze_reference: gaze,
+                poses: shared.poses_sent.load(Ordering::Relaxed),
+            };
+            let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
+        }
+        let _ = node.wait(Duration::from_millis(1));
+    }
+}
+
+/// A plausible pose at time `t` s.
+pub fn pose_at(seq: u64, t: f64) -> Pose {
+    let (s, c) = (t * 1.3).sin_cos();
+    let r = [2.0 * s, 1.5 * c, -25.0 + 0.5 * (t * 0.7).sin()];
+    let d = [15.0 * c, 10.0 * s, 5.0];
+    Pose {
+        seq,
+        device_time_us: (t * 1e6) as u64,
+        sample_host_monotonic_ns: monotonic_ns(),
+        sample_published_monotonic_ns: monotonic_ns(),
+        fit_done_monotonic_ns: 0,
+        skipped: 0,
+        r_mm: r,
+        r2_mm: [r[0] + d[0], r[1] + d[1], r[2] + d[2]],
+        d_mm: d,
+        m1_mam2: [2.6, 0.1, 0.2],
+        m2_mam2: [0.2, 1.3, 0.1],
+        b_geo_ut: [40.0 + s, 10.0, -20.0 + c],
+        quaternion_wxyz: [1.0, 0.0, 0.0, 0.0],
+        euler_zxz_mrad: [800.0 + 50.0 * s, 300.0 * c, 100.0 * s],
+        sd: [0.01; 15],
+        rms_nt: 30.0 + 5.0 * s,
+        e: 0.01,
+        f: f64::NAN,
+        gaze: [0.0, 0.0, 1.0],
+        torsion_deg: 3.0 * s,
+        head_tilt_deg: [1.0, 2.0],
+        gaze_vs_field_deg: [10.0, 20.0],
+        iterations: 4,
+        status: 0,
+        mode: 15,
+        flags: POSE_GAZE | POSE_PRECISION,
+    }
+}
+
+fn pose_publisher(names: &Names, stop: &AtomicBool, shared: &Shared, hz: f64, ready: std::sync::mpsc::Sender<()>) {
+    let node = services::node("fake-poses").unwrap();
+    let publisher = services::StreamPublisher::new(
+        &services::poses(&node, &names.poses()).unwrap(),
+        &services::wake(&node, &names.poses_wake()).unwrap(),
+    )
+    .unwrap();
+    ready.send(()).unwrap();
+    let period = Duration::from_secs_f64(1.0 / hz);
+    let start = Instant::now();
+    let mut next = start;
+    let mut seq = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        let mut pose = pose_at(seq, start.elapsed().as_secs_f64());
+        pose.fit_done_monotonic_ns = monotonic_ns();
+        let _ = publisher.send(pose);
+        shared.poses_sent.fetch_add(1, Ordering::Relaxed);
+        seq += 1;
+        next += period;
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now;
+        }
+    }
+    drop(node);
+}
+
+fn sample_publisher(names: &Names, stop: &AtomicBool, hz: f64, ready: std::sync::mpsc::Sender<()>) {
+    let node = services::node("fake-samples").unwrap();
+    let publisher = services::StreamPublisher::new(
+        &services::samples(&node, &names.samples()).unwrap(),
+        &services::wake(&node, &names.samples_wake()).unwrap(),
+    )
+    .unwrap();
+    ready.send(()).unwrap();
+    let period = Duration::from_secs_f64(1.0 / hz);
+    let start = Instant::now();
+    let mut seq = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        let t = start.elapsed().as_secs_f64();
+        let mut field = [[0.0; 3]; 8];
+        for (i, f) in field.iter_mut().enumerate() {
+            *f = [40.0 + (t + i as f64).sin(), 10.0, -20.0];
+        }
+        let now = monotonic_ns();
+        let sample = Sample {
+            seq,
+            device_time_us: (t * 1e6) as u64,
+            host_monotonic_ns: now,
+            host_utc_ns: utc_ns(),
+            published_monotonic_ns: now,
+            field_ut: field,
+            raw_counts: [[0; 3]; 8],
+            sensor_status: [0; 8],
+            config_epoch: 1,
+            flags: 1,
+            rate_hz: 200,
+            range_ut: 500,
+            averaging: 1,
+            sensor_count: 8,
+        };
+        let _ = publisher.send(sample);
+        seq += 1;
+        std::thread::sleep(period);
+    }
+}

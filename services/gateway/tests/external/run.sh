@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# External clients against the gateway binary and the fakes (examples/fake_services.rs):
+# (a) a Python websockets client, (b) schemathesis on the OpenAPI document, (c) Playwright
+# driving Debian's chromium through the page. Exits non-zero on any failure.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/../../../.." && pwd)"
+cd "$root"
+target="${CARGO_TARGET_DIR:-$root/target}"
+venv="$target/pyenv"
+artifacts="$target/artifacts"
+mkdir -p "$artifacts"
+if [ ! -x /usr/bin/chromium ]; then
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+fi
+if [ ! -x "$venv/bin/schemathesis" ] || [ ! -x "$venv/bin/playwright" ]; then
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install -q websockets schemathesis playwright
+fi
+cargo build -q -p magtrack-gateway --bin magtrack-gateway --example fake_services
+ns="gw-external-$$"
+work="$(mktemp -d)"
+port="${GATEWAY_PORT:-18750}"
+token="$(head -c 16 /dev/urandom | od -An -tx1 | tr -d ' \n')"
+pids=()
+cleanup() {
+    for pid in "${pids[@]}"; do kill "$pid" 2>/dev/null || true; done
+    wait 2>/dev/null || true
+    rm -rf "$work"
+}
+trap cleanup EXIT
+"$target/debug/examples/fake_services" "$ns" "$work/recordings" 100 > "$work/fakes.log" 2>&1 &
+pids+=($!)
+for _ in $(seq 100); do grep -q "fakes ready" "$work/fakes.log" && break; sleep 0.1; done
+MAGTRACK_TOKEN="$token" RUST_LOG=warn "$target/debug/magtrack-gateway" --listen "127.0.0.1:$port" \
+    --namespace "$ns" --recordings "$work/recordings" > "$work/gateway.log" 2>&1 &
+gateway=$!
+pids+=($gateway)
+for _ in $(seq 100); do grep -q "listening http://" "$work/gateway.log" && break; sleep 0.1; done
+base="http://127.0.0.1:$port"
+curl -fsS "$base/api/v1/status" > /dev/null
+failed=0
+
+echo "== (a) websockets client"
+"$venv/bin/python" services/gateway/tests/external/ws_client.py "$base" "$token" || failed=1
+
+echo "== (b) schemathesis"
+# Every operation with every check, except: the WebSocket routes (schemathesis speaks no
+# WebSocket), and on the gaze reference the one check that schema-valid data is accepted: a
+# zero `direction` is schema-valid (JSON Schema as utoipa emits it cannot say "not all zero")
+# and rightly refused with 400. That operation gets every other check in a second run.
+"$venv/bin/schemathesis" run "$base/api/openapi.json" --checks all -H "Authorization: Bearer $token" \
+    --max-examples 30 --no-color --exclude-path-regex '(/stream/|/tracker/gaze-reference)' \
+    > "$artifacts/schemathesis.txt" 2>&1 || failed=1
+tail -n 25 "$artifacts/schemathesis.txt"
+"$venv/bin/schemathesis" run "$base/api/openapi.json" --checks all --exclude-checks positive_data_acceptance \
+    -H "Authorization: Bearer $token" --max-examples 30 --no-color --include-path-regex '/tracker/gaze-reference' \
+    > "$artifacts/schemathesis-gaze.txt" 2>&1 || failed=1
+tail -n 15 "$artifacts/schemathesis-gaze.txt"
+
+echo "== (c) playwright + chromium"
+"$venv/bin/python" services/gateway/tests/external/page_test.py "$base" "$token" "$artifacts/page.png" || failed=1
+cp "$work/fakes.log" "$artifacts/fakes.log"
+grep -qE 'set_config.*"rate_hz":50[,}]' "$work/fakes.log" && echo "fake acquisition saw set_config rate_hz=50" || { echo "set_config not seen by the fake"; failed=1; }
+
+echo "== graceful shutdown"
+ws_pid=""
+"$venv/bin/python" - "$base" "$token" > "$work/close.txt" 2>&1 <<'PY' &
+import asyncio, sys, websockets
+async def main():
+    async with websockets.connect(sys.argv[1].replace("http://", "ws://") + "/api/v1/stream/poses") as ws:
+        print("connected", flush=True)
+        try:
+            while True:
+                await ws.recv()
+        except websockets.exceptions.ConnectionClosed as e:
+            print("closed", e.rcvd.code if e.rcvd else None, flush=True)
+asyncio.run(main())
+PY
+ws_pid=$!
+for _ in $(seq 50); do grep -q connected "$work/close.txt" && break; sleep 0.1; done
+start=$(date +%s.%N)
+kill -TERM "$gateway"
+wait "$gateway" || true
+end=$(date +%s.%N)
+wait "$ws_pid" || true
+elapsed=$(echo "$end - $start" | bc)
+echo "gateway exited ${elapsed}s after SIGTERM; client saw: $(tail -n1 "$work/close.txt")"
+grep -q "closed 1001" "$work/close.txt" || { echo "client not closed with 1001"; failed=1; }
+[ "$(echo "$elapsed < 5" | bc)" = 1 ] || { echo "shutdown too slow"; failed=1; }
+
+if [ "$failed" != 0 ]; then echo "external tests FAILED"; exit 1; fi
+echo "external tests passed"

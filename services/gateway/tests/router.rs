@@ -1,0 +1,340 @@
+//! The router against in-test fakes, with `tower::ServiceExt::oneshot`.
+
+mod common;
+
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use axum::Router;
+use axum::body::Body;
+use axum::http::{Request, StatusCode, header};
+use common::fakes;
+use http_body_util::BodyExt;
+use magtrack_gateway::{AppState, Config, app};
+use serde_json::{Value, json};
+use tower::ServiceExt;
+
+const TOKEN: &str = "test-token-0123456789";
+
+fn namespace() -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!("gw-router-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+}
+
+struct Setup {
+    app: Router,
+    fakes: Option<fakes::Fakes>,
+    _dir: tempfile::TempDir,
+}
+
+fn setup(with_fakes: bool) -> Setup {
+    let ns = namespace();
+    let dir = tempfile::tempdir().unwrap();
+    let fakes = with_fakes
+        .then(|| fakes::start(&ns, fakes::Options { recordings: dir.path().to_owned(), ..Default::default() }));
+    let config = Config { namespace: Some(ns), recordings: dir.path().to_owned(), ..Config::default() };
+    let (_tx, rx) = tokio::sync::watch::channel(false);
+    std::mem::forget(_tx);
+    let state = AppState::new(config, TOKEN.into(), 8750, rx).unwrap();
+    // Let the status subscribers see the fakes' first status.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    Setup { app: app(state), fakes, _dir: dir }
+}
+
+async fn raw(app: &Router, request: Request<Body>) -> (StatusCode, Vec<u8>, axum::http::HeaderMap) {
+    let response = app.clone().oneshot(request).await.unwrap();
+    let status = response.status();
+    let headers = response.headers().clone();
+    let body = response.into_body().collect().await.unwrap().to_bytes().to_vec();
+    (status, body, headers)
+}
+
+async fn call(app: &Router, method: &str, path: &str, body: Option<Value>, token: Option<&str>) -> (StatusCode, Value) {
+    let mut b = Request::builder().method(method).uri(path);
+    if let Some(t) = token {
+        b = b.header(header::AUTHORIZATION, format!("Bearer {t}"));
+    }
+    let request = match body {
+        Some(v) => b.header(header::CONTENT_TYPE, "application/json").body(Body::from(v.to_string())).unwrap(),
+        None => b.body(Body::empty()).unwrap(),
+    };
+    let (status, body, _) = raw(app, request).await;
+    let value = if body.is_empty() {
+        Value::Null
+    } else {
+        serde_json::from_slice(&body).unwrap_or(Value::String(String::from_utf8_lossy(&body).into()))
+    };
+    (status, value)
+}
+
+fn assert_error(status: StatusCode, body: &Value, expected: StatusCode, code: &str, mentions: &str) {
+    assert_eq!(status, expected, "{body}");
+    assert_eq!(body["error"], code, "{body}");
+    let detail = body["detail"].as_str().unwrap_or_else(|| panic!("no detail: {body}"));
+    assert!(detail.contains(mentions), "detail {detail:?} should mention {mentions:?}");
+    assert_eq!(body.as_object().unwrap().len(), 2, "only error and detail: {body}");
+}
+
+/// Every state-changing route (method, path, a valid body).
+fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
+    vec![
+        ("PUT", "/api/v1/acquisition/config", Some(json!({"rate_hz": 100}))),
+        ("POST", "/api/v1/acquisition/start", None),
+        ("POST", "/api/v1/acquisition/stop", None),
+        ("POST", "/api/v1/calibration/start", None),
+        ("POST", "/api/v1/calibration/finish", None),
+        ("PUT", "/api/v1/calibration", Some(json!({"format": "magtrack-calibration", "version": 1}))),
+        ("DELETE", "/api/v1/calibration", None),
+        ("POST", "/api/v1/recordings/start", Some(json!({"name": "a.mtrec"}))),
+        ("POST", "/api/v1/recordings/stop", None),
+        ("PUT", "/api/v1/tracker/mode", Some(json!({"mode": "9"}))),
+        ("POST", "/api/v1/tracker/identify", Some(json!({"samples": 10}))),
+        ("PUT", "/api/v1/tracker/structure", Some(json!({"format": "magtrack-structure", "version": 1}))),
+        ("POST", "/api/v1/tracker/gaze-reference", Some(json!({"samples": 5, "direction": [0, 0, 1]}))),
+        ("DELETE", "/api/v1/tracker/gaze-reference", None),
+        ("POST", "/api/v1/tracker/reset", None),
+    ]
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_route_works_against_the_fakes() {
+    let s = setup(true);
+    let app = &s.app;
+    let fakes = s.fakes.as_ref().unwrap();
+
+    let (st, v) = call(app, "GET", "/api/v1/status", None, None).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["acquisition"]["alive"], true, "{v}");
+    assert_eq!(v["tracker"]["alive"], true, "{v}");
+    assert_eq!(v["tracker"]["status"]["state"], "tracking");
+    assert!(v["gateway"]["requests"].as_u64().unwrap() >= 1);
+
+    let (st, v) = call(app, "GET", "/api/v1/acquisition/config", None, None).await;
+    assert_eq!((st, v["rate_hz"].as_u64()), (StatusCode::OK, Some(200)), "{v}");
+    // The states the fakes start in make the state-changing list valid in order.
+    for (method, path, body) in state_changing() {
+        let (st, v) = call(app, method, path, body, Some(TOKEN)).await;
+        assert_eq!(st, StatusCode::OK, "{method} {path}: {v}");
+    }
+    assert_eq!(fakes.config().rate_hz, 100);
+    assert!(!fakes.config().streaming);
+    let (st, v) =
+        call(app, "PUT", "/api/v1/acquisition/config", Some(json!({"range_ut": 200, "filter": 4})), Some(TOKEN)).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!((v["rate_hz"].as_u64(), v["range_ut"].as_u64(), v["filter"].as_u64()), (Some(100), Some(200), Some(4)));
+
+    let (st, v) = call(app, "GET", "/api/v1/calibration", None, None).await;
+    assert_eq!((st, v), (StatusCode::OK, Value::Null));
+    let (st, v) = call(app, "GET", "/api/v1/tracker/mode", None, None).await;
+    assert_eq!((st, v), (StatusCode::OK, json!({"mode": "9"})));
+    let (st, v) = call(app, "GET", "/api/v1/tracker/structure", None, None).await;
+    assert_eq!((st, v["format"].as_str()), (StatusCode::OK, Some("magtrack-structure")));
+
+    // Recording with no body (name generated), listing and download.
+    let (st, v) = call(app, "POST", "/api/v1/recordings/start", None, Some(TOKEN)).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (st, v) = call(app, "GET", "/api/v1/recordings", None, None).await;
+    assert_eq!(st, StatusCode::OK);
+    let names: Vec<&str> = v["recordings"].as_array().unwrap().iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert!(names.contains(&"a.mtrec") && names.len() == 2, "{v}");
+    let request = Request::get("/api/v1/recordings/a.mtrec").body(Body::empty()).unwrap();
+    let (st, body, headers) = raw(app, request).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(body, b"magtrack-recording fake\n");
+    assert_eq!(headers[header::CONTENT_TYPE], "application/octet-stream");
+
+    // The page, the OpenAPI document, Swagger UI.
+    let (st, body, headers) = raw(app, Request::get("/").body(Body::empty()).unwrap()).await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(headers[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/html"));
+    assert!(String::from_utf8_lossy(&body).contains("magtrack"));
+    let (st, body, _) = raw(app, Request::get("/api/docs/").body(Body::empty()).unwrap()).await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(String::from_utf8_lossy(&body).contains("swagger"), "swagger ui page");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openapi_lists_every_route() {
+    let s = setup(false);
+    let (st, v) = call(&s.app, "GET", "/api/openapi.json", None, None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(v["openapi"].as_str().unwrap().starts_with("3.1"), "{}", v["openapi"]);
+    let paths = v["paths"].as_object().unwrap();
+    let mut expected: Vec<(&str, &str)> = state_changing().into_iter().map(|(m, p, _)| (m, p)).collect();
+    expected.extend([
+        ("GET", "/api/v1/status"),
+        ("GET", "/api/v1/acquisition/config"),
+        ("GET", "/api/v1/calibration"),
+        ("GET", "/api/v1/recordings"),
+        ("GET", "/api/v1/recordings/{name}"),
+        ("GET", "/api/v1/tracker/mode"),
+        ("GET", "/api/v1/tracker/structure"),
+        ("GET", "/api/v1/stream/poses"),
+        ("GET", "/api/v1/stream/samples"),
+    ]);
+    for (method, path) in &expected {
+        let op = &paths.get(*path).unwrap_or_else(|| panic!("{path} missing"))[method.to_lowercase()];
+        assert!(op.is_object(), "{method} {path} missing");
+        if *method != "GET" {
+            assert_eq!(op["security"], json!([{"bearer": []}]), "{method} {path} security");
+        }
+    }
+    let documented: usize = paths.values().map(|p| p.as_object().unwrap().len()).sum();
+    assert_eq!(documented, expected.len(), "no undocumented extras");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn state_changing_routes_need_the_token() {
+    let s = setup(true);
+    for (method, path, body) in state_changing() {
+        for token in [None, Some("wrong"), Some("")] {
+            let (st, v) = call(&s.app, method, path, body.clone(), token).await;
+            assert_error(st, &v, StatusCode::UNAUTHORIZED, "unauthorized", "Authorization");
+        }
+    }
+    // Nothing reached the fakes.
+    assert!(s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().is_empty());
+    // GETs are open.
+    let (st, _) = call(&s.app, "GET", "/api/v1/tracker/mode", None, None).await;
+    assert_eq!(st, StatusCode::OK);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_is_a_400_naming_the_field() {
+    let s = setup(true);
+    let app = &s.app;
+    let t = Some(TOKEN);
+    let cases = [
+        ("PUT", "/api/v1/acquisition/config", json!({"rate_hz": 500}), "rate_hz"),
+        ("PUT", "/api/v1/acquisition/config", json!({"rate_hz": 0}), "rate_hz"),
+        ("PUT", "/api/v1/acquisition/config", json!({"range_ut": 300}), "range_ut"),
+        ("PUT", "/api/v1/acquisition/config", json!({"filter": 3}), "filter"),
+        ("PUT", "/api/v1/acquisition/config", json!({"rate": 100}), "rate"),
+        ("PUT", "/api/v1/acquisition/config", json!({"rate_hz": "fast"}), "rate_hz"),
+        ("PUT", "/api/v1/acquisition/config", json!([1, 2]), "body"),
+        ("PUT", "/api/v1/tracker/mode", json!({"mode": "12"}), "mode"),
+        ("POST", "/api/v1/tracker/identify", json!({"samples": 5}), "samples"),
+        ("POST", "/api/v1/tracker/identify", json!({}), "samples"),
+        ("POST", "/api/v1/tracker/gaze-reference", json!({"samples": 5, "direction": [0, 0, 0]}), "direction"),
+        ("POST", "/api/v1/tracker/gaze-reference", json!({"samples": 0, "direction": [0, 0, 1]}), "samples"),
+        ("POST", "/api/v1/tracker/gaze-reference", json!({"samples": 5, "direction": [0, 1]}), "direction"),
+        ("POST", "/api/v1/recordings/start", json!({"name": "../etc/passwd"}), "name"),
+        ("POST", "/api/v1/recordings/start", json!({"name": ".hidden"}), "name"),
+        ("PUT", "/api/v1/calibration", json!([]), "body"),
+        ("PUT", "/api/v1/calibration", json!({"format": "other"}), "format"),
+        ("PUT", "/api/v1/calibration", json!({"format": "magtrack-calibration"}), "version"),
+        (
+            "PUT",
+            "/api/v1/calibration",
+            json!({"format": "magtrack-calibration", "version": 1, "bad": true}),
+            "calibration",
+        ),
+        ("PUT", "/api/v1/tracker/structure", json!({"format": "other", "version": 1}), "format"),
+        ("POST", "/api/v1/recordings/start", json!([1]), "body"),
+        ("PUT", "/api/v1/acquisition/config", json!([null, null]), "body"),
+    ];
+    for (method, path, body, field) in cases {
+        let (st, v) = call(app, method, path, Some(body.clone()), t).await;
+        assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", field);
+    }
+    // Malformed JSON, a wrong content type, an oversized body.
+    let request = |body: &str, ct: &str| {
+        Request::put("/api/v1/acquisition/config")
+            .header(header::AUTHORIZATION, format!("Bearer {TOKEN}"))
+            .header(header::CONTENT_TYPE, ct)
+            .body(Body::from(body.to_owned()))
+            .unwrap()
+    };
+    let (st, body, _) = raw(app, request("{\"rate_hz\": ", "application/json")).await;
+    let v: Value = serde_json::from_slice(&body).unwrap();
+    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "body");
+    let (st, body, _) = raw(app, request("{}", "text/plain")).await;
+    let v: Value = serde_json::from_slice(&body).unwrap();
+    assert_error(st, &v, StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type", "Content-Type");
+    let big = format!("{{\"x\": \"{}\"}}", "a".repeat(2 << 20));
+    let (st, body, _) = raw(app, request(&big, "application/json")).await;
+    let v: Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(st, StatusCode::PAYLOAD_TOO_LARGE, "{v}");
+    assert_eq!(v["error"], "payload_too_large");
+    // Traversal in a download.
+    for path in ["/api/v1/recordings/..%2F..%2Fetc%2Fpasswd", "/api/v1/recordings/.hidden", "/api/v1/recordings/a%20b"]
+    {
+        let (st, v) = call(app, "GET", path, None, None).await;
+        assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "name");
+    }
+    // Nothing reached the fake acquisition for the refused config changes.
+    let requests = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
+    assert!(requests.iter().all(|r| r["op"] != "set_config" || r["rate_hz"] != 500), "{requests:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn not_found_conflict_and_method_errors() {
+    let s = setup(true);
+    let app = &s.app;
+    let t = Some(TOKEN);
+    let (st, v) = call(app, "GET", "/api/v1/nothing", None, None).await;
+    assert_error(st, &v, StatusCode::NOT_FOUND, "not_found", "route");
+    let (st, v) = call(app, "GET", "/api/v1/recordings/missing.mtrec", None, None).await;
+    assert_error(st, &v, StatusCode::NOT_FOUND, "not_found", "missing.mtrec");
+    let (st, v) = call(app, "DELETE", "/api/v1/tracker/gaze-reference", None, t).await;
+    assert_error(st, &v, StatusCode::NOT_FOUND, "not_found", "gaze");
+    let (st, v) = call(app, "POST", "/api/v1/recordings/stop", None, t).await;
+    assert_error(st, &v, StatusCode::CONFLICT, "conflict", "not recording");
+    let (st, v) = call(app, "POST", "/api/v1/calibration/finish", None, t).await;
+    assert_error(st, &v, StatusCode::CONFLICT, "conflict", "calibration");
+    let (st, v) = call(app, "POST", "/api/v1/recordings/start", Some(json!({"name": "x.mtrec"})), t).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (st, v) = call(app, "POST", "/api/v1/recordings/start", Some(json!({"name": "y.mtrec"})), t).await;
+    assert_error(st, &v, StatusCode::CONFLICT, "conflict", "already recording");
+    let (st, v) = call(app, "PATCH", "/api/v1/tracker/mode", None, t).await;
+    assert_error(st, &v, StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", "method");
+    // The device unplugged: not_connected → 503.
+    s.fakes.as_ref().unwrap().shared.connected.store(false, Ordering::Relaxed);
+    let (st, v) = call(app, "GET", "/api/v1/acquisition/config", None, None).await;
+    assert_error(st, &v, StatusCode::SERVICE_UNAVAILABLE, "not_connected", "not connected");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_service_is_a_503() {
+    let s = setup(false);
+    let started = std::time::Instant::now();
+    let (st, v) = call(&s.app, "GET", "/api/v1/acquisition/config", None, None).await;
+    assert_eq!(v, json!({"error": "service_unavailable", "detail": "magtrack-acquisition is not running"}));
+    assert_eq!(st, StatusCode::SERVICE_UNAVAILABLE);
+    let (st, v) = call(&s.app, "POST", "/api/v1/tracker/reset", None, Some(TOKEN)).await;
+    assert_eq!(st, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(v["detail"], "magtrack-tracker is not running");
+    assert!(started.elapsed() < std::time::Duration::from_secs(3), "{:?}", started.elapsed());
+    let (st, v) = call(&s.app, "GET", "/api/v1/status", None, None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!((v["acquisition"]["alive"].as_bool(), v["tracker"]["alive"].as_bool()), (Some(false), Some(false)));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn websocket_handshake_checks() {
+    let s = setup(false);
+    let ws = |uri: &str, origin: Option<&str>| {
+        let mut b = Request::get(uri)
+            .header(header::CONNECTION, "upgrade")
+            .header(header::UPGRADE, "websocket")
+            .header(header::SEC_WEBSOCKET_VERSION, "13")
+            .header(header::SEC_WEBSOCKET_KEY, "dGhlIHNhbXBsZSBub25jZQ==");
+        if let Some(o) = origin {
+            b = b.header(header::ORIGIN, o);
+        }
+        b.body(Body::empty()).unwrap()
+    };
+    for path in ["/api/v1/stream/poses", "/api/v1/stream/samples"] {
+        let (st, body, _) = raw(&s.app, ws(path, Some("http://evil.example"))).await;
+        let v: Value = serde_json::from_slice(&body).unwrap();
+        assert_error(st, &v, StatusCode::FORBIDDEN, "forbidden", "evil.example");
+        let (st, body, _) = raw(&s.app, ws(&format!("{path}?token=nope"), None)).await;
+        let v: Value = serde_json::from_slice(&body).unwrap();
+        assert_error(st, &v, StatusCode::UNAUTHORIZED, "unauthorized", "token");
+        let (st, body, _) = raw(&s.app, ws(&format!("{path}?decimate=0"), Some("http://127.0.0.1:8750"))).await;
+        let v: Value = serde_json::from_slice(&body).unwrap();
+        assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "decimate");
+        // A plain GET is not a handshake.
+        let (st, v) = call(&s.app, "GET", path, None, None).await;
+        assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "WebSocket");
+    }
+}
