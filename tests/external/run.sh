@@ -48,7 +48,28 @@ else
   skip_or_fail "the Python iceoryx2 subscriber" "$venv/bin/pip install iceoryx2==0.10.0"
 fi
 
-# 2. The gateway's clients.
+# 2. The analysis report in headless chromium (a screenshot kept in target/artifacts).
+if [ -x /usr/bin/chromium ]; then
+  cargo build --quiet --locked -p magtrack -p magtrack-simulator
+  work="$(mktemp -d)"
+  mkdir -p target/artifacts
+  target/debug/magtrack-simulator --scenario helical --csv "$work/samples.csv" --samples 3000 --rate 100 2>/dev/null
+  target/debug/magtrack analyze "$work/samples.csv" --out "$work/report" 2>/dev/null
+  chromium --headless --no-sandbox --disable-gpu --disable-background-networking --disable-component-update \
+    --disable-sync --no-first-run --user-data-dir="$work/chrome" --window-size=1400,2000 \
+    --screenshot="$root/target/artifacts/analyze-report.png" "file://$work/report/index.html" >/dev/null 2>&1 || true
+  size=$(stat -c %s target/artifacts/analyze-report.png 2>/dev/null || echo 0)
+  if [ "$size" -gt 50000 ]; then
+    echo "analysis report rendered in chromium: target/artifacts/analyze-report.png ($size bytes)"
+  else
+    echo "analysis report screenshot FAILED ($size bytes)"; failed=1
+  fi
+  rm -rf "$work"
+else
+  skip_or_fail "the report screenshot" "apt-get install -y chromium"
+fi
+
+# 3. The gateway's clients.
 if [ -x services/gateway/tests/external/run.sh ]; then
   services/gateway/tests/external/run.sh || failed=1
 fi
