@@ -13,6 +13,7 @@ cd "$root"
 venv="$root/target/pyenv"
 ci="${CI:-}"
 failed=0
+passed=0
 
 skip_or_fail() { # $1: what, $2: how to install
   if [ -n "$ci" ]; then echo "FAIL: $1 cannot run (CI=true): $2"; exit 1; fi
@@ -27,19 +28,42 @@ if [ -x "$venv/bin/python" ]; then
     || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis playwright"
 fi
 
-# 1. iceoryx2 from Python against `magtrack up`.
+# 1. Against the real system, `magtrack up` on the simulated board: Python's iceoryx2
+#    subscribes to samples and poses; Playwright drives the page in chromium, and a rate change
+#    made there must reach the simulated board (the acquisition then measures the new rate).
 if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/null; then
   cargo build --quiet --locked -p magtrack
   work="$(mktemp -d)"
-  ns="ext-iox-$$"
+  ns="ext-up-$$"
   (cd "$work" && exec "$root/target/debug/magtrack" up --namespace "$ns" --listen 127.0.0.1:0 >"$work/up.out" 2>"$work/up.err") &
   up_pid=$!
   trap 'kill -INT $up_pid 2>/dev/null || true; wait $up_pid 2>/dev/null || true' EXIT
   if out="$(cd tests/external && "$venv/bin/python" iox_subscriber.py "$ns" --count 400 --timeout 40)"; then
-    echo "python iceoryx2 subscriber: $out"
-    echo "external: 1 passed, 0 failed"
+    echo "python iceoryx2 subscriber: $out"; passed=$((passed + 1))
   else
-    echo "python iceoryx2 subscriber FAILED: $out"; tail -20 "$work/up.err"; failed=1
+    echo "python iceoryx2 subscriber FAILED: $out"; tail -20 "$work/up.err"; failed=$((failed + 1))
+  fi
+  for _ in $(seq 100); do grep -q "^magtrack: token " "$work/up.out" && break; sleep 0.1; done
+  url="$(sed -n 's|^magtrack: page \(http://[^/]*\)/.*|\1|p' "$work/up.out" | head -1)"
+  token="$(sed -n 's/^magtrack: token //p' "$work/up.out" | head -1)"
+  if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null && [ -n "$url" ]; then
+    mkdir -p target/artifacts
+    if "$venv/bin/python" services/gateway/tests/external/page_test.py "$url" "$token" target/artifacts/page-live.png; then
+      sleep 3
+      if "$venv/bin/python" - "$url" <<'PY'
+import json, sys, urllib.request
+status = json.load(urllib.request.urlopen(sys.argv[1] + "/api/v1/status"))
+acq = status["acquisition"]["status"]
+rate = acq["measured_rate_hz"]
+print(f"the simulated board now streams at {rate:.1f} Sa/s (config {acq['config']})")
+sys.exit(0 if 45 <= rate <= 55 and acq["config"]["rate_hz"] == 50 else 1)
+PY
+      then passed=$((passed + 1)); else echo "the rate change did not reach the simulated board"; failed=$((failed + 1)); fi
+    else
+      echo "page test against the real system FAILED"; tail -20 "$work/up.err"; failed=$((failed + 1))
+    fi
+  else
+    skip_or_fail "the page test against magtrack up" "apt-get install -y chromium; $venv/bin/pip install playwright"
   fi
   kill -INT $up_pid; wait $up_pid || true
   trap - EXIT
@@ -60,17 +84,18 @@ if [ -x /usr/bin/chromium ]; then
     --screenshot="$root/target/artifacts/analyze-report.png" "file://$work/report/index.html" >/dev/null 2>&1 || true
   size=$(stat -c %s target/artifacts/analyze-report.png 2>/dev/null || echo 0)
   if [ "$size" -gt 50000 ]; then
-    echo "analysis report rendered in chromium: target/artifacts/analyze-report.png ($size bytes)"
+    echo "analysis report rendered in chromium: target/artifacts/analyze-report.png ($size bytes)"; passed=$((passed + 1))
   else
-    echo "analysis report screenshot FAILED ($size bytes)"; failed=1
+    echo "analysis report screenshot FAILED ($size bytes)"; failed=$((failed + 1))
   fi
   rm -rf "$work"
 else
   skip_or_fail "the report screenshot" "apt-get install -y chromium"
 fi
 
-# 3. The gateway's clients.
+# 3. The gateway's clients against its fakes (every route and error path, schemathesis).
 if [ -x services/gateway/tests/external/run.sh ]; then
-  services/gateway/tests/external/run.sh || failed=1
+  if services/gateway/tests/external/run.sh; then passed=$((passed + 1)); else failed=$((failed + 1)); fi
 fi
-exit $failed
+echo "external: $passed passed, $failed failed"
+[ "$failed" = 0 ]

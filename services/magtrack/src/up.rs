@@ -225,15 +225,12 @@ impl UpConfig {
         }
         geometry(&mut args);
         out.push(("tracker", args));
-        let mut args = vec![
+        let args = vec![
             "--listen".into(),
             self.gateway.listen.clone(),
             "--recordings".into(),
             self.acquisition.recordings.display().to_string(),
         ];
-        if !self.gateway.token.is_empty() {
-            args.extend(["--token".into(), self.gateway.token.clone()]);
-        }
         out.push(("gateway", args));
         out
     }
@@ -249,15 +246,25 @@ struct Supervised {
     restart_at: Option<Instant>,
 }
 
-/// Lines the children print on stdout that `up` reads (the gateway's address and token).
+/// A line a child prints on stdout that `up` reads: the gateway's address.
 enum Said {
     Listening(String),
-    Token(String),
+}
+
+/// 32 random bytes from the kernel, hex.
+fn random_token() -> anyhow::Result<String> {
+    use std::io::Read;
+    let mut bytes = [0u8; 32];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .context("cannot read /dev/urandom")?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
 }
 
 fn spawn(
     exe: &Path,
     config: &UpConfig,
+    token: &str,
     name: &'static str,
     args: &[String],
     said: &mpsc::Sender<Said>,
@@ -267,6 +274,9 @@ fn spawn(
         .arg(name)
         .args(args)
         .env("MAGTRACK_NAMESPACE", &config.namespace)
+        // In the environment, not the command line (which other local users can read); one
+        // token for the whole run, so a restarted gateway keeps accepting the page's requests.
+        .env("MAGTRACK_TOKEN", token)
         // The children's logs go through our stderr with a prefix: no colour codes.
         .env("NO_COLOR", "1")
         .stdin(Stdio::null())
@@ -280,8 +290,8 @@ fn spawn(
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
             if let Some(url) = line.strip_prefix("listening ") {
                 let _ = tx.send(Said::Listening(url.trim().to_owned()));
-            } else if let Some(token) = line.strip_prefix("token ") {
-                let _ = tx.send(Said::Token(token.trim().to_owned()));
+            } else if line.starts_with("token ") {
+                // The gateway prints a token it generated; ours is set, so this does not happen.
             } else {
                 eprintln!("[{name}] {line}");
             }
@@ -328,7 +338,12 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
         })
         .collect();
     let board_link = config.board.device.is_empty().then(|| config.device());
-    let (mut url, mut token, mut announced) = (None, None, false);
+    let token = match (config.gateway.token.as_str(), std::env::var("MAGTRACK_TOKEN")) {
+        ("", Ok(t)) if !t.is_empty() => t,
+        ("", _) => random_token()?,
+        (t, _) => t.to_owned(),
+    };
+    let (mut url, mut announced) = (None, false);
     while !shutdown.load(Ordering::Relaxed) {
         for c in children.iter_mut() {
             if let Some(child) = &mut c.child
@@ -347,7 +362,7 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
             // Start in order: acquisition only once the simulated board's link exists.
             let waiting_for_board = c.name != "simulator" && board_link.as_ref().is_some_and(|l| !l.exists());
             if c.child.is_none() && c.restart_at.is_some_and(|t| Instant::now() >= t) && !waiting_for_board {
-                match spawn(&exe, &config, c.name, &c.args, &said_tx) {
+                match spawn(&exe, &config, &token, c.name, &c.args, &said_tx) {
                     Ok(child) => {
                         c.child = Some(child);
                         c.started = Instant::now();
@@ -364,16 +379,12 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
         while let Ok(s) = said_rx.try_recv() {
             match s {
                 Said::Listening(u) => url = Some(u),
-                Said::Token(t) => token = Some(t),
             }
         }
         if !announced && let Some(u) = &url {
-            let t = token.clone().or_else(|| (!config.gateway.token.is_empty()).then(|| config.gateway.token.clone()));
-            if let Some(t) = t.or_else(|| std::env::var("MAGTRACK_TOKEN").ok()) {
-                println!("magtrack: page {u}/#token={t}");
-                println!("magtrack: token {t}");
-                announced = true;
-            }
+            println!("magtrack: page {u}/#token={token}");
+            println!("magtrack: token {token}");
+            announced = true;
         }
         std::thread::sleep(Duration::from_millis(50));
     }

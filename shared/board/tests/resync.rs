@@ -97,9 +97,35 @@ proptest! {
             .collect();
 
         let (whole, stats) = decode_whole(&stream);
-        // Exactly the intact packets, in order: none lost, no damaged one accepted.
-        prop_assert_eq!(packets(&whole), intact.clone());
-        prop_assert_eq!(stats.frames_ok, intact.len() as u64);
+        // What is really on the wire: every 0x00-delimited run that is byte for byte the body
+        // of a frame that was sent. Damage can reassemble one (a frame that lost its tail
+        // followed by one that lost a head of the same length), and that frame is then intact:
+        // accepting it is right. Anything else must be rejected.
+        let bodies: Vec<(Vec<u8>, Packet)> = segments
+            .iter()
+            .filter_map(|s| match s {
+                Segment::Intact(p)
+                | Segment::Split(p, _)
+                | Segment::TailLost(p, _)
+                | Segment::HeadLost(p, _)
+                | Segment::BitFlips(p, _) => Some(*p),
+                Segment::Garbage(_) | Segment::StrayZero => None,
+            })
+            .map(|p| {
+                let f = encode(&p);
+                (f[1..f.len() - 1].to_vec(), p)
+            })
+            .collect();
+        let on_wire: Vec<Packet> = stream
+            .split(|b| *b == 0)
+            .filter(|run| !run.is_empty())
+            .filter_map(|run| bodies.iter().find(|(b, _)| b.as_slice() == run).map(|(_, p)| *p))
+            .collect();
+        // Exactly what is on the wire, in order: no intact frame lost, no damaged one accepted.
+        prop_assert_eq!(packets(&whole), on_wire.clone());
+        let mut rest = on_wire.iter();
+        prop_assert!(intact.iter().all(|p| rest.any(|q| q == p)), "every intact frame is decoded, in order");
+        prop_assert_eq!(stats.frames_ok, on_wire.len() as u64);
         let corrupt = whole.iter().filter(|d| matches!(d, Decoded::Corrupt { .. })).count();
         prop_assert_eq!(stats.frames_corrupt, corrupt as u64);
         prop_assert!(stats.crc_errors <= stats.frames_corrupt);
