@@ -28,17 +28,25 @@ pub fn namespace(test: &str) -> String {
     format!("test-{test}-{}", std::process::id())
 }
 
-/// Starts binary `name` with `args` in `namespace`, working in `dir`; stderr inherited.
-pub fn spawn(name: &str, args: &[&str], namespace: &str, dir: &Path) -> Child {
-    Command::new(binary(name))
+/// The command that runs binary `name` with `args` in `namespace`, working in `dir`, quiet
+/// logs, stderr inherited.
+fn command(name: &str, args: &[&str], namespace: &str, dir: &Path) -> Command {
+    let mut command = Command::new(binary(name));
+    command
         .args(args)
         .current_dir(dir)
         .env("MAGTRACK_NAMESPACE", namespace)
         .env("RUST_LOG", "warn")
         .env("NO_COLOR", "1")
         .stdin(Stdio::null())
+        .stderr(Stdio::inherit());
+    command
+}
+
+/// Starts binary `name` with `args` in `namespace`, working in `dir`; stderr inherited.
+pub fn spawn(name: &str, args: &[&str], namespace: &str, dir: &Path) -> Child {
+    command(name, args, namespace, dir)
         .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start {name}: {e}"))
 }
@@ -47,15 +55,8 @@ pub fn spawn(name: &str, args: &[&str], namespace: &str, dir: &Path) -> Child {
 /// `prefix` (waiting up to 20 s); the rest of stdout is drained in the background.
 pub fn spawn_reading(name: &str, args: &[&str], namespace: &str, dir: &Path, prefix: &str) -> (Child, String) {
     use std::io::BufRead;
-    let mut child = Command::new(binary(name))
-        .args(args)
-        .current_dir(dir)
-        .env("MAGTRACK_NAMESPACE", namespace)
-        .env("RUST_LOG", "warn")
-        .env("NO_COLOR", "1")
-        .stdin(Stdio::null())
+    let mut child = command(name, args, namespace, dir)
         .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
     let stdout = child.stdout.take().unwrap();

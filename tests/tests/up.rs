@@ -10,11 +10,9 @@ use magtrack_wire::payload::POSE_LOCKED;
 use magtrack_wire::{Names, services};
 use rustix::process::Signal;
 
-fn iceoryx2_entries() -> usize {
-    ["/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services", "/dev/shm"]
-        .iter()
-        .map(|d| std::fs::read_dir(d).map(|r| r.count()).unwrap_or(0))
-        .sum()
+/// The iceoryx2 services of namespace `ns` that exist now.
+fn services_of(ns: &str) -> Vec<String> {
+    services::service_names().unwrap().into_iter().filter(|n| n.starts_with(&format!("{ns}/"))).collect()
 }
 
 #[test]
@@ -22,7 +20,6 @@ fn up_repairs_killed_children_and_stops_cleanly() {
     let dir = tempfile::tempdir().unwrap();
     let ns = namespace("up");
     let names = Names::new(&ns);
-    let before = iceoryx2_entries();
     let mut up = Command::new(binary("magtrack"))
         .args(["up", "--namespace", &ns, "--listen", "127.0.0.1:0"])
         .current_dir(dir.path())
@@ -50,6 +47,7 @@ fn up_repairs_killed_children_and_stops_cleanly() {
         .is_some()
     };
     assert!(locked_within(Duration::from_secs(20)), "locked poses from the whole system");
+    assert!(services_of(&ns).len() >= 8, "the system's services exist: {:?}", services_of(&ns));
     let mut pids = Vec::new();
     for name in children {
         let old = wait_for(Duration::from_secs(5), || child_pid(pid, &["__service", name]))
@@ -75,6 +73,6 @@ fn up_repairs_killed_children_and_stops_cleanly() {
     drop(poses);
     drop(node);
     // What magtrack created in shared memory is gone with it (our own node is dropped too).
-    let after = wait_for(Duration::from_secs(3), || (iceoryx2_entries() <= before).then_some(())).is_some();
-    assert!(after, "iceoryx2 entries before {before}, after {}", iceoryx2_entries());
+    let gone = wait_for(Duration::from_secs(3), || services_of(&ns).is_empty().then_some(())).is_some();
+    assert!(gone, "iceoryx2 services left behind: {:?}", services_of(&ns));
 }

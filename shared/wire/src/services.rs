@@ -82,6 +82,18 @@ pub fn poses(node: &IpcNode, name: &str) -> Result<StreamService<Pose>, WireErro
     stream(node, name)
 }
 
+/// The names of every iceoryx2 service on this machine (any namespace, not only magtrack's).
+pub fn service_names() -> Result<Vec<String>, WireError> {
+    use iceoryx2::service::Service as _;
+    let mut names = Vec::new();
+    Service::list(iceoryx2::config::Config::global_config(), |details| {
+        names.push(details.static_details.name().to_string());
+        CallbackProgression::Continue
+    })
+    .map_err(WireError::ipc)?;
+    Ok(names)
+}
+
 /// A JSON status service.
 pub fn status(node: &IpcNode, name: &str) -> Result<StatusService, WireError> {
     node.service_builder(&service_name(name)?)
