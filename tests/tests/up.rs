@@ -76,3 +76,34 @@ fn up_repairs_killed_children_and_stops_cleanly() {
     let gone = wait_for(Duration::from_secs(3), || services_of(&ns).is_empty().then_some(())).is_some();
     assert!(gone, "iceoryx2 services left behind: {:?}", services_of(&ns));
 }
+
+#[test]
+fn children_stop_when_up_itself_is_killed() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = namespace("up-kill");
+    let mut up = Command::new(binary("magtrack"))
+        .args(["up", "--namespace", &ns, "--listen", "127.0.0.1:0"])
+        .current_dir(dir.path())
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let pid = up.id();
+    let children: Vec<u32> = ["simulator", "acquisition", "tracker", "gateway"]
+        .iter()
+        .map(|name| {
+            wait_for(Duration::from_secs(20), || child_pid(pid, &["__service", name]))
+                .unwrap_or_else(|| panic!("{name} runs"))
+        })
+        .collect();
+    signal(pid, Signal::KILL);
+    up.wait().unwrap();
+    let gone = wait_for(Duration::from_secs(6), || children.iter().all(|p| !alive(*p)).then_some(()));
+    assert!(
+        gone.is_some(),
+        "children still alive after up was killed: {:?}",
+        children.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
+    );
+}

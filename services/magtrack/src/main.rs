@@ -42,6 +42,14 @@ enum Command {
 
 /// Runs one service's command line in this process.
 fn service(name: &str, args: Vec<std::ffi::OsString>) -> std::process::ExitCode {
+    // Started by `up`: die with it, even when it is killed without a chance to stop us.
+    if let Ok(parent) = std::env::var(up::PARENT_ENV) {
+        let _ = rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM));
+        // The parent may have died before the line above: then we were re-parented already.
+        if rustix::process::getppid().map(|p| p.as_raw_nonzero().get().to_string()) != Some(parent) {
+            return std::process::ExitCode::FAILURE;
+        }
+    }
     let argv = |program: &str| std::iter::once(std::ffi::OsString::from(program)).chain(args.clone());
     match name {
         "simulator" => magtrack_simulator::cli::main(argv("magtrack-simulator")),

@@ -236,6 +236,10 @@ impl UpConfig {
     }
 }
 
+/// The environment variable that tells a child `up` started it (its value: up's pid), so the
+/// child asks the kernel to stop it when `up` dies.
+pub const PARENT_ENV: &str = "MAGTRACK_UP_PID";
+
 /// One supervised child.
 struct Supervised {
     name: &'static str,
@@ -279,6 +283,7 @@ fn spawn(
         .env("MAGTRACK_TOKEN", token)
         // The children's logs go through our stderr with a prefix: no colour codes.
         .env("NO_COLOR", "1")
+        .env(PARENT_ENV, std::process::id().to_string())
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
