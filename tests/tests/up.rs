@@ -2,10 +2,9 @@
 //! repaired within 2 s with the stream resuming, and SIGINT stops every child and leaves no
 //! iceoryx2 resources behind.
 
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use magtrack_system_tests::{alive, binary, child_pid, namespace, signal, wait_for};
+use magtrack_system_tests::{alive, child_pid, namespace, signal, spawn, wait_for};
 use magtrack_wire::payload::POSE_LOCKED;
 use magtrack_wire::{Names, services};
 use rustix::process::Signal;
@@ -15,22 +14,21 @@ fn services_of(ns: &str) -> Vec<String> {
     services::service_names().unwrap().into_iter().filter(|n| n.starts_with(&format!("{ns}/"))).collect()
 }
 
+/// The processes `up` supervises, by their `__service` name.
+const CHILDREN: [&str; 4] = ["simulator", "acquisition", "tracker", "gateway"];
+
+/// `magtrack up` in namespace `ns`, working in `dir`, the gateway on an ephemeral port.
+fn start_up(ns: &str, dir: &std::path::Path) -> std::process::Child {
+    spawn("magtrack", &["up", "--namespace", ns, "--listen", "127.0.0.1:0"], ns, dir)
+}
+
 #[test]
 fn up_repairs_killed_children_and_stops_cleanly() {
     let dir = tempfile::tempdir().unwrap();
     let ns = namespace("up");
     let names = Names::new(&ns);
-    let mut up = Command::new(binary("magtrack"))
-        .args(["up", "--namespace", &ns, "--listen", "127.0.0.1:0"])
-        .current_dir(dir.path())
-        .env("RUST_LOG", "warn")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
+    let mut up = start_up(&ns, dir.path());
     let pid = up.id();
-    let children = ["simulator", "acquisition", "tracker", "gateway"];
 
     let node = services::node("e2e-up").unwrap();
     let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
@@ -49,7 +47,7 @@ fn up_repairs_killed_children_and_stops_cleanly() {
     assert!(locked_within(Duration::from_secs(20)), "locked poses from the whole system");
     assert!(services_of(&ns).len() >= 8, "the system's services exist: {:?}", services_of(&ns));
     let mut pids = Vec::new();
-    for name in children {
+    for name in CHILDREN {
         let old = wait_for(Duration::from_secs(5), || child_pid(pid, &["__service", name]))
             .unwrap_or_else(|| panic!("{name} runs"));
         signal(old, Signal::KILL);
@@ -81,17 +79,9 @@ fn up_repairs_killed_children_and_stops_cleanly() {
 fn children_stop_when_up_itself_is_killed() {
     let dir = tempfile::tempdir().unwrap();
     let ns = namespace("up-kill");
-    let mut up = Command::new(binary("magtrack"))
-        .args(["up", "--namespace", &ns, "--listen", "127.0.0.1:0"])
-        .current_dir(dir.path())
-        .env("RUST_LOG", "warn")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut up = start_up(&ns, dir.path());
     let pid = up.id();
-    let children: Vec<u32> = ["simulator", "acquisition", "tracker", "gateway"]
+    let children: Vec<u32> = CHILDREN
         .iter()
         .map(|name| {
             wait_for(Duration::from_secs(20), || child_pid(pid, &["__service", name]))
