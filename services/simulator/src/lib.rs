@@ -25,7 +25,7 @@ use magtrack_board::{BoardInfo, FirmwareVersion, PROTOCOL_VERSION, SENSORS};
 pub use board::{BoardOptions, RunSummary, SimEvent, run_board};
 pub use offline::write_samples_csv;
 pub use sampler::{Measurement, Sampler};
-pub use scenario::{FaultSpec, MotionSpec, Scenario, Window};
+pub use scenario::{FaultSpec, MagnetFieldSpec, MotionSpec, Scenario, TrueField, Window};
 pub use sensor::{SensorError, SensorModel};
 pub use truth::{TruthFrame, TruthHeader, TruthLine, TruthWriter, read_truth, truth_frames};
 

@@ -1,13 +1,14 @@
-//! One sample from (sequence, device time): the motion gives the world, the model the true
-//! field per sensor, the sensor model the reading; averaging N takes N conversions spread
-//! evenly over the sample period, each with its own noise, and reports their mean.
+//! One sample from (sequence, device time): the motion gives the world, the magnets the true
+//! field per sensor (exact cylinders, or point dipoles), the sensor model the reading; averaging N
+//! takes N conversions spread evenly over the sample period, each with its own noise, and reports
+//! their mean.
 
 use magtrack_physics::rotation::quaternion;
-use magtrack_physics::{Config, DualDipole, Geometry, Mat3, Vec3};
+use magtrack_physics::{Config, DualDipole, Geometry, Mat3, RealMagnets, Vec3};
 use nalgebra::Rotation3;
 
 use crate::motion::{Motion, WorldState};
-use crate::scenario::{MotionSpec, Scenario};
+use crate::scenario::{MotionSpec, Scenario, TrueField};
 use crate::sensor::SensorModel;
 use crate::truth::{TRUTH_FORMAT, TruthFrame, TruthHeader, TruthPose, TruthSensor, rows};
 
@@ -16,6 +17,10 @@ use crate::truth::{TRUTH_FORMAT, TruthFrame, TruthHeader, TruthPose, TruthSensor
 pub struct Sampler {
     motion: Motion,
     geometry: Geometry,
+    /// The real magnets, or `None` for point dipoles.
+    real_magnets: Option<RealMagnets>,
+    /// Point dipoles on the same sensors.
+    dipoles: Geometry,
     structure: Mat3,
     magnets: bool,
     pub model: SensorModel,
@@ -51,8 +56,15 @@ impl Sampler {
             SensorModel::draw(&scenario.sensors, geometry.len(), noise_ut, seed)
         };
         let motion = Motion::new(&scenario.motion, &reference, &structure, scenario.sensors.drift_ut_per_min, seed);
+        let real_magnets = match scenario.magnets.field {
+            TrueField::Exact => physics.assembly.real_magnets()?,
+            TrueField::Dipole => None,
+        };
+        let dipoles = Geometry::new(geometry.sensors_mm().to_vec(), geometry.noise_ut())?;
         Ok(Sampler {
             motion,
+            real_magnets,
+            dipoles,
             geometry,
             structure,
             magnets: !matches!(scenario.motion, MotionSpec::Calibration(_)),
@@ -65,6 +77,11 @@ impl Sampler {
 
     pub fn geometry(&self) -> &Geometry {
         &self.geometry
+    }
+
+    /// "exact" (cylinders) or "dipole": what the true field is made of.
+    pub fn magnet_field(&self) -> &'static str {
+        if self.real_magnets.is_some() { "exact" } else { "dipole" }
     }
 
     /// Sample `seq` triggered at `time_us`; `averaging` conversions over `period_us`.
@@ -80,7 +97,12 @@ impl Sampler {
             let t = t0 + j as f64 * period_us * 1e-6 / n as f64;
             let state = self.motion.state(t);
             let dual = state.dual(&self.structure);
-            let field = self.geometry.predict(&dual);
+            let field = match &self.real_magnets {
+                Some(magnets) => {
+                    self.geometry.sensors_mm().iter().map(|s| magnets.field_ut(&dual, &state.rotation, s)).collect()
+                }
+                None => self.dipoles.predict(&dual),
+            };
             for (s, b) in field.iter().enumerate() {
                 true_sum[s] += b;
                 reading_sum[s] += self.model.errors[s].raw_ut(b) + self.model.noise(&mut rng);
@@ -120,6 +142,7 @@ impl Sampler {
                 .collect(),
             structure: rows(&self.structure),
             magnets: self.magnets,
+            magnet_field: self.magnet_field().to_owned(),
         }
     }
 }

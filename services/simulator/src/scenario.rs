@@ -33,6 +33,30 @@ pub struct Scenario {
     pub sensors: SensorSpec,
     #[serde(default)]
     pub faults: FaultSpec,
+    #[serde(default)]
+    pub magnets: MagnetFieldSpec,
+}
+
+/// `[magnets]`: how the magnets' true field is computed.
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MagnetFieldSpec {
+    /// `exact` (default): each magnet the exact field of its cylinder (the geometry's
+    /// `[assembly.m1_magnet]` and `[assembly.m2_magnet]`; point dipoles where the geometry has no
+    /// shapes); `dipole`: point dipoles always.
+    #[serde(default)]
+    pub field: TrueField,
+}
+
+/// The true field of the magnets.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum TrueField {
+    /// Uniformly magnetised cylinders, exactly.
+    #[default]
+    Exact,
+    /// Point dipoles.
+    Dipole,
 }
 
 fn default_name() -> String {

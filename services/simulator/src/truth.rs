@@ -39,6 +39,9 @@ pub struct TruthHeader {
     /// Structure R of the assembly (rows), zero-moment columns absent in calibration.
     pub structure: [[f64; 3]; 3],
     pub magnets: bool,
+    /// "exact": the magnets' field is that of their cylinders; "dipole": point dipoles.
+    #[serde(default)]
+    pub magnet_field: String,
 }
 
 /// One sensor's position and imperfections.

@@ -1,9 +1,10 @@
-//! The tracking engine on the simulator's motions (helical motor, eye-like), sample by sample
-//! faster than real time: lock latency, continuity of labels and lock, accuracy against the
-//! ground truth, torsion, and the control requests.
+//! The tracking engine on the simulator's motions (helical motor, eye-like) with the exact field of
+//! the real disks, sample by sample faster than real time: lock latency, continuity of labels and
+//! lock, accuracy against the ground truth, torsion, the finite model against point dipoles, and
+//! the control requests.
 
 use magtrack_physics::rotation::log_so3;
-use magtrack_physics::{Config, GazeReference, Geometry, Mat3, Structure, Vec3};
+use magtrack_physics::{Config, GazeReference, Geometry, Mat3, ModelName, RealMagnets, Structure, Vec3};
 use magtrack_simulator::motion::Motion;
 use magtrack_simulator::{MotionSpec, Scenario};
 use magtrack_tracker::engine::{Engine, Outcome};
@@ -17,39 +18,56 @@ use rand_distr::{Distribution, StandardNormal};
 
 struct Run {
     geometry: Geometry,
+    /// The paper's disks: what the samples' field is made of.
+    magnets: RealMagnets,
     structure: Mat3,
     motion: Motion,
     rng: ChaCha8Rng,
     rate_hz: f64,
     seq: u64,
+    noise_ut: f64,
 }
 
 impl Run {
     fn new(scenario: &str, rate_hz: f64) -> Self {
-        let config = Config::defaults();
+        Self::with_noise(scenario, rate_hz, 0.025)
+    }
+
+    fn with_noise(scenario: &str, rate_hz: f64, noise_ut: f64) -> Self {
+        let mut config = Config::defaults();
+        config.array.noise_ut = noise_ut;
         let structure = config.assembly.structure().unwrap();
         let spec: MotionSpec = Scenario::preset(scenario).unwrap().motion;
         let motion = Motion::new(&spec, &config.reference_rigid_pose(), &structure, 0.0, 5);
         Self {
             geometry: config.geometry().unwrap(),
+            magnets: config.assembly.real_magnets().unwrap().unwrap(),
             structure,
             motion,
             rng: ChaCha8Rng::seed_from_u64(9),
             rate_hz,
             seq: 0,
+            noise_ut,
         }
     }
 
-    /// The next sample (true field + 25 nT noise, ideal calibration) and the true rotation.
+    /// The next sample (exact field of the disks + noise, 25 nT unless given, ideal calibration), the true
+    /// rotation and the true (m1, D, m2).
     fn next(&mut self) -> (Sample, Rotation3<f64>, Mat3) {
+        let (sample, rotation, truth) = self.next_with_truth();
+        (sample, rotation, truth.moment_matrix())
+    }
+
+    fn next_with_truth(&mut self) -> (Sample, Rotation3<f64>, magtrack_physics::DualDipole) {
         let t = self.seq as f64 / self.rate_hz;
         let state = self.motion.state(t);
         let truth = state.dual(&self.structure);
         let mut field = [[0.0; 3]; 8];
-        for (k, b) in self.geometry.predict(&truth).iter().enumerate() {
+        for (k, s) in self.geometry.sensors_mm().iter().enumerate() {
+            let b = self.magnets.field_ut(&truth, &state.rotation, s);
             for a in 0..3 {
                 let n: f64 = StandardNormal.sample(&mut self.rng);
-                field[k][a] = b[a] + n * 0.025;
+                field[k][a] = b[a] + n * self.noise_ut;
             }
         }
         let sample = Sample {
@@ -69,7 +87,7 @@ impl Run {
             sensor_count: 8,
         };
         self.seq += 1;
-        (sample, state.rotation, truth.moment_matrix())
+        (sample, state.rotation, truth)
     }
 }
 
@@ -155,6 +173,147 @@ fn eye_like_motion_torsion_against_the_truth() {
     let rms = (sq / count as f64).sqrt();
     eprintln!("eye-like motion: torsion error {rms:.4}° rms over {count} samples");
     assert!(rms <= 0.05, "torsion error {rms}° rms");
+}
+
+/// What one field model achieves on ten minutes of one scenario.
+#[derive(Debug)]
+struct Accuracy {
+    orientation_deg: f64,
+    position_mm: f64,
+    torsion_rms_deg: f64,
+    residual_sigma: f64,
+}
+
+/// `seconds` of `scenario` at 200 Sa/s with per-axis noise `noise_ut`, tracked in `mode` (auto:
+/// 15 parameters, then 9 with the ⟨R⟩ it identifies, as `magtrack up` does; rigid: 9 with the
+/// configured structure) by both models on the same samples. The gaze reference is taken from the
+/// first 20 samples in 9-parameter mode; the truth's from the same samples.
+fn compare_models(scenario: &str, mode: TrackMode, seconds: f64, noise_ut: f64) -> Vec<(ModelName, Accuracy)> {
+    let rate_hz = 200.0;
+    let mut run = Run::with_noise(scenario, rate_hz, noise_ut);
+    let mut dipole_config = Config::defaults();
+    dipole_config.array.noise_ut = noise_ut;
+    dipole_config.assembly.model = Some(ModelName::Dipole);
+    let geometries = [run.geometry.clone(), dipole_config.geometry().unwrap()];
+    let u0 = Vec3::new(0.0, 0.0, -1.0);
+    let fixation = 20u32;
+    struct State {
+        engine: Engine,
+        reference_at: Option<usize>,
+        truth_ms: Vec<Mat3>,
+        truth_reference: Option<GazeReference>,
+        orientation: Vec<f64>,
+        position: Vec<f64>,
+        residual: Vec<f64>,
+        torsion_sq: f64,
+        torsion_n: usize,
+    }
+    let mut states: Vec<State> = geometries
+        .iter()
+        .map(|g| State {
+            engine: Engine::new(g, Structure { r: run.structure }, mode),
+            reference_at: None,
+            truth_ms: Vec::new(),
+            truth_reference: None,
+            orientation: Vec::new(),
+            position: Vec::new(),
+            residual: Vec::new(),
+            torsion_sq: 0.0,
+            torsion_n: 0,
+        })
+        .collect();
+    let n = (seconds * rate_hz) as usize;
+    for i in 0..n {
+        let (sample, rotation, truth) = run.next_with_truth();
+        let m = truth.moment_matrix();
+        for st in &mut states {
+            let (pose, completions) = st.engine.process(&sample, 0, || 0);
+            assert_eq!(pose.status, POSE_LOCKED, "{scenario}, sample {i}");
+            if pose.mode != 9 {
+                continue;
+            }
+            if st.reference_at.is_none() {
+                let request = TrackerRequest::SetGazeReference { samples: fixation, direction: [u0.x, u0.y, u0.z] };
+                assert!(matches!(st.engine.request(request), Outcome::Deferred(_)));
+                st.reference_at = Some(i);
+                continue;
+            }
+            if st.truth_ms.len() < fixation as usize {
+                st.truth_ms.push(m);
+            }
+            if !completions.is_empty() {
+                st.truth_reference = GazeReference::from_fixation(&st.truth_ms, u0);
+            }
+            st.orientation.push(log_so3(&(rotation_of(&pose) * rotation.inverse())).norm().to_degrees());
+            st.position.push((Vec3::from(pose.r_mm) - truth.r_mm).norm());
+            st.residual.push(pose.rms_nt * 1e-3 / run.geometry.noise_ut());
+            if let Some(reference) = &st.truth_reference
+                && completions.is_empty()
+            {
+                let want = reference.evaluate(&m).unwrap().torsion_deg;
+                st.torsion_sq += (pose.torsion_deg - want).powi(2);
+                st.torsion_n += 1;
+            }
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    states
+        .iter_mut()
+        .zip([ModelName::Finite, ModelName::Dipole])
+        .map(|(st, name)| {
+            assert!(
+                st.orientation.len() > n * 9 / 10,
+                "{name:?}: only {} samples in 9-parameter mode",
+                st.orientation.len()
+            );
+            assert_eq!(st.engine.lock_losses(), 0, "{name:?}");
+            let accuracy = Accuracy {
+                orientation_deg: median(&mut st.orientation),
+                position_mm: median(&mut st.position),
+                torsion_rms_deg: (st.torsion_sq / st.torsion_n as f64).sqrt(),
+                residual_sigma: median(&mut st.residual),
+            };
+            eprintln!(
+                "{scenario}, exact disks, σ = {noise_ut} µT, {mode:?}, {} model: {accuracy:?} over {} samples",
+                name.as_str(),
+                st.torsion_n
+            );
+            (name, accuracy)
+        })
+        .collect()
+}
+
+fn finite_model_is_accurate_and_dipoles_are_not(scenario: &str) {
+    let results = compare_models(scenario, TrackMode::Auto, 600.0, 0.025);
+    let (finite, dipole) = (&results[0].1, &results[1].1);
+    assert!(finite.orientation_deg <= 0.05, "{scenario}: finite model orientation {finite:?}");
+    assert!(finite.position_mm <= 0.02, "{scenario}: finite model position {finite:?}");
+    assert!(finite.torsion_rms_deg <= 0.03, "{scenario}: finite model torsion {finite:?}");
+    assert!(finite.residual_sigma <= 1.1, "{scenario}: finite model residual {finite:?}");
+    // The same data through point dipoles: worse, though at σ = 25 nT and ≈30 mm from the
+    // sensors the noise hides much of the model error…
+    assert!(dipole.orientation_deg >= 1.2 * finite.orientation_deg, "{scenario}: dipole {dipole:?} vs {finite:?}");
+    assert!(dipole.residual_sigma > finite.residual_sigma, "{scenario}: dipole {dipole:?} vs {finite:?}");
+    // …so one more minute with σ = 2.5 nT: the finite model's errors fall with the noise, the
+    // dipoles' stay at their model bias.
+    let results = compare_models(scenario, TrackMode::Rigid, 60.0, 0.0025);
+    let (finite, dipole) = (&results[0].1, &results[1].1);
+    assert!(dipole.orientation_deg >= 3.0 * finite.orientation_deg, "{scenario}, σ = 2.5 nT: {dipole:?} vs {finite:?}");
+    assert!(dipole.residual_sigma >= 3.0 * finite.residual_sigma, "{scenario}, σ = 2.5 nT: {dipole:?} vs {finite:?}");
+    assert!(finite.residual_sigma <= 1.1, "{scenario}, σ = 2.5 nT: finite model residual {finite:?}");
+}
+
+#[test]
+fn exact_disks_helical_ten_minutes_finite_model_against_dipoles() {
+    finite_model_is_accurate_and_dipoles_are_not("helical");
+}
+
+#[test]
+fn exact_disks_eye_like_ten_minutes_finite_model_against_dipoles() {
+    finite_model_is_accurate_and_dipoles_are_not("eye");
 }
 
 #[test]

@@ -1,9 +1,12 @@
 //! The shipped defaults (`defaults.toml`) and the configuration a user may replace: the sensor
-//! array, the assembly's structure and the reference pose, parsed from TOML text.
+//! array, the assembly's structure, its magnets and field model, and the reference pose, parsed
+//! from TOML text.
 
 use serde::Deserialize;
 
 use crate::error::{Error, invalid};
+use crate::field_model::{FieldModel, ModelName};
+use crate::magnet::{MAX_POLARISATION_T, MagnetSpec, RealMagnets};
 use crate::model::{DualDipole, Geometry, RigidPose};
 use crate::rotation::EulerZxz;
 use crate::{Mat3, Vec3};
@@ -49,6 +52,15 @@ pub struct Assembly {
     pub beta_deg: f64,
     /// Polar angle of m2 from ζ, degrees.
     pub gamma_deg: f64,
+    /// The field model of the fits; `finite` when both magnets are described, else `dipole`.
+    #[serde(default)]
+    pub model: Option<ModelName>,
+    /// The first magnet's cylinder (absent: a point dipole).
+    #[serde(default)]
+    pub m1_magnet: Option<MagnetSpec>,
+    /// The second magnet's cylinder.
+    #[serde(default)]
+    pub m2_magnet: Option<MagnetSpec>,
 }
 
 /// `[reference_pose]`.
@@ -77,9 +89,11 @@ impl Config {
         Ok(config)
     }
 
-    /// The sensor geometry.
+    /// The sensor geometry, with the assembly's field model.
     pub fn geometry(&self) -> Result<Geometry, Error> {
-        Geometry::new(self.array.sensors_mm.iter().map(|p| Vec3::from(*p)).collect(), self.array.noise_ut)
+        let geometry =
+            Geometry::new(self.array.sensors_mm.iter().map(|p| Vec3::from(*p)).collect(), self.array.noise_ut)?;
+        Ok(geometry.with_field_model(self.assembly.field_model()?))
     }
 
     /// The reference pose as a rigid pose.
@@ -99,6 +113,65 @@ impl Config {
 }
 
 impl Assembly {
+    /// Both magnets' cylinders, when the configuration describes them.
+    pub fn magnet_specs(&self) -> Result<Option<[MagnetSpec; 2]>, Error> {
+        match (&self.m1_magnet, &self.m2_magnet) {
+            (Some(a), Some(b)) => {
+                a.validate("m1_magnet")?;
+                b.validate("m2_magnet")?;
+                Ok(Some([a.clone(), b.clone()]))
+            }
+            (None, None) => Ok(None),
+            _ => Err(invalid(
+                "m1_magnet",
+                "describe both magnets ([assembly.m1_magnet] and [assembly.m2_magnet]) or neither",
+            )),
+        }
+    }
+
+    /// The field model the fits use: `model` if given, else `finite` when the magnets are described.
+    pub fn field_model(&self) -> Result<FieldModel, Error> {
+        let specs = self.magnet_specs()?;
+        match (self.model, specs) {
+            (Some(ModelName::Dipole), _) | (None, None) => Ok(FieldModel::dipole()),
+            (Some(ModelName::Finite) | None, Some(specs)) => FieldModel::finite(&specs, &self.structure()?),
+            (Some(ModelName::Finite), None) => Err(invalid(
+                "model",
+                "\"finite\" needs the magnets' shapes: add [assembly.m1_magnet] and [assembly.m2_magnet]",
+            )),
+        }
+    }
+
+    /// The real magnets (what the simulator's exact field is made of), when described.
+    pub fn real_magnets(&self) -> Result<Option<RealMagnets>, Error> {
+        self.magnet_specs()?.map(|specs| RealMagnets::new(specs, &self.structure()?)).transpose()
+    }
+
+    /// One line per magnet: its cylinder and the polarisation J = µ0|m|/V its moment implies, with
+    /// a warning where J is beyond what Nd-Fe-B reaches. Empty without magnet geometry.
+    pub fn magnet_notes(&self) -> Vec<String> {
+        let Ok(Some(specs)) = self.magnet_specs() else { return Vec::new() };
+        [("m1", self.m1_mam2), ("m2", self.m2_mam2)]
+            .iter()
+            .zip(&specs)
+            .map(|((name, moment), spec)| {
+                let j = spec.polarisation_t(*moment);
+                let mut line = format!(
+                    "{name}: {} × {} mm cylinder, {:?} magnetisation, |m| = {moment} mA·m² → J = {j:.3} T",
+                    spec.diameter_mm, spec.length_mm, spec.magnetisation
+                )
+                .replace("Axial", "axial")
+                .replace("Diametral", "diametral");
+                if j > MAX_POLARISATION_T {
+                    line.push_str(&format!(
+                        " — WARNING: beyond the ≈{MAX_POLARISATION_T} T Nd-Fe-B can have; check the moment or the size"
+                    ));
+                }
+                line
+            })
+            .collect()
+    }
+
     /// The upper-triangular structure matrix R of the assembly (paper eq. 4).
     pub fn structure(&self) -> Result<Mat3, Error> {
         for (what, v) in [("m1_mam2", self.m1_mam2), ("m2_mam2", self.m2_mam2), ("d_mm", self.d_mm)] {

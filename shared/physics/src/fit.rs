@@ -13,8 +13,9 @@ use nalgebra::{
     DefaultAllocator, Dim, DimMax, DimMaximum, DimMin, Dyn, OMatrix, OVector, Rotation3, SVector, U1, U9, U15, U24,
 };
 
-use crate::model::{DualDipole, Geometry, RigidPose, dipole_field_gradient, dipole_tensor};
-use crate::rotation::{exp_so3, left_jacobian, skew};
+use crate::field_model::FieldModel;
+use crate::model::{DualDipole, Geometry, RigidPose};
+use crate::rotation::{exp_so3, left_jacobian};
 use crate::{Mat3, Vec3};
 
 /// Which Levenberg–Marquardt implementation solves a fit.
@@ -84,6 +85,7 @@ pub struct Fit9 {
 
 /// The 15-parameter problem for one sample.
 pub(crate) struct Problem15<'a, M: Dim> {
+    model: &'a FieldModel,
     sensors: &'a [Vec3],
     sample: &'a [Vec3],
     rows: M,
@@ -92,19 +94,16 @@ pub(crate) struct Problem15<'a, M: Dim> {
 }
 
 impl<'a, M: Dim> Problem15<'a, M> {
-    pub(crate) fn new(sensors: &'a [Vec3], sample: &'a [Vec3], rows: M, guess: &DualDipole) -> Self {
-        Self { sensors, sample, rows, x: guess.to_vector(), jacobians: Cell::new(0) }
+    pub(crate) fn new(geometry: &'a Geometry, sample: &'a [Vec3], rows: M, guess: &DualDipole) -> Self {
+        Self {
+            model: geometry.field_model(),
+            sensors: geometry.sensors_mm(),
+            sample,
+            rows,
+            x: guess.to_vector(),
+            jacobians: Cell::new(0),
+        }
     }
-}
-
-/// Fills the 3×15 block of sensor `s` for state `p`: columns r, B_geo, m1, D, m2.
-#[inline]
-pub(crate) fn jacobian15_block(p: &DualDipole, s: &Vec3) -> [Mat3; 5] {
-    let d1 = s - p.r_mm;
-    let d2 = d1 - p.d_mm;
-    let j1 = dipole_field_gradient(&p.m1_mam2, &d1);
-    let j2 = dipole_field_gradient(&p.m2_mam2, &d2);
-    [-(j1 + j2), Mat3::identity(), dipole_tensor(&d1), -j2, dipole_tensor(&d2)]
 }
 
 impl<M: Dim> LeastSquaresProblem<f64, M, U15> for Problem15<'_, M>
@@ -127,7 +126,7 @@ where
         let p = DualDipole::from_vector(&self.x);
         let mut out = OVector::<f64, M>::zeros_generic(self.rows, U1);
         for (k, (s, b)) in self.sensors.iter().zip(self.sample).enumerate() {
-            let f = p.field_at(s) - b;
+            let f = self.model.field15(&p, s) - b;
             out.fixed_rows_mut::<3>(3 * k).copy_from(&f);
         }
         Some(out)
@@ -138,7 +137,7 @@ where
         let p = DualDipole::from_vector(&self.x);
         let mut jac = OMatrix::<f64, M, U15>::zeros_generic(self.rows, U15);
         for (k, s) in self.sensors.iter().enumerate() {
-            for (c, block) in jacobian15_block(&p, s).iter().enumerate() {
+            for (c, block) in self.model.block15(&p, s).1.iter().enumerate() {
                 jac.fixed_view_mut::<3, 3>(3 * k, 3 * c).copy_from(block);
             }
         }
@@ -148,6 +147,7 @@ where
 
 /// The 9-parameter problem: x = (r, B_geo, φ) with U = exp([φ]×) · U_ref.
 pub(crate) struct Problem9<'a, M: Dim> {
+    geometry: &'a Geometry,
     sensors: &'a [Vec3],
     sample: &'a [Vec3],
     rows: M,
@@ -158,11 +158,26 @@ pub(crate) struct Problem9<'a, M: Dim> {
 }
 
 impl<'a, M: Dim> Problem9<'a, M> {
-    pub(crate) fn new(sensors: &'a [Vec3], sample: &'a [Vec3], rows: M, structure: &Mat3, guess: &RigidPose) -> Self {
+    pub(crate) fn new(
+        geometry: &'a Geometry,
+        sample: &'a [Vec3],
+        rows: M,
+        structure: &Mat3,
+        guess: &RigidPose,
+    ) -> Self {
         let mut x = SVector::<f64, 9>::zeros();
         x.fixed_rows_mut::<3>(0).copy_from(&guess.r_mm);
         x.fixed_rows_mut::<3>(3).copy_from(&guess.b_geo_ut);
-        Self { sensors, sample, rows, structure: *structure, u_ref: guess.rotation, x, jacobians: Cell::new(0) }
+        Self {
+            geometry,
+            sensors: geometry.sensors_mm(),
+            sample,
+            rows,
+            structure: *structure,
+            u_ref: guess.rotation,
+            x,
+            jacobians: Cell::new(0),
+        }
     }
 
     fn phi(&self) -> Vec3 {
@@ -176,18 +191,6 @@ impl<'a, M: Dim> Problem9<'a, M> {
             rotation: exp_so3(&self.phi()) * self.u_ref,
         }
     }
-}
-
-/// Fills the 3×9 block of sensor `s`: columns r, B_geo, φ (before the factor J_l(φ)).
-#[inline]
-pub(crate) fn jacobian9_block(p: &DualDipole, s: &Vec3) -> [Mat3; 3] {
-    let d1 = s - p.r_mm;
-    let d2 = d1 - p.d_mm;
-    let j1 = dipole_field_gradient(&p.m1_mam2, &d1);
-    let j2 = dipole_field_gradient(&p.m2_mam2, &d2);
-    // ∂m/∂φ = −[m]× J_l, ∂D/∂φ = −[D]× J_l and ∂B₂/∂D = −J₂.
-    let rot = -(dipole_tensor(&d1) * skew(&p.m1_mam2)) - dipole_tensor(&d2) * skew(&p.m2_mam2) + j2 * skew(&p.d_mm);
-    [-(j1 + j2), Mat3::identity(), rot]
 }
 
 impl<M: Dim> LeastSquaresProblem<f64, M, U9> for Problem9<'_, M>
@@ -207,21 +210,24 @@ where
     }
 
     fn residuals(&self) -> Option<OVector<f64, M>> {
-        let p = self.pose().to_dual(&self.structure);
+        let (p, axes) = self.geometry.rigid_sources(&self.structure, &self.pose());
+        let model = self.geometry.field_model();
         let mut out = OVector::<f64, M>::zeros_generic(self.rows, U1);
         for (k, (s, b)) in self.sensors.iter().zip(self.sample).enumerate() {
-            out.fixed_rows_mut::<3>(3 * k).copy_from(&(p.field_at(s) - b));
+            out.fixed_rows_mut::<3>(3 * k).copy_from(&(model.field9(&p, &axes, s) - b));
         }
         Some(out)
     }
 
     fn jacobian(&self) -> Option<OMatrix<f64, M, U9>> {
         self.jacobians.set(self.jacobians.get() + 1);
-        let p = self.pose().to_dual(&self.structure);
+        let (p, axes) = self.geometry.rigid_sources(&self.structure, &self.pose());
+        let model = self.geometry.field_model();
         let jl = left_jacobian(&self.phi());
         let mut jac = OMatrix::<f64, M, U9>::zeros_generic(self.rows, U9);
         for (k, s) in self.sensors.iter().enumerate() {
-            let [jr, jb, jphi] = jacobian9_block(&p, s);
+            // ∂v/∂φ = −[v]× J_l(φ) for every rotated vector v: the block's φ column times J_l.
+            let [jr, jb, jphi] = model.block9(&p, &axes, s).1;
             jac.fixed_view_mut::<3, 3>(3 * k, 0).copy_from(&jr);
             jac.fixed_view_mut::<3, 3>(3 * k, 3).copy_from(&jb);
             jac.fixed_view_mut::<3, 3>(3 * k, 6).copy_from(&(jphi * jl));
@@ -235,7 +241,7 @@ pub(crate) fn jacobian15(geometry: &Geometry, pose: &DualDipole) -> nalgebra::DM
     let k = geometry.len();
     let mut jac = nalgebra::DMatrix::zeros(3 * k, 15);
     for (i, s) in geometry.sensors_mm().iter().enumerate() {
-        for (c, block) in jacobian15_block(pose, s).iter().enumerate() {
+        for (c, block) in geometry.field_model().block15(pose, s).1.iter().enumerate() {
             jac.fixed_view_mut::<3, 3>(3 * i, 3 * c).copy_from(block);
         }
     }
@@ -245,10 +251,10 @@ pub(crate) fn jacobian15(geometry: &Geometry, pose: &DualDipole) -> nalgebra::DM
 /// The full Jacobian of the 9-parameter model at `pose` with φ = 0 (3K × 9, dynamic).
 pub(crate) fn jacobian9(geometry: &Geometry, structure: &Mat3, pose: &RigidPose) -> nalgebra::DMatrix<f64> {
     let k = geometry.len();
-    let p = pose.to_dual(structure);
+    let (p, axes) = geometry.rigid_sources(structure, pose);
     let mut jac = nalgebra::DMatrix::zeros(3 * k, 9);
     for (i, s) in geometry.sensors_mm().iter().enumerate() {
-        for (c, block) in jacobian9_block(&p, s).iter().enumerate() {
+        for (c, block) in geometry.field_model().block9(&p, &axes, s).1.iter().enumerate() {
             jac.fixed_view_mut::<3, 3>(3 * i, 3 * c).copy_from(block);
         }
     }
@@ -287,7 +293,7 @@ where
     let sample = problem.sample;
     let (problem, rep) = solver(options).minimize::<U9, M, _>(problem);
     let pose = problem.pose();
-    let rms = geometry.rms_residual_ut(&pose.to_dual(&problem.structure), sample);
+    let rms = geometry.rms_residual_rigid_ut(&problem.structure, &pose, sample);
     Fit9 { pose, report: report(&rep.termination, rep.number_of_evaluations, problem.jacobians.get(), rms) }
 }
 
@@ -298,6 +304,17 @@ pub fn fit15(geometry: &Geometry, sample: &[Vec3], guess: &DualDipole, options: 
     match options.solver {
         Solver::Direct => crate::solver::fit15_direct(geometry, sample, guess, options),
         Solver::Minpack => fit15_minpack(geometry, sample, guess, options),
+    }
+}
+
+/// `fit` with its labels swapped (the twin), refitted from there where the field model tells the
+/// magnets apart (finite magnets of different shapes); a point-dipole twin is already a minimum.
+pub fn swapped_labels(geometry: &Geometry, sample: &[Vec3], fit: &Fit15, options: &FitOptions) -> Fit15 {
+    let twin = fit.pose.twin();
+    if geometry.field_model().labels_matter() {
+        fit15(geometry, sample, &twin, options)
+    } else {
+        Fit15 { pose: twin, report: fit.report }
     }
 }
 
@@ -313,9 +330,9 @@ pub fn fit9(geometry: &Geometry, sample: &[Vec3], structure: &Mat3, guess: &Rigi
 fn fit15_minpack(geometry: &Geometry, sample: &[Vec3], guess: &DualDipole, options: &FitOptions) -> Fit15 {
     let sensors = geometry.sensors_mm();
     if sensors.len() == 8 {
-        run15(options, Problem15::new(sensors, sample, U24, guess), geometry)
+        run15(options, Problem15::new(geometry, sample, U24, guess), geometry)
     } else {
-        run15(options, Problem15::new(sensors, sample, Dyn(3 * sensors.len()), guess), geometry)
+        run15(options, Problem15::new(geometry, sample, Dyn(3 * sensors.len()), guess), geometry)
     }
 }
 
@@ -329,9 +346,9 @@ fn fit9_minpack(
 ) -> Fit9 {
     let sensors = geometry.sensors_mm();
     if sensors.len() == 8 {
-        run9(options, Problem9::new(sensors, sample, U24, structure, guess), geometry)
+        run9(options, Problem9::new(geometry, sample, U24, structure, guess), geometry)
     } else {
-        run9(options, Problem9::new(sensors, sample, Dyn(3 * sensors.len()), structure, guess), geometry)
+        run9(options, Problem9::new(geometry, sample, Dyn(3 * sensors.len()), structure, guess), geometry)
     }
 }
 
@@ -346,7 +363,7 @@ pub mod testing {
         sample: &[Vec3],
         pose: &DualDipole,
     ) -> (nalgebra::DVector<f64>, OMatrix<f64, Dyn, U15>) {
-        let p = Problem15::new(geometry.sensors_mm(), sample, Dyn(3 * geometry.len()), pose);
+        let p = Problem15::new(geometry, sample, Dyn(3 * geometry.len()), pose);
         (p.residuals().unwrap(), p.jacobian().unwrap())
     }
 
@@ -359,7 +376,7 @@ pub mod testing {
         x: &SVector<f64, 9>,
     ) -> nalgebra::DVector<f64> {
         let guess = RigidPose { r_mm: Vec3::zeros(), b_geo_ut: Vec3::zeros(), rotation: *u_ref };
-        let mut p = Problem9::new(geometry.sensors_mm(), sample, Dyn(3 * geometry.len()), structure, &guess);
+        let mut p = Problem9::new(geometry, sample, Dyn(3 * geometry.len()), structure, &guess);
         p.set_params(x);
         p.residuals().unwrap()
     }
@@ -373,7 +390,7 @@ pub mod testing {
         x: &SVector<f64, 9>,
     ) -> OMatrix<f64, Dyn, U9> {
         let guess = RigidPose { r_mm: Vec3::zeros(), b_geo_ut: Vec3::zeros(), rotation: *u_ref };
-        let mut p = Problem9::new(geometry.sensors_mm(), sample, Dyn(3 * geometry.len()), structure, &guess);
+        let mut p = Problem9::new(geometry, sample, Dyn(3 * geometry.len()), structure, &guess);
         p.set_params(x);
         p.jacobian().unwrap()
     }

@@ -1,16 +1,22 @@
-//! magtrack-physics: the dual-dipole model of Bevilacqua, Biancalana & Dancheva, its analytic
-//! Jacobians, the 15- and 9-parameter Levenberg–Marquardt fits, the first-point lock, tracking,
-//! structure (QR), precision (SVD), gaze and torsion, uncertainties and statistics. Pure, no I/O.
+//! magtrack-physics: the dual-magnet model of Bevilacqua, Biancalana & Dancheva (point dipoles, or
+//! finite cylinders as dipole + l = 3 + l = 5 terms), its analytic Jacobians, the 15- and
+//! 9-parameter Levenberg–Marquardt fits, the first-point lock, tracking, structure (QR), precision
+//! (SVD), gaze and torsion, uncertainties and statistics, and the exact field of real cylinders.
+//! Pure, no I/O.
 //!
 //! Units at this API are the paper's: positions in mm, fields in µT, moments in mA·m²,
 //! angles in rad unless a name says otherwise.
 
 pub mod calibration;
 pub mod config;
+pub mod cylinder;
 pub mod error;
+pub mod field_model;
+pub mod finite;
 pub mod fit;
 pub mod gaze;
 pub mod lock;
+pub mod magnet;
 pub mod model;
 pub mod rotation;
 pub mod solver;
@@ -21,9 +27,11 @@ pub mod uncertainty;
 
 pub use config::{Assembly, Config, ReferencePose, SensorArray};
 pub use error::Error;
+pub use field_model::{FieldModel, ModelName};
 pub use fit::{Fit9, Fit15, FitOptions, FitReport, Solver, fit9, fit15};
 pub use gaze::{GazeReference, GazeResult};
 pub use lock::{LockOptions, LockOutcome, Locker};
+pub use magnet::{MagnetSpec, Magnetisation, RealMagnets};
 pub use model::{DIPOLE_CONSTANT, DualDipole, Geometry, RigidPose};
 pub use rotation::EulerZxz;
 pub use structure::{Precision, Structure};

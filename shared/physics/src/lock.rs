@@ -15,7 +15,7 @@ use nalgebra::{DMatrix, DVector, Dyn, Matrix6, SMatrix, SVector, Vector6};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::fit::{Fit15, FitOptions, fit15};
+use crate::fit::{Fit15, FitOptions, fit15, swapped_labels};
 use crate::model::{DualDipole, Geometry, dipole_field_gradient, dipole_tensor};
 use crate::{Mat3, Vec3};
 
@@ -257,69 +257,79 @@ impl Locker {
     /// them, pairs straddling it along a fixed set of directions and separations. Every
     /// candidate is scored by its linear least-squares cost; the best are refined off the grid
     /// as pairs and polished with the full 15-parameter fit, in order of cost. The first
-    /// polished fit at or below `accept_rms_ut` ends the search; otherwise the lowest wins.
+    /// polished fit at or below `accept_rms_ut` ends the search; otherwise a second, wider pass
+    /// (two more centres, twice the candidates each) runs, and then the lowest wins. The wider pass
+    /// is for the rare sample whose true pair scores low by the linear (point-dipole) cost, which
+    /// finite magnets make a little less exact.
     pub fn lock(&self, sample: &[Vec3]) -> LockOutcome {
         let sensors = self.geometry.sensors_mm();
         let patience = self.options.varpro_patience;
         let s1 = self.stage1(sample);
-        let firsts = self.local_minima(&s1.cost, |_| true, self.options.first_candidates);
         let mut best: Option<Fit15> = None;
         let mut attempts = 0;
         let mut tried: Vec<(Vec3, Vec3)> = Vec::new();
+        let passes = [
+            (self.options.first_candidates, self.options.polish_per_centre),
+            (self.options.first_candidates + 2, 2 * self.options.polish_per_centre),
+        ];
         // Centres in order of their single-dipole cost; the next is looked at only when the
         // candidates of this one gave no acceptable fit.
-        for &i in &firsts {
-            let centre = refine_positions(sensors, sample, &[self.points[i]], patience)
-                .map(|(p, _, _)| p[0])
-                .filter(|p| (p - self.points[i]).norm() < 3.0 * self.options.grid_step_mm)
-                .unwrap_or(self.points[i]);
-            let mut candidates: Vec<(f64, Vec3, Vec3)> = Vec::new();
-            let cost = self.stage2(sample, &s1, &centre);
-            for j in self.local_minima(&cost, |j| cost[j].is_finite(), self.options.second_candidates) {
-                candidates.push((cost[j], centre, self.points[j]));
-            }
-            for u in &self.directions {
-                for &separation in &self.options.separations_mm {
-                    for fraction in [1.0 / 3.0, 0.5] {
-                        let (p1, p2) =
-                            (centre - u * (fraction * separation), centre + u * ((1.0 - fraction) * separation));
-                        if let Some(c) = pair_cost(sensors, sample, &p1, &p2) {
-                            candidates.push((c, p1, p2));
+        for (first_candidates, polish_per_centre) in passes {
+            let firsts = self.local_minima(&s1.cost, |_| true, first_candidates);
+            for &i in &firsts {
+                let centre = refine_positions(sensors, sample, &[self.points[i]], patience)
+                    .map(|(p, _, _)| p[0])
+                    .filter(|p| (p - self.points[i]).norm() < 3.0 * self.options.grid_step_mm)
+                    .unwrap_or(self.points[i]);
+                let mut candidates: Vec<(f64, Vec3, Vec3)> = Vec::new();
+                let cost = self.stage2(sample, &s1, &centre);
+                for j in self.local_minima(&cost, |j| cost[j].is_finite(), self.options.second_candidates) {
+                    candidates.push((cost[j], centre, self.points[j]));
+                }
+                for u in &self.directions {
+                    for &separation in &self.options.separations_mm {
+                        for fraction in [1.0 / 3.0, 0.5] {
+                            let (p1, p2) =
+                                (centre - u * (fraction * separation), centre + u * ((1.0 - fraction) * separation));
+                            if let Some(c) = pair_cost(sensors, sample, &p1, &p2) {
+                                candidates.push((c, p1, p2));
+                            }
                         }
                     }
                 }
-            }
-            candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
-            for (_, p1, p2) in candidates.into_iter().take(self.options.polish_per_centre) {
-                let refined = if self.options.refine_pairs {
-                    refine_positions(sensors, sample, &[p1, p2], patience)
-                } else {
-                    linear_guess(sensors, sample, &[p1, p2])
-                };
-                let Some((p, b_geo, m)) = refined else {
-                    continue;
-                };
-                // Candidates that refine to a pair already polished add nothing.
-                let same = |(a, b): &(Vec3, Vec3)| {
-                    ((a - p[0]).norm() < 0.5 && (b - p[1]).norm() < 0.5)
-                        || ((a - p[1]).norm() < 0.5 && (b - p[0]).norm() < 0.5)
-                };
-                if tried.iter().any(same) {
-                    continue;
-                }
-                tried.push((p[0], p[1]));
-                let guess = DualDipole { r_mm: p[0], b_geo_ut: b_geo, m1_mam2: m[0], d_mm: p[1] - p[0], m2_mam2: m[1] };
-                let fit = fit15(&self.geometry, sample, &guess, &self.options.fit);
-                attempts += 1;
-                if fit.pose.is_finite() && best.is_none_or(|b| fit.report.rms_ut < b.report.rms_ut) {
-                    best = Some(fit);
-                }
-                if best.is_some_and(|b| b.report.rms_ut <= self.options.accept_rms_ut) {
-                    return finish(best, attempts, &self.geometry, sample);
+                candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
+                for (_, p1, p2) in candidates.into_iter().take(polish_per_centre) {
+                    let refined = if self.options.refine_pairs {
+                        refine_positions(sensors, sample, &[p1, p2], patience)
+                    } else {
+                        linear_guess(sensors, sample, &[p1, p2])
+                    };
+                    let Some((p, b_geo, m)) = refined else {
+                        continue;
+                    };
+                    // Candidates that refine to a pair already polished add nothing.
+                    let same = |(a, b): &(Vec3, Vec3)| {
+                        ((a - p[0]).norm() < 0.5 && (b - p[1]).norm() < 0.5)
+                            || ((a - p[1]).norm() < 0.5 && (b - p[0]).norm() < 0.5)
+                    };
+                    if tried.iter().any(same) {
+                        continue;
+                    }
+                    tried.push((p[0], p[1]));
+                    let guess =
+                        DualDipole { r_mm: p[0], b_geo_ut: b_geo, m1_mam2: m[0], d_mm: p[1] - p[0], m2_mam2: m[1] };
+                    let fit = fit15(&self.geometry, sample, &guess, &self.options.fit);
+                    attempts += 1;
+                    if fit.pose.is_finite() && best.is_none_or(|b| fit.report.rms_ut < b.report.rms_ut) {
+                        best = Some(fit);
+                    }
+                    if best.is_some_and(|b| b.report.rms_ut <= self.options.accept_rms_ut) {
+                        return finish(best, attempts, &self.geometry, sample, &self.options.fit);
+                    }
                 }
             }
         }
-        finish(best, attempts, &self.geometry, sample)
+        finish(best, attempts, &self.geometry, sample, &self.options.fit)
     }
 
     /// The paper's first-point procedure: `attempts` LM fits from guesses drawn uniformly in the
@@ -345,7 +355,7 @@ impl Locker {
                 best = Some(fit);
             }
         }
-        finish(best, attempts, &self.geometry, sample)
+        finish(best, attempts, &self.geometry, sample, &self.options.fit)
     }
 }
 
@@ -506,12 +516,19 @@ fn refine_positions(
     Some((positions, b_geo, moments))
 }
 
-fn finish(best: Option<Fit15>, attempts: u32, geometry: &Geometry, sample: &[Vec3]) -> LockOutcome {
+fn finish(
+    best: Option<Fit15>,
+    attempts: u32,
+    geometry: &Geometry,
+    sample: &[Vec3],
+    options: &FitOptions,
+) -> LockOutcome {
     let fit = match best {
-        Some(mut fit) => {
-            fit.pose = fit.pose.labelled_by_strength().0;
-            fit
+        Some(fit) if fit.pose.labelled_by_strength().1 => {
+            let swapped = swapped_labels(geometry, sample, &fit, options);
+            if swapped.pose.is_finite() { swapped } else { Fit15 { pose: fit.pose.twin(), report: fit.report } }
         }
+        Some(fit) => fit,
         // Nothing finite came out (a degenerate sample): report an unconverged zero state.
         None => {
             let zero = DualDipole {

@@ -1,10 +1,12 @@
 //! The forward model: point-dipole fields, their derivatives, the 15-parameter state
-//! `DualDipole` (r, B_geo, m1, D, m2), the 9-parameter `RigidPose`, and the sensor `Geometry`.
+//! `DualDipole` (r, B_geo, m1, D, m2), the 9-parameter `RigidPose`, and the sensor `Geometry`
+//! with the field model its fits use.
 
 use nalgebra::{Rotation3, SVector};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, invalid};
+use crate::field_model::FieldModel;
 use crate::{Mat3, Vec3};
 
 /// µ0/4π in the API's units: B[µT] = 1e5 · (3(m·û)û − m) / |d|³ with d in mm, m in mA·m².
@@ -100,7 +102,8 @@ impl DualDipole {
         Mat3::from_columns(&[self.m1_mam2, self.d_mm, self.m2_mam2])
     }
 
-    /// The field at point `p_mm`, µT.
+    /// The field of two point dipoles at `p_mm`, µT (a geometry's [`Geometry::predict`] uses its
+    /// field model instead).
     pub fn field_at(&self, p_mm: &Vec3) -> Vec3 {
         self.b_geo_ut
             + dipole_field(&self.m1_mam2, &(p_mm - self.r_mm))
@@ -154,18 +157,20 @@ impl RigidPose {
     }
 }
 
-/// The sensor array: K three-axis sensors at known positions, with a per-axis noise level.
+/// The sensor array: K three-axis sensors at known positions, with a per-axis noise level, and
+/// the field model of the magnets they see.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Geometry {
     sensors_mm: Vec<Vec3>,
     noise_ut: f64,
+    field: FieldModel,
 }
 
 /// Fewest sensors for which the 15-parameter problem is determined (3K ≥ 15).
 pub const MIN_SENSORS: usize = 5;
 
 impl Geometry {
-    /// A geometry from sensor positions (mm) and the per-axis noise σ (µT).
+    /// A geometry from sensor positions (mm) and the per-axis noise σ (µT), with point dipoles.
     pub fn new(sensors_mm: Vec<Vec3>, noise_ut: f64) -> Result<Self, Error> {
         if sensors_mm.len() < MIN_SENSORS {
             return Err(invalid(
@@ -179,7 +184,17 @@ impl Geometry {
         if !(noise_ut.is_finite() && noise_ut > 0.0) {
             return Err(invalid("noise_ut", format!("{noise_ut} given; must be a positive number of µT")));
         }
-        Ok(Self { sensors_mm, noise_ut })
+        Ok(Self { sensors_mm, noise_ut, field: FieldModel::dipole() })
+    }
+
+    /// The same sensors with field model `field`.
+    pub fn with_field_model(self, field: FieldModel) -> Self {
+        Self { field, ..self }
+    }
+
+    /// The field model of every fit on this geometry.
+    pub fn field_model(&self) -> &FieldModel {
+        &self.field
     }
 
     /// Sensor positions, mm.
@@ -202,9 +217,21 @@ impl Geometry {
         self.noise_ut
     }
 
-    /// The field every sensor sees for state `pose`.
+    /// The field every sensor sees for state `pose`, by the 15-parameter model.
     pub fn predict(&self, pose: &DualDipole) -> Vec<Vec3> {
-        self.sensors_mm.iter().map(|s| pose.field_at(s)).collect()
+        self.sensors_mm.iter().map(|s| self.field.field15(pose, s)).collect()
+    }
+
+    /// The field every sensor sees for `pose` of structure `structure`, by the 9-parameter model.
+    pub fn predict_rigid(&self, structure: &Mat3, pose: &RigidPose) -> Vec<Vec3> {
+        let (dual, axes) = self.rigid_sources(structure, pose);
+        self.sensors_mm.iter().map(|s| self.field.field9(&dual, &axes, s)).collect()
+    }
+
+    /// The state and the magnets' array-frame axes of `pose` for structure `structure`.
+    pub(crate) fn rigid_sources(&self, structure: &Mat3, pose: &RigidPose) -> (DualDipole, [Vec3; 2]) {
+        let axes = self.field.axes_in_frame(structure).map(|a| pose.rotation * a);
+        (pose.to_dual(structure), axes)
     }
 
     /// Checks that `sample` has one finite field vector per sensor.
@@ -220,7 +247,15 @@ impl Geometry {
 
     /// Root-mean-square of `predict(pose) − sample` over all 3K components, µT.
     pub fn rms_residual_ut(&self, pose: &DualDipole, sample: &[Vec3]) -> f64 {
-        let ss: f64 = self.sensors_mm.iter().zip(sample).map(|(s, b)| (pose.field_at(s) - b).norm_squared()).sum();
-        (ss / (3 * self.len()) as f64).sqrt()
+        rms(self.predict(pose).iter().zip(sample).map(|(p, b)| (p - b).norm_squared()), self.len())
     }
+
+    /// Root-mean-square of `predict_rigid(structure, pose) − sample`, µT.
+    pub fn rms_residual_rigid_ut(&self, structure: &Mat3, pose: &RigidPose, sample: &[Vec3]) -> f64 {
+        rms(self.predict_rigid(structure, pose).iter().zip(sample).map(|(p, b)| (p - b).norm_squared()), self.len())
+    }
+}
+
+fn rms(squares: impl Iterator<Item = f64>, sensors: usize) -> f64 {
+    (squares.sum::<f64>() / (3 * sensors) as f64).sqrt()
 }

@@ -8,7 +8,7 @@
 
 use nalgebra::{Rotation3, SMatrix, SVector};
 
-use crate::fit::{Fit9, Fit15, FitOptions, FitReport, jacobian9_block, jacobian15_block};
+use crate::fit::{Fit9, Fit15, FitOptions, FitReport};
 use crate::model::{DualDipole, Geometry, RigidPose};
 use crate::rotation::exp_so3;
 use crate::{Mat3, Vec3};
@@ -25,7 +25,7 @@ trait Normal<const N: usize> {
 }
 
 struct Model15<'a> {
-    sensors: &'a [Vec3],
+    geometry: &'a Geometry,
     sample: &'a [Vec3],
 }
 
@@ -36,10 +36,11 @@ impl Normal<15> for Model15<'_> {
         let mut a = SMatrix::<f64, 15, 15>::zeros();
         let mut g = SVector::<f64, 15>::zeros();
         let mut cost = 0.0;
-        for (s, b) in self.sensors.iter().zip(self.sample) {
-            let r = p.field_at(s) - b;
+        let model = self.geometry.field_model();
+        for (s, b) in self.geometry.sensors_mm().iter().zip(self.sample) {
+            let (field, blocks) = model.block15(p, s);
+            let r = field - b;
             cost += r.norm_squared();
-            let blocks = jacobian15_block(p, s);
             let mut j = SMatrix::<f64, 3, 15>::zeros();
             for (c, block) in blocks.iter().enumerate() {
                 j.fixed_view_mut::<3, 3>(0, 3 * c).copy_from(block);
@@ -60,7 +61,7 @@ impl Normal<15> for Model15<'_> {
 }
 
 struct Model9<'a> {
-    sensors: &'a [Vec3],
+    geometry: &'a Geometry,
     sample: &'a [Vec3],
     structure: &'a Mat3,
 }
@@ -69,14 +70,15 @@ impl Normal<9> for Model9<'_> {
     type State = RigidPose;
 
     fn normal(&self, pose: &RigidPose) -> Option<(f64, SMatrix<f64, 9, 9>, SVector<f64, 9>)> {
-        let p = pose.to_dual(self.structure);
+        let (p, axes) = self.geometry.rigid_sources(self.structure, pose);
+        let model = self.geometry.field_model();
         let mut a = SMatrix::<f64, 9, 9>::zeros();
         let mut g = SVector::<f64, 9>::zeros();
         let mut cost = 0.0;
-        for (s, b) in self.sensors.iter().zip(self.sample) {
-            let r = p.field_at(s) - b;
+        for (s, b) in self.geometry.sensors_mm().iter().zip(self.sample) {
+            let (field, blocks) = model.block9(&p, &axes, s);
+            let r = field - b;
             cost += r.norm_squared();
-            let blocks = jacobian9_block(&p, s);
             let mut j = SMatrix::<f64, 3, 9>::zeros();
             for (c, block) in blocks.iter().enumerate() {
                 j.fixed_view_mut::<3, 3>(0, 3 * c).copy_from(block);
@@ -156,7 +158,12 @@ fn minimise<const N: usize, M: Normal<N>>(
                 (cost, a, g) = (new_cost, new_a, new_g);
                 lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
                 nu = 2.0;
-                if actual <= options.ftol * old && predicted <= options.ftol * old {
+                // A damped step can reduce little because λ is large, not because the minimum is
+                // near: stop only when the undamped (Gauss–Newton) step would gain little too.
+                if actual <= options.ftol * old
+                    && predicted <= options.ftol * old
+                    && gauss_newton_reduction(&a, &g).is_none_or(|r| r <= options.ftol * old)
+                {
                     return (x, cost, evaluations, true);
                 }
             }
@@ -171,13 +178,27 @@ fn minimise<const N: usize, M: Normal<N>>(
     }
 }
 
+/// gᵀA⁻¹g, the reduction of ‖r‖² the Gauss–Newton step promises (Jacobi-scaled Cholesky), or
+/// `None` where A is singular.
+fn gauss_newton_reduction<const N: usize>(a: &SMatrix<f64, N, N>, g: &SVector<f64, N>) -> Option<f64> {
+    let d = a.diagonal().map(|v| if v > 0.0 { v.sqrt() } else { 1.0 });
+    let mut scaled = *a;
+    for i in 0..N {
+        for j in 0..N {
+            scaled[(i, j)] /= d[i] * d[j];
+        }
+    }
+    let gs = g.component_div(&d);
+    scaled.cholesky().map(|c| gs.dot(&c.solve(&gs)))
+}
+
 fn report(geometry: &Geometry, cost: f64, evaluations: u32, converged: bool) -> FitReport {
     FitReport { rms_ut: (cost / (3 * geometry.len()) as f64).sqrt(), iterations: evaluations, evaluations, converged }
 }
 
 /// The 15-parameter fit by the direct solver (what [`crate::fit15`] runs by default).
 pub(crate) fn fit15_direct(geometry: &Geometry, sample: &[Vec3], guess: &DualDipole, options: &FitOptions) -> Fit15 {
-    let model = Model15 { sensors: geometry.sensors_mm(), sample };
+    let model = Model15 { geometry, sample };
     let (pose, cost, evaluations, converged) = minimise(&model, *guess, options);
     Fit15 { pose, report: report(geometry, cost, evaluations, converged && pose.is_finite()) }
 }
@@ -190,7 +211,7 @@ pub(crate) fn fit9_direct(
     guess: &RigidPose,
     options: &FitOptions,
 ) -> Fit9 {
-    let model = Model9 { sensors: geometry.sensors_mm(), sample, structure };
+    let model = Model9 { geometry, sample, structure };
     let (pose, cost, evaluations, converged) = minimise(&model, *guess, options);
     // Keep the rotation exactly orthogonal after the products of the steps.
     let mut rotation: Rotation3<f64> = pose.rotation;

@@ -13,7 +13,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{Rotation3, SVector};
 
-use crate::fit::{FitOptions, FitReport, fit9, fit15};
+use crate::fit::{Fit15, FitOptions, FitReport, fit9, fit15, swapped_labels};
 use crate::lock::{LockOptions, Locker};
 use crate::model::{DualDipole, Geometry, RigidPose};
 use crate::rotation::nearest_rotation;
@@ -173,26 +173,26 @@ impl Tracker {
         }
         let Some(previous) = self.previous else {
             return match self.fresh(sample) {
-                Some(est) if est.report.rms_ut <= self.options.max_lock_rms_ut => self.accept(est, true),
+                Some(est) if est.report.rms_ut <= self.options.max_lock_rms_ut => self.accept(est, true, sample),
                 _ => self.unfitted(Status::NoLock, sample),
             };
         };
         let warm = self.warm(sample, &previous);
         if !self.suspect(&warm) {
-            return self.accept(warm, false);
+            return self.accept(warm, false, sample);
         }
         match self.fresh(sample) {
             Some(fresh) if fresh.report.rms_ut < 0.5 * warm.report.rms_ut || !warm.pose.is_finite() => {
                 self.lock_losses += 1;
                 self.recent_rms.clear();
                 if fresh.report.rms_ut <= self.options.max_lock_rms_ut {
-                    self.accept(fresh, true)
+                    self.accept(fresh, true, sample)
                 } else {
                     self.reset();
                     self.unfitted(Status::NoLock, sample)
                 }
             }
-            _ if warm.pose.is_finite() => self.accept(warm, false),
+            _ if warm.pose.is_finite() => self.accept(warm, false, sample),
             _ => {
                 self.reset();
                 self.unfitted(Status::NoLock, sample)
@@ -209,10 +209,16 @@ impl Tracker {
         est.report.rms_ut > self.options.lost_factor * level && est.report.rms_ut > self.options.lost_floor_ut
     }
 
-    fn accept(&mut self, mut est: Estimate, acquired: bool) -> Estimate {
+    fn accept(&mut self, mut est: Estimate, acquired: bool, sample: &[Vec3]) -> Estimate {
         if !acquired && let Some(prev) = self.previous {
             let (pose, swapped) = est.pose.labelled_by_continuity(&prev.d_mm);
-            est.pose = pose;
+            if swapped && est.parameters == 15 {
+                let fit = Fit15 { pose: est.pose, report: est.report };
+                let refit = swapped_labels(&self.geometry, sample, &fit, &self.options.fit);
+                (est.pose, est.report) = (refit.pose, refit.report);
+            } else {
+                est.pose = pose;
+            }
             est.twin_swapped = swapped;
         }
         est.acquired = acquired;

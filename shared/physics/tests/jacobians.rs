@@ -1,4 +1,5 @@
-//! The analytic Jacobians of both fits against central finite differences at 100 random poses.
+//! The analytic Jacobians of both fits against central finite differences at 100 random poses,
+//! for every field model (point dipoles, finite axial magnets, a finite diametral magnet).
 
 mod common;
 
@@ -18,10 +19,16 @@ fn assert_columns_close(analytic: &[Vec<f64>], numeric: &[Vec<f64>], what: &str)
 
 #[test]
 fn jacobian15_matches_central_differences_at_100_random_poses() {
-    let (config, geometry) = defaults();
+    for (name, config) in model_configs() {
+        jacobian15_check(name, &config);
+    }
+}
+
+fn jacobian15_check(name: &str, config: &magtrack_physics::Config) {
+    let geometry = config.geometry().unwrap();
     let mut rng = rng(15);
     for _ in 0..100 {
-        let pose = random_dual(&mut rng, &config);
+        let pose = random_dual(&mut rng, config);
         let sample = noisy(&geometry, &pose, 0.5, &mut rng);
         let (_, analytic) = residuals_and_jacobian15(&geometry, &sample, &pose);
         let x = pose.to_vector();
@@ -36,18 +43,24 @@ fn jacobian15_matches_central_differences_at_100_random_poses() {
             numeric.push(((fp - fm) / (2.0 * h)).iter().copied().collect::<Vec<_>>());
         }
         let analytic: Vec<Vec<f64>> = (0..15).map(|j| analytic.column(j).iter().copied().collect()).collect();
-        assert_columns_close(&analytic, &numeric, "15-parameter");
+        assert_columns_close(&analytic, &numeric, &format!("15-parameter, {name}"));
     }
 }
 
 #[test]
 fn jacobian9_matches_central_differences_at_100_random_poses() {
-    let (config, geometry) = defaults();
+    for (name, config) in model_configs() {
+        jacobian9_check(name, &config);
+    }
+}
+
+fn jacobian9_check(name: &str, config: &magtrack_physics::Config) {
+    let geometry = config.geometry().unwrap();
     let structure = config.assembly.structure().unwrap();
     let mut rng = rng(9);
     for _ in 0..100 {
-        let rigid = random_rigid_pose(&mut rng, &config);
-        let sample = noisy(&geometry, &rigid.to_dual(&structure), 0.5, &mut rng);
+        let rigid = random_rigid_pose(&mut rng, config);
+        let sample = noisy_rigid(&geometry, &structure, &rigid, 0.5, &mut rng);
         // Evaluate away from φ = 0 too, where the left Jacobian of SO(3) matters.
         let phi = gaussian_vec(&mut rng) * 0.5;
         let mut x = SVector::<f64, 9>::zeros();
@@ -66,7 +79,7 @@ fn jacobian9_matches_central_differences_at_100_random_poses() {
             numeric.push(((fp - fm) / (2.0 * h)).iter().copied().collect::<Vec<_>>());
         }
         let analytic: Vec<Vec<f64>> = (0..9).map(|j| analytic.column(j).iter().copied().collect()).collect();
-        assert_columns_close(&analytic, &numeric, "9-parameter");
+        assert_columns_close(&analytic, &numeric, &format!("9-parameter, {name}"));
     }
 }
 

@@ -1,5 +1,5 @@
 //! Statistical efficiency: 2000 noisy static samples at the reference pose, tracked as a stream;
-//! the spread of every output against its Cramér–Rao bound.
+//! the spread of every output against its Cramér–Rao bound, for every field model.
 
 mod common;
 
@@ -14,7 +14,13 @@ fn std_dev(values: &[f64]) -> f64 {
 
 #[test]
 fn nine_parameter_outputs_reach_the_cramer_rao_bound() {
-    let (config, geometry) = defaults();
+    for (name, config) in model_configs() {
+        nine_parameter_efficiency(name, &config);
+    }
+}
+
+fn nine_parameter_efficiency(model: &str, config: &magtrack_physics::Config) {
+    let geometry = config.geometry().unwrap();
     let structure = config.assembly.structure().unwrap();
     let truth = config.reference_rigid_pose();
     let sigma = geometry.noise_ut();
@@ -24,7 +30,7 @@ fn nine_parameter_outputs_reach_the_cramer_rao_bound() {
     let mut rng = rng(2000);
     let mut columns = vec![Vec::new(); 9];
     for _ in 0..2000 {
-        let sample = noisy(&geometry, &truth.to_dual(&structure), sigma, &mut rng);
+        let sample = noisy_rigid(&geometry, &structure, &truth, sigma, &mut rng);
         let est = tracker.update(&sample);
         assert_eq!(est.status, Status::Locked);
         // Rotation error as a left perturbation exp([φ]×)·U_true, the bound's parameterisation.
@@ -37,8 +43,8 @@ fn nine_parameter_outputs_reach_the_cramer_rao_bound() {
     let names = ["rx", "ry", "rz", "bx", "by", "bz", "φx", "φy", "φz"];
     for (i, column) in columns.iter().enumerate() {
         let ratio = std_dev(column) / bound[i];
-        eprintln!("{}: std {:.3e}, bound {:.3e}, ratio {ratio:.3}", names[i], std_dev(column), bound[i]);
-        assert!((0.8..=1.2).contains(&ratio), "{}: std/bound = {ratio:.3}", names[i]);
+        eprintln!("{model}: {}: std {:.3e}, bound {:.3e}, ratio {ratio:.3}", names[i], std_dev(column), bound[i]);
+        assert!((0.8..=1.2).contains(&ratio), "{model}: {}: std/bound = {ratio:.3}", names[i]);
     }
     assert_eq!(tracker.lock_losses(), 0);
 }

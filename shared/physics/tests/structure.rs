@@ -90,11 +90,18 @@ fn mean_and_median_structure() {
 
 #[test]
 fn twins_give_the_same_field_and_are_relabelled() {
-    let (config, geometry) = defaults();
+    let config = dipole_config();
+    let geometry = config.geometry().unwrap();
     let pose = config.reference_dual().unwrap();
     let twin = pose.twin();
     let (a, b) = (geometry.predict(&pose), geometry.predict(&twin));
     assert!(a.iter().zip(&b).all(|(x, y)| (x - y).norm() < 1e-12));
+    // Finite magnets of different shapes tell the twins apart (the lock refits a swapped twin).
+    let finite = defaults().1;
+    assert!(finite.field_model().labels_matter());
+    let (a, b) = (finite.predict(&pose), finite.predict(&twin));
+    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+    assert!(worst > 0.01, "finite twins differ by {worst} µT at most");
     let same = |(p, swapped): (DualDipole, bool), want: bool| max_relative_error(&p, &pose) < 1e-14 && swapped == want;
     assert!(same(twin.labelled_by_strength(), true));
     assert!(same(pose.labelled_by_strength(), false));

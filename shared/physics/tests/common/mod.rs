@@ -59,3 +59,36 @@ pub fn max_relative_error(a: &DualDipole, b: &DualDipole) -> f64 {
         .map(|(x, y)| (x - y).norm() / y.norm().max(1e-3))
         .fold(0.0, f64::max)
 }
+
+/// The defaults with the fits' field model forced to point dipoles.
+pub fn dipole_config() -> Config {
+    let mut config = Config::defaults();
+    config.assembly.model = Some(magtrack_physics::ModelName::Dipole);
+    config
+}
+
+/// The defaults with m2 a diametral disk whose axis is along ξ (across its moment, mostly ζ).
+pub fn diametral_config() -> Config {
+    let mut config = Config::defaults();
+    let m2 = config.assembly.m2_magnet.as_mut().unwrap();
+    m2.magnetisation = magtrack_physics::Magnetisation::Diametral;
+    m2.axis_xi = Some([1.0, 0.0, 0.0]);
+    config
+}
+
+/// Every field model the fits have, by name: point dipoles, finite axial (the defaults), finite
+/// with a diametral m2.
+pub fn model_configs() -> Vec<(&'static str, Config)> {
+    vec![("dipole", dipole_config()), ("finite", Config::defaults()), ("finite, diametral m2", diametral_config())]
+}
+
+/// A noisy sample of a rigid pose by the geometry's 9-parameter model.
+pub fn noisy_rigid(
+    geometry: &Geometry,
+    structure: &magtrack_physics::Mat3,
+    pose: &RigidPose,
+    sigma_ut: f64,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Vec3> {
+    geometry.predict_rigid(structure, pose).into_iter().map(|b| b + gaussian_vec(rng) * sigma_ut).collect()
+}
