@@ -113,6 +113,11 @@ pub fn run(args: &TrackArgs) -> anyhow::Result<()> {
         None => Config::defaults(),
     };
     let geometry = config.geometry()?;
+    let field_model = geometry.field_model().name().as_str();
+    eprintln!("magtrack: field model {field_model}");
+    for note in config.assembly.magnet_notes() {
+        eprintln!("magtrack: {note}");
+    }
     let given = match &args.structure {
         Some(path) => {
             let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -133,11 +138,12 @@ pub fn run(args: &TrackArgs) -> anyhow::Result<()> {
             let estimates = track(&geometry, FitMode::Full15, options, &rows);
             let structure = given.or_else(|| median_structure(&estimates));
             let ef = precision(&estimates, structure.as_ref());
-            Tracked { estimates, ef, identified: structure.filter(|_| given.is_none()) }
+            Tracked { field_model, estimates, ef, identified: structure.filter(|_| given.is_none()) }
         }
         ModeArg::Rigid => {
             let structure = given.map_or_else(|| config.assembly.structure().map(|r| Structure { r }), Ok)?;
             Tracked {
+                field_model,
                 estimates: track(&geometry, FitMode::Rigid9(structure), options, &rows),
                 ef: Vec::new(),
                 identified: None,
@@ -161,6 +167,8 @@ pub fn run(args: &TrackArgs) -> anyhow::Result<()> {
 }
 
 pub(crate) struct Tracked {
+    /// The field model of the fits ("dipole" or "finite"), written in every row.
+    pub(crate) field_model: &'static str,
     pub(crate) estimates: Vec<Estimate>,
     /// e, f of each sample's 15-parameter fit against ⟨R⟩, where there is one.
     pub(crate) ef: Vec<Option<(f64, f64)>>,
@@ -201,8 +209,10 @@ fn auto(
     given: Option<Structure>,
     args: &TrackArgs,
 ) -> anyhow::Result<Tracked> {
+    let field_model = geometry.field_model().name().as_str();
     if let Some(s) = given {
         return Ok(Tracked {
+            field_model,
             estimates: track(geometry, FitMode::Rigid9(s), options, rows),
             ef: Vec::new(),
             identified: None,
@@ -232,11 +242,12 @@ fn auto(
         );
         let structure = median_structure(&first_pass);
         let ef = precision(&first_pass, structure.as_ref());
-        return Ok(Tracked { estimates: first_pass, ef, identified: structure });
+        return Ok(Tracked { field_model, estimates: first_pass, ef, identified: structure });
     };
     eprintln!("magtrack: structure stable after {} samples; refitting all with 9 parameters", first_pass.len());
     let ef = precision(&first_pass, Some(&structure));
     Ok(Tracked {
+        field_model,
         estimates: track(geometry, FitMode::Rigid9(structure), options, rows),
         ef,
         identified: Some(structure),
@@ -262,6 +273,7 @@ pub(crate) fn write_poses(
     let mut header: Vec<&str> = POSE_COLUMNS.to_vec();
     header.extend(EXTRA_COLUMNS);
     header.push("torsion_deg");
+    header.push("field_model");
     out.write_record(&header)?;
     let num = |v: f64| v.to_string();
     let blank = String::new;
@@ -297,6 +309,7 @@ pub(crate) fn write_poses(
             Some(g) => rec.extend([num(g.gaze.x), num(g.gaze.y), num(g.gaze.z), num(g.torsion_deg)]),
             None => rec.extend([blank(), blank(), blank(), blank()]),
         }
+        rec.push(result.field_model.to_owned());
         out.write_record(&rec)?;
     }
     out.flush()?;

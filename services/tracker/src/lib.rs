@@ -56,6 +56,14 @@ pub fn run(config: &Config, shutdown: &AtomicBool) -> anyhow::Result<()> {
         None => PhysicsConfig::defaults(),
     };
     let geometry = physics.geometry()?;
+    tracing::info!(field_model = geometry.field_model().name().as_str(), "tracker field model");
+    for note in physics.assembly.magnet_notes() {
+        if note.contains("WARNING") {
+            tracing::warn!("{note}");
+        } else {
+            tracing::info!("{note}");
+        }
+    }
     let configured = Structure { r: physics.assembly.structure()? };
     let mut engine = Engine::new(&geometry, configured, config.mode);
     if let Some(path) = &config.structure {
@@ -149,6 +157,7 @@ pub fn run(config: &Config, shutdown: &AtomicBool) -> anyhow::Result<()> {
                 structure_known: engine.structure_known(),
                 gaze_reference: engine.gaze_reference(),
                 poses,
+                field_model: geometry.field_model().name().as_str().to_owned(),
             };
             if let Ok(message) = JsonMessage::encode(&doc) {
                 let _ = status.send_copy(message);

@@ -258,6 +258,9 @@ pub struct TrackerStatus {
     pub gaze_reference: bool,
     /// Poses published.
     pub poses: u64,
+    /// The field model of the fits: "dipole" (point dipoles) or "finite" (finite magnets).
+    #[serde(default)]
+    pub field_model: String,
 }
 
 #[cfg(test)]

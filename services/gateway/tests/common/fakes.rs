@@ -380,6 +380,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 structure_known: structure.is_some(),
                 gaze_reference: gaze,
                 poses: shared.poses_sent.load(Ordering::Relaxed),
+                field_model: "finite".into(),
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
         }

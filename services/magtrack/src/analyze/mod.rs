@@ -75,6 +75,8 @@ pub struct Gaze {
 pub struct Analysis {
     /// The input, described.
     pub source: String,
+    /// The field model of both passes ("dipole" or "finite").
+    pub field_model: &'static str,
     /// The samples.
     pub rows: Vec<SampleRow>,
     /// The 15-parameter pass.
@@ -175,7 +177,9 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         Some(u0) => Some(gaze_of(&pass15.estimates, &pass9.estimates, u0, args.gaze_samples as usize)?),
         None => None,
     };
-    let mut analysis = Analysis { source: source.describe(), rows, pass15, pass9, ef, median, mean, configured, gaze };
+    let field_model = geometry.field_model().name().as_str();
+    let mut analysis =
+        Analysis { source: source.describe(), field_model, rows, pass15, pass9, ef, median, mean, configured, gaze };
 
     let t = Instant::now();
     let staging = output::Staging::create(&args.out, args.force)?;
@@ -264,10 +268,18 @@ fn gaze_of(e15: &[Estimate], e9: &[Estimate], u0: Vec3, samples: usize) -> anyho
 fn write_poses_both(staging: &output::Staging, a: &mut Analysis) -> anyhow::Result<()> {
     let gaze = a.gaze.as_ref().map(|g| g.references);
     // The writer takes a `Tracked` by reference: lend it the estimates and take them back.
-    let t15 =
-        Tracked { estimates: std::mem::take(&mut a.pass15.estimates), ef: std::mem::take(&mut a.ef), identified: None };
-    let t9 =
-        Tracked { estimates: std::mem::take(&mut a.pass9.estimates), ef: vec![None; a.rows.len()], identified: None };
+    let t15 = Tracked {
+        field_model: a.field_model,
+        estimates: std::mem::take(&mut a.pass15.estimates),
+        ef: std::mem::take(&mut a.ef),
+        identified: None,
+    };
+    let t9 = Tracked {
+        field_model: a.field_model,
+        estimates: std::mem::take(&mut a.pass9.estimates),
+        ef: vec![None; a.rows.len()],
+        identified: None,
+    };
     let rows = &a.rows;
     let (r15, r9) = std::thread::scope(|scope| {
         let nine =
@@ -277,6 +289,16 @@ fn write_poses_both(staging: &output::Staging, a: &mut Analysis) -> anyhow::Resu
     });
     (a.pass15.estimates, a.ef, a.pass9.estimates) = (t15.estimates, t15.ef, t9.estimates);
     r15.and(r9)
+}
+
+/// The field model, and each magnet's cylinder and polarisation where the model is finite.
+fn field_model_fact(name: &str, config: &Config) -> String {
+    let notes = config.assembly.magnet_notes();
+    if name == "finite" && !notes.is_empty() {
+        format!("finite magnets (dipole + l = 3 + l = 5 terms): {}", notes.join("; "))
+    } else {
+        "point dipoles".into()
+    }
 }
 
 fn run_info(
@@ -298,6 +320,7 @@ fn run_info(
             args.geometry.as_ref().map_or("the shipped defaults".into(), |p| p.display().to_string()),
         ),
         ("sensor noise σ".into(), format!("{} nT per axis", config.array.noise_ut * 1e3)),
+        ("field model".into(), field_model_fact(a.field_model, config)),
         (
             "passes".into(),
             "15 parameters on every sample → ⟨R⟩ = element-wise median of the R⁽ⁿ⁾ of the locked samples → \
