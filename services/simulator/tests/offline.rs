@@ -103,3 +103,25 @@ fn helical_csv_tracks_locked_on_the_truth() {
     assert!(worst_mm < 0.5, "{worst_mm} mm");
     assert_eq!(tracker.lock_losses(), 0);
 }
+
+#[test]
+fn the_true_field_is_the_exact_disks_unless_the_scenario_asks_for_dipoles() {
+    let physics = Config::defaults();
+    let exact = Scenario::preset("static").unwrap();
+    let mut dipoles = exact.clone();
+    dipoles.magnets.field = magtrack_simulator::TrueField::Dipole;
+    let text = "[motion]\nkind = \"static\"\n[magnets]\nfield = \"dipole\"\n";
+    assert_eq!(Scenario::from_toml(text).unwrap().magnets, dipoles.magnets, "the TOML spelling");
+    let mut a = Sampler::new(&exact, &physics, 2, true).unwrap();
+    let mut b = Sampler::new(&dipoles, &physics, 2, true).unwrap();
+    assert_eq!((a.magnet_field(), b.magnet_field()), ("exact", "dipole"));
+    assert_eq!(a.truth_header().magnet_field, "exact");
+    let (ma, mb) = (a.measure(0, 0, 5000.0, 1), b.measure(0, 0, 5000.0, 1));
+    // The same world; the disks' field departs from the dipoles' by the finite-size terms
+    // (≈30 mm away: nT to tens of nT), and equals the finite fit model's to well under 1 nT.
+    let worst = ma.true_field_ut.iter().zip(&mb.true_field_ut).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+    assert!((0.001..1.0).contains(&worst), "exact vs dipole: {worst} µT");
+    let model = physics.geometry().unwrap().predict(&ma.dual);
+    let worst = ma.true_field_ut.iter().zip(&model).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+    assert!(worst < 1e-3, "exact vs the finite model: {worst} µT");
+}

@@ -38,6 +38,8 @@ impl ModelName {
 #[derive(Clone, Debug, PartialEq)]
 struct MagnetModel {
     spec: Option<MagnetSpec>,
+    /// The axis is the moment's direction in both problems.
+    axial: bool,
     /// The shape with the true axis (9 parameters).
     shape: Shape,
     /// The shape about the moment's direction (15 parameters).
@@ -60,7 +62,7 @@ impl Default for FieldModel {
 impl FieldModel {
     /// Point dipoles.
     pub fn dipole() -> Self {
-        let point = MagnetModel { spec: None, shape: Shape::POINT, shape15: Shape::POINT };
+        let point = MagnetModel { spec: None, axial: true, shape: Shape::POINT, shape15: Shape::POINT };
         Self { name: ModelName::Dipole, magnets: [point.clone(), point] }
     }
 
@@ -74,7 +76,8 @@ impl FieldModel {
                 Magnetisation::Axial => shape,
                 Magnetisation::Diametral => shape.averaged_about_perpendicular_axes(),
             };
-            MagnetModel { spec: Some(spec.clone()), shape, shape15 }
+            let axial = spec.magnetisation == Magnetisation::Axial;
+            MagnetModel { spec: Some(spec.clone()), axial, shape, shape15 }
         };
         Ok(Self { name: ModelName::Finite, magnets: [magnet(&specs[0]), magnet(&specs[1])] })
     }
@@ -158,15 +161,21 @@ impl FieldModel {
         let d2 = d1 - p.d_mm;
         let one: Derivatives = finite::derivatives(&self.magnets[0].shape, &axes[0], &p.m1_mam2, &d1);
         let two: Derivatives = finite::derivatives(&self.magnets[1].shape, &axes[1], &p.m2_mam2, &d2);
-        // ∂B₂/∂D = −∂B₂/∂d₂, and D itself rotates.
-        let mut rot =
-            -(one.by_moment * skew(&p.m1_mam2)) - two.by_moment * skew(&p.m2_mam2) + two.by_offset * skew(&p.d_mm);
-        if !self.magnets[0].shape.is_point() {
-            rot -= one.by_axis * skew(&axes[0]);
-        }
-        if !self.magnets[1].shape.is_point() {
-            rot -= two.by_axis * skew(&axes[1]);
-        }
+        // ∂B₂/∂D = −∂B₂/∂d₂, and D itself rotates. An axial magnet's axis is m/|m|: its axis term
+        // joins its moment term, −(T + A/|m|)·[m]×.
+        let moment_term = |i: usize, der: &Derivatives, m: &Vec3, axis: &Vec3| {
+            let magnet = &self.magnets[i];
+            if magnet.shape.is_point() {
+                der.by_moment * skew(m)
+            } else if magnet.axial {
+                (der.by_moment + der.by_axis / m.norm()) * skew(m)
+            } else {
+                der.by_moment * skew(m) + der.by_axis * skew(axis)
+            }
+        };
+        let rot = two.by_offset * skew(&p.d_mm)
+            - moment_term(0, &one, &p.m1_mam2, &axes[0])
+            - moment_term(1, &two, &p.m2_mam2, &axes[1]);
         (p.b_geo_ut + one.field + two.field, [-(one.by_offset + two.by_offset), Mat3::identity(), rot])
     }
 }

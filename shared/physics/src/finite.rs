@@ -50,12 +50,46 @@ impl Shape {
         self.k2_mm2 == 0.0 && self.k4_mm4 == 0.0
     }
 
-    /// Φ/V as monomials c·z^a·s^(−1/2 − j): (c, a, j).
-    fn monomials(&self) -> [(f64, i32, i32); 6] {
+    /// The coefficients c of Φ/V = Σ c·z^a·s^(−1/2 − j), in the order of [`MONOMIALS`].
+    #[inline]
+    fn coefficients(&self) -> [f64; 6] {
         let (k2, k4) = (self.k2_mm2, self.k4_mm4);
-        [(1.0, 0, 0), (-0.5 * k2, 0, 1), (1.5 * k2, 2, 2), (0.375 * k4, 0, 2), (-3.75 * k4, 2, 3), (4.375 * k4, 4, 4)]
+        [1.0, -0.5 * k2, 1.5 * k2, 0.375 * k4, -3.75 * k4, 4.375 * k4]
     }
 }
+
+/// (a, j) of the monomials z^a·s^(−1/2 − j): 1/ρ; the two of k₂P₂/ρ³; the three of k₄P₄/ρ⁵.
+const MONOMIALS: [(usize, usize); 6] = [(0, 0), (0, 1), (2, 2), (0, 2), (2, 3), (4, 4)];
+/// (i, k) of the partial derivatives ∂z^i ∂s^k needed, in the order of [`Partials`]' fields.
+const DERIVATIVES: [(usize, usize); 8] = [(0, 1), (2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2), (0, 3)];
+
+/// x(x − 1)…(x − n + 1).
+const fn falling(x: f64, n: usize) -> f64 {
+    let mut acc = 1.0;
+    let mut k = 0;
+    while k < n {
+        acc *= x - k as f64;
+        k += 1;
+    }
+    acc
+}
+
+/// (a)_i·(b)_k for every monomial and derivative: ∂z^i ∂s^k z^a s^b = (a)_i (b)_k z^(a−i) s^(b−k).
+const FACTORS: [[f64; 8]; 6] = {
+    let mut table = [[0.0; 8]; 6];
+    let mut m = 0;
+    while m < 6 {
+        let (a, j) = MONOMIALS[m];
+        let mut d = 0;
+        while d < 8 {
+            let (i, k) = DERIVATIVES[d];
+            table[m][d] = falling(a as f64, i) * falling(-0.5 - j as f64, k);
+            d += 1;
+        }
+        m += 1;
+    }
+    table
+};
 
 /// Partial derivatives of Φ/V in (z, s) that the field and its derivatives need.
 #[derive(Clone, Copy, Debug, Default)]
@@ -70,43 +104,26 @@ struct Partials {
     sss: f64,
 }
 
-/// a(a − 1)…(a − i + 1).
 #[inline]
-fn falling(a: f64, i: i32) -> f64 {
-    (0..i).fold(1.0, |acc, k| acc * (a - k as f64))
-}
-
 fn partials(shape: &Shape, z: f64, s: f64) -> Partials {
     let inv_rho = 1.0 / s.sqrt();
     let inv_s = 1.0 / s;
-    let mut inv_s_pow = [1.0; 8];
+    let mut inv_s_pow = [inv_rho; 8];
     for i in 1..8 {
         inv_s_pow[i] = inv_s_pow[i - 1] * inv_s;
     }
     let z_pow = [1.0, z, z * z, z * z * z, z * z * z * z];
-    let mut p = Partials::default();
-    for (c, a, j) in shape.monomials() {
-        if c == 0.0 {
-            continue;
-        }
-        let b = -0.5 - j as f64;
-        // ∂z^i ∂s^k of c z^a s^b = c·(a)_i·(b)_k·z^(a−i)·s^(b−k).
-        let term = |i: i32, k: i32| {
-            if i > a {
-                return 0.0;
+    let c = shape.coefficients();
+    let mut p = [0.0; 8];
+    for (m, &(a, j)) in MONOMIALS.iter().enumerate() {
+        for (d, &(i, k)) in DERIVATIVES.iter().enumerate() {
+            if i <= a {
+                p[d] += c[m] * FACTORS[m][d] * z_pow[a - i] * inv_s_pow[j + k];
             }
-            c * falling(a as f64, i) * falling(b, k) * z_pow[(a - i) as usize] * inv_rho * inv_s_pow[(j + k) as usize]
-        };
-        p.s += term(0, 1);
-        p.zz += term(2, 0);
-        p.zs += term(1, 1);
-        p.ss += term(0, 2);
-        p.zzz += term(3, 0);
-        p.zzs += term(2, 1);
-        p.zss += term(1, 2);
-        p.sss += term(0, 3);
+        }
     }
-    p
+    let [s, zz, zs, ss, zzz, zzs, zss, sss] = p;
+    Partials { s, zz, zs, ss, zzz, zzs, zss, sss }
 }
 
 /// The field of a magnet of shape `shape`, unit axis `axis` and moment `m` (mA·m²) at offset `d`
@@ -147,7 +164,10 @@ pub fn derivatives(shape: &Shape, axis: &Vec3, m: &Vec3, d: &Vec3) -> Derivative
             by_axis: Mat3::zeros(),
         };
     }
-    let n = axis;
+    finite_derivatives(shape, axis, m, d)
+}
+
+fn finite_derivatives(shape: &Shape, n: &Vec3, m: &Vec3, d: &Vec3) -> Derivatives {
     let f = partials(shape, n.dot(d), d.norm_squared());
     let (nm, pm) = (n.dot(m), d.dot(m));
     let a = f.zz * nm + 2.0 * f.zs * pm;

@@ -45,9 +45,10 @@ impl Normal<15> for Model15<'_> {
             for (c, block) in blocks.iter().enumerate() {
                 j.fixed_view_mut::<3, 3>(0, 3 * c).copy_from(block);
             }
-            a += j.transpose() * j;
+            accumulate_normal(&mut a, &j);
             g += j.transpose() * r;
         }
+        a.fill_upper_triangle_with_lower_triangle();
         cost.is_finite().then_some((cost, a, g))
     }
 
@@ -83,9 +84,10 @@ impl Normal<9> for Model9<'_> {
             for (c, block) in blocks.iter().enumerate() {
                 j.fixed_view_mut::<3, 3>(0, 3 * c).copy_from(block);
             }
-            a += j.transpose() * j;
+            accumulate_normal(&mut a, &j);
             g += j.transpose() * r;
         }
+        a.fill_upper_triangle_with_lower_triangle();
         cost.is_finite().then_some((cost, a, g))
     }
 
@@ -100,6 +102,16 @@ impl Normal<9> for Model9<'_> {
     fn size(&self, pose: &RigidPose) -> f64 {
         // The rotation enters in radians: count it as a unit-size parameter block.
         (pose.r_mm.norm_squared() + pose.b_geo_ut.norm_squared() + 3.0).sqrt()
+    }
+}
+
+/// A += JᵀJ for one sensor's 3×N block, lower triangle only (three symmetric rank-1 updates:
+/// half the work of the full product; the caller mirrors the triangle once at the end).
+#[inline]
+fn accumulate_normal<const N: usize>(a: &mut SMatrix<f64, N, N>, j: &SMatrix<f64, 3, N>) {
+    for row in j.row_iter() {
+        let v = row.transpose();
+        a.syger(1.0, &v, &v, 1.0);
     }
 }
 
