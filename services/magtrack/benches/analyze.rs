@@ -1,7 +1,7 @@
 //! `magtrack analyze` on one hour at 200 Sa/s (720,000 samples): the helical motion of the
 //! paper (60°/s about an axis near z, 1 mm per turn, reversing every 6 turns so that the
-//! assembly stays over the array), σ = 25 nT, written to a temporary samples CSV once and
-//! analysed end to end by the real binary. Prints the wall time (target ≤ 60 s on 2 cores).
+//! assembly stays over the array), the exact field of the paper's disks, σ = 25 nT, written to a
+//! temporary samples CSV once and analysed end to end by the real binary. Prints the wall time (target ≤ 60 s on 2 cores).
 //!
 //! `cargo bench -p magtrack --bench analyze`; MAGTRACK_BENCH_SAMPLES=N for another length,
 //! MAGTRACK_BENCH_KEEP=DIR to keep the output directory, MAGTRACK_BENCH_INPUT=FILE to keep the
@@ -25,6 +25,7 @@ fn write_samples(path: &std::path::Path, n: usize) -> std::io::Result<()> {
     let geometry = config.geometry().unwrap();
     let structure = config.assembly.structure().unwrap();
     let reference = config.reference_rigid_pose();
+    let magnets = config.assembly.real_magnets().unwrap().expect("the defaults describe the magnets");
     let axis = Unit::new_normalize(Vec3::new(0.05, 0.03, 1.0));
     let centre = reference.r_mm + reference.rotation * (structure.column(1) * 0.5);
     let mut rng = ChaCha8Rng::seed_from_u64(3600);
@@ -47,7 +48,8 @@ fn write_samples(path: &std::path::Path, n: usize) -> std::io::Result<()> {
             rotation: turn * reference.rotation,
         };
         write!(out, "{i},{t:.4}")?;
-        for b in geometry.predict(&pose.to_dual(&structure)) {
+        let dual = pose.to_dual(&structure);
+        for b in geometry.sensors_mm().iter().map(|s| magnets.field_ut(&dual, &pose.rotation, s)) {
             for v in b.iter() {
                 let noise: f64 = StandardNormal.sample(&mut rng);
                 write!(out, ",{:.5}", v + noise * NOISE_UT)?;
