@@ -112,10 +112,10 @@ impl FieldModel {
             let der = finite::derivatives(&Shape::POINT, m, m, d);
             return (der.field, der.by_offset, der.by_moment);
         }
-        let n = m / norm;
-        let der = finite::derivatives(shape, &n, m, d);
-        let by_moment = der.by_moment + der.by_axis * ((Mat3::identity() - n * n.transpose()) / norm);
-        (der.field, der.by_offset, by_moment)
+        // The axis is the moment's direction here, for every magnet (a diametral one's shape is
+        // the average about it).
+        let der = finite::axial_derivatives(shape, m, d);
+        (der.field, der.by_offset, der.by_moment)
     }
 
     /// The 15-parameter model's field at sensor `s`, µT.
@@ -159,23 +159,27 @@ impl FieldModel {
     pub(crate) fn block9(&self, p: &DualDipole, axes: &[Vec3; 2], s: &Vec3) -> (Vec3, [Mat3; 3]) {
         let d1 = s - p.r_mm;
         let d2 = d1 - p.d_mm;
-        let one: Derivatives = finite::derivatives(&self.magnets[0].shape, &axes[0], &p.m1_mam2, &d1);
-        let two: Derivatives = finite::derivatives(&self.magnets[1].shape, &axes[1], &p.m2_mam2, &d2);
-        // ∂B₂/∂D = −∂B₂/∂d₂, and D itself rotates. An axial magnet's axis is m/|m|: its axis term
-        // joins its moment term, −(T + A/|m|)·[m]×.
-        let moment_term = |i: usize, der: &Derivatives, m: &Vec3, axis: &Vec3| {
-            let magnet = &self.magnets[i];
-            if magnet.shape.is_point() {
-                der.by_moment * skew(m)
-            } else if magnet.axial {
-                (der.by_moment + der.by_axis / m.norm()) * skew(m)
+        // Per magnet: field, ∂B/∂d and ∂B/∂φ without D's part (every rotated vector v moves by
+        // −[v]×φ: the moment, and the axis where it is not the moment's direction).
+        let magnet = |i: usize, m: &Vec3, axis: &Vec3, d: &Vec3| -> (Vec3, Mat3, Mat3) {
+            let model = &self.magnets[i];
+            let norm = m.norm();
+            if model.axial && !model.shape.is_point() && norm > 0.0 {
+                let der = finite::axial_derivatives(&model.shape, m, d);
+                (der.field, der.by_offset, -(der.by_direction / norm) * skew(m))
             } else {
-                der.by_moment * skew(m) + der.by_axis * skew(axis)
+                let der: Derivatives = finite::derivatives(&model.shape, axis, m, d);
+                let mut rot = -(der.by_moment * skew(m));
+                if !model.shape.is_point() {
+                    rot -= der.by_axis * skew(axis);
+                }
+                (der.field, der.by_offset, rot)
             }
         };
-        let rot = two.by_offset * skew(&p.d_mm)
-            - moment_term(0, &one, &p.m1_mam2, &axes[0])
-            - moment_term(1, &two, &p.m2_mam2, &axes[1]);
-        (p.b_geo_ut + one.field + two.field, [-(one.by_offset + two.by_offset), Mat3::identity(), rot])
+        let (b1, g1, rot1) = magnet(0, &p.m1_mam2, &axes[0], &d1);
+        let (b2, g2, rot2) = magnet(1, &p.m2_mam2, &axes[1], &d2);
+        // ∂B₂/∂D = −∂B₂/∂d₂, and D itself rotates.
+        let rot = rot1 + rot2 + g2 * skew(&p.d_mm);
+        (p.b_geo_ut + b1 + b2, [-(g1 + g2), Mat3::identity(), rot])
     }
 }

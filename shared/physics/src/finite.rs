@@ -198,3 +198,42 @@ fn finite_derivatives(shape: &Shape, n: &Vec3, m: &Vec3, d: &Vec3) -> Derivative
         * DIPOLE_CONSTANT;
     Derivatives { field, by_moment, by_offset, by_axis }
 }
+
+/// The field of an axial magnet (axis = the moment's direction n = m/|m|) and its derivatives.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AxialDerivatives {
+    /// B, µT.
+    pub field: Vec3,
+    /// ∂B/∂d, µT/mm.
+    pub by_offset: Mat3,
+    /// ∂B/∂n at fixed |m| (n treated as a free vector): what a rotation of the magnet moves.
+    pub by_direction: Mat3,
+    /// ∂B/∂m with the axis following m (the 15-parameter problem).
+    pub by_moment: Mat3,
+}
+
+/// [`derivatives`] for an axial magnet, written in μ = |m| and n: B = Kμ(g n + h d) with
+/// g = Φ_zz + 2zΦ_zs + 2Φ_s and h = 2Φ_zs + 4zΦ_ss (fewer products than the general form).
+/// `m` must be non-zero.
+pub fn axial_derivatives(shape: &Shape, m: &Vec3, d: &Vec3) -> AxialDerivatives {
+    let mu = m.norm();
+    let n = m / mu;
+    let z = n.dot(d);
+    let f = partials(shape, z, d.norm_squared());
+    let g = f.zz + 2.0 * z * f.zs + 2.0 * f.s;
+    let h = 2.0 * f.zs + 4.0 * z * f.ss;
+    let g_z = f.zzz + 4.0 * f.zs + 2.0 * z * f.zzs;
+    let g_s = f.zzs + 2.0 * z * f.zss + 2.0 * f.ss;
+    let h_z = 2.0 * f.zzs + 4.0 * f.ss + 4.0 * z * f.zss;
+    let h_s = 2.0 * f.zss + 4.0 * z * f.sss;
+    let k = DIPOLE_CONSTANT * mu;
+    let field = (n * g + d * h) * k;
+    // ∂/∂d with ∂z/∂d = n and ∂s/∂d = 2d.
+    let by_offset = (n * (n * g_z + d * (2.0 * g_s)).transpose() + d * (n * h_z + d * (2.0 * h_s)).transpose()) * k
+        + Mat3::identity() * (h * k);
+    // ∂/∂n with ∂z/∂n = d.
+    let by_direction = (n * d.transpose() * g_z + d * d.transpose() * h_z) * k + Mat3::identity() * (g * k);
+    // m = μn: ∂B/∂m = (B/μ)nᵀ + ∂B/∂n·(I − nnᵀ)/μ.
+    let by_moment = field * (n.transpose() / mu) + by_direction * ((Mat3::identity() - n * n.transpose()) / mu);
+    AxialDerivatives { field, by_offset, by_direction, by_moment }
+}

@@ -233,3 +233,27 @@ fn configuration_reports_polarisation_and_rejects_bad_magnets() {
         assert!(err.contains("m1_magnet") || err.contains("magnetisation"), "{needle}: {err}");
     }
 }
+
+#[test]
+fn the_axial_form_equals_the_general_form() {
+    let mut rng = rng(77);
+    let shape = Shape::cylinder(2.0, 1.0);
+    for _ in 0..100 {
+        let m = gaussian_vec(&mut rng).normalize() * 2.666;
+        let n = m.normalize();
+        let d = gaussian_vec(&mut rng).normalize() * 15.0;
+        let general = finite::derivatives(&shape, &n, &m, &d);
+        let axial = finite::axial_derivatives(&shape, &m, &d);
+        let close = |a: &magtrack_physics::Mat3, b: &magtrack_physics::Mat3| (a - b).norm() <= 1e-12 * b.norm();
+        assert!((axial.field - general.field).norm() <= 1e-12 * general.field.norm());
+        assert!(close(&axial.by_offset, &general.by_offset));
+        // At fixed |m| the direction n moves both the moment (m = |m|n) and the axis; only
+        // changes across n are directions (along n the two forms differ off the unit sphere).
+        let projector = magtrack_physics::Mat3::identity() - n * n.transpose();
+        assert!(close(
+            &(axial.by_direction * projector),
+            &((general.by_moment * m.norm() + general.by_axis) * projector)
+        ));
+        assert!(close(&axial.by_moment, &(general.by_moment + general.by_axis * projector / m.norm())));
+    }
+}
