@@ -170,12 +170,7 @@ fn minimise<const N: usize, M: Normal<N>>(
                 (cost, a, g) = (new_cost, new_a, new_g);
                 lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
                 nu = 2.0;
-                // A damped step can reduce little because λ is large, not because the minimum is
-                // near: stop only when the undamped (Gauss–Newton) step would gain little too.
-                if actual <= options.ftol * old
-                    && predicted <= options.ftol * old
-                    && gauss_newton_reduction(&a, &g).is_none_or(|r| r <= options.ftol * old)
-                {
+                if actual <= options.ftol * old && predicted <= options.ftol * old {
                     return (x, cost, evaluations, true);
                 }
             }
@@ -188,20 +183,6 @@ fn minimise<const N: usize, M: Normal<N>>(
             return (x, cost, evaluations, false);
         }
     }
-}
-
-/// gᵀA⁻¹g, the reduction of ‖r‖² the Gauss–Newton step promises (Jacobi-scaled Cholesky), or
-/// `None` where A is singular.
-fn gauss_newton_reduction<const N: usize>(a: &SMatrix<f64, N, N>, g: &SVector<f64, N>) -> Option<f64> {
-    let d = a.diagonal().map(|v| if v > 0.0 { v.sqrt() } else { 1.0 });
-    let mut scaled = *a;
-    for i in 0..N {
-        for j in 0..N {
-            scaled[(i, j)] /= d[i] * d[j];
-        }
-    }
-    let gs = g.component_div(&d);
-    scaled.cholesky().map(|c| gs.dot(&c.solve(&gs)))
 }
 
 fn report(geometry: &Geometry, cost: f64, evaluations: u32, converged: bool) -> FitReport {
