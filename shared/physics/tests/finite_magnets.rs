@@ -1,5 +1,7 @@
 //! Finite magnets: the exact cylinder field against Magpylib 6.3 and across its special cases, and
 //! the fits' finite model (dipole + l = 3 + l = 5) against the exact field, by distance.
+// Magpylib's reference values are kept digit for digit as it prints them.
+#![allow(clippy::excessive_precision)]
 
 mod common;
 
