@@ -105,11 +105,6 @@ impl RealMagnets {
         Ok(Self { specs, axes_xi })
     }
 
-    /// The specs, m1's first.
-    pub fn specs(&self) -> &[MagnetSpec; 2] {
-        &self.specs
-    }
-
     /// The exact field at `point_mm`, µT: the ambient field plus both cylinders, each centred where
     /// the state puts its dipole, polarised along its moment, its axis rotated by `rotation` (the
     /// intrinsic frame → the array frame).
