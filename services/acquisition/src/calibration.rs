@@ -5,13 +5,15 @@
 use std::path::Path;
 
 use anyhow::Context;
-use magtrack_board::{DataFrame, Range, SENSORS, counts_to_ut};
+use magtrack_board::SENSORS;
 use magtrack_physics::calibration::{CalibrationFit, CalibrationOptions, SensorCorrection, calibrate};
 use magtrack_physics::{Mat3, Vec3};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::recording::{Reader, Record};
+use magtrack_wire::Sample;
+
+use crate::sample::raw_field_ut;
 
 /// `format` of a calibration document.
 pub const FORMAT: &str = "magtrack-calibration";
@@ -149,6 +151,16 @@ impl Calibration {
         Calibration::from_doc(doc)
     }
 
+    /// A calibration as a recording or a control reply carries it: null for none.
+    pub fn from_recorded(value: Value) -> Result<Option<Calibration>, String> {
+        if value.is_null() { Ok(None) } else { Calibration::from_value(value).map(Some) }
+    }
+
+    /// The document as JSON.
+    pub fn to_value(&self) -> Value {
+        serde_json::to_value(&self.doc).unwrap_or(Value::Null)
+    }
+
     /// Reads a document file.
     pub fn load(path: &Path) -> anyhow::Result<Calibration> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -162,26 +174,18 @@ impl Calibration {
     }
 }
 
-/// Raw µT of a frame, `None` when a sensor is saturated or failed its read.
-pub fn frame_raw_ut(frame: &DataFrame, range: Range) -> Option<Vec<Vec3>> {
-    if frame.status.iter().any(|s| s.saturated() || s.read_error()) {
-        return None;
-    }
-    Some(frame.counts.iter().map(|c| Vec3::from(c.map(|v| counts_to_ut(v, range)))).collect())
-}
-
 /// The samples of a calibration session.
 #[derive(Debug, Default)]
 pub struct Collector {
     samples: Vec<Vec<Vec3>>,
-    /// Frames skipped (saturated, read error, or beyond `MAX_SESSION_SAMPLES`).
+    /// Samples skipped (saturated, read error, or beyond `MAX_SESSION_SAMPLES`).
     pub skipped: u64,
 }
 
 impl Collector {
-    /// Adds a frame.
-    pub fn push(&mut self, frame: &DataFrame, range: Range) {
-        match frame_raw_ut(frame, range) {
+    /// Adds a sample's uncalibrated field.
+    pub fn push(&mut self, sample: &Sample) {
+        match raw_field_ut(sample) {
             Some(s) if self.samples.len() < MAX_SESSION_SAMPLES => self.samples.push(s),
             _ => self.skipped += 1,
         }
@@ -203,24 +207,15 @@ impl Collector {
     }
 }
 
-/// Fits a calibration from a recording of a calibration session (every DATA frame, with the
-/// range in effect when it was recorded).
+/// Fits a calibration from a recording of a calibration session (every sample as it was
+/// published, with the range in effect when it was recorded).
 pub fn calibrate_recording(path: &Path) -> anyhow::Result<CalibrationDoc> {
-    let reader = Reader::open(path)?;
-    let mut range = range_of(&reader.header.config).unwrap_or(Range::Ut500);
+    let recorded = crate::offline::recorded_samples(path)?;
     let mut collector = Collector::default();
-    for record in reader {
-        match record {
-            Record::Data { frame, .. } => collector.push(&frame, range),
-            Record::Config(v) => range = range_of(&v["config"]).unwrap_or(range),
-            _ => {}
-        }
+    for sample in &recorded.samples {
+        collector.push(sample);
     }
     collector.fit().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
-}
-
-fn range_of(config: &Value) -> Option<Range> {
-    Range::from_range_ut(u16::try_from(config.get("range_ut")?.as_u64()?).ok()?)
 }
 
 /// RFC 3339 UTC with milliseconds for ns since the epoch.

@@ -10,8 +10,10 @@ use tracing::info;
 use crate::board::BoardError;
 use crate::calibration::{Calibration, Collector};
 use crate::publish::Ports;
-use crate::recording::{self, Header};
-use crate::{Acquisition, SourceConfig, acquisition_config};
+use crate::recording;
+use crate::SourceConfig;
+use crate::pipeline::acquisition_config;
+use crate::service::Acquisition;
 
 fn not_connected(what: &str) -> Reply {
     Reply::Error(ControlError::new(ErrorKind::NotConnected, format!("no device connected; cannot {what}")))
@@ -75,7 +77,7 @@ impl Acquisition {
         match request {
             AcquisitionRequest::GetConfig => {
                 if replay {
-                    return Reply::done(self.pipe.config);
+                    return Reply::done(self.pipe.settings.config);
                 }
                 match self.with_link(ports, |b, l, rx, other| b.config_get(l, rx, other)) {
                     None => not_connected("read the configuration"),
@@ -158,7 +160,7 @@ impl Acquisition {
                 }
             }
             AcquisitionRequest::CalibrationGet => {
-                Reply::done(self.pipe.calibration.as_ref().map(|c| serde_json::to_value(&c.doc).unwrap_or(Value::Null)))
+                Reply::done(self.pipe.settings.calibration.as_ref().map(Calibration::to_value))
             }
             AcquisitionRequest::CalibrationLoad { calibration } => match Calibration::from_value(calibration) {
                 Ok(cal) => {
@@ -236,20 +238,7 @@ impl Acquisition {
         if path.exists() {
             return conflict(&format!("{name} exists; choose another name"));
         }
-        let geometry = magtrack_physics::Config::defaults();
-        let now = magtrack_wire::clock::utc_ns();
-        let header = Header {
-            format: "magtrack-recording".into(),
-            version: 1,
-            created_utc: crate::calibration::rfc3339(now),
-            created_utc_ns: now,
-            source: self.source_name(),
-            device_info: self.device_info(),
-            geometry: json!({"sensors_mm": geometry.array.sensors_mm, "noise_ut": geometry.array.noise_ut}),
-            config: serde_json::to_value(self.pipe.config).unwrap_or(Value::Null),
-            calibration: self.pipe.calibration.as_ref().map(|c| serde_json::to_value(&c.doc).unwrap_or(Value::Null)),
-            config_epoch: self.pipe.epoch,
-        };
+        let header = self.pipe.recording_header(self.source_name(), self.device_info());
         match recording::Writer::create(&path, &header) {
             Ok(w) => {
                 info!(file = %path.display(), "recording");

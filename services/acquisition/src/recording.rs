@@ -16,7 +16,7 @@
 //! The CRC is CRC-32/ISO-HDLC (the board protocol's). The header JSON holds `format`
 //! ("magtrack-recording"), `version`, `created_utc`, `created_utc_ns`, `source`, `device_info`,
 //! `geometry` (magtrack-physics defaults: `sensors_mm`, `noise_ut`), `config`, `calibration`,
-//! `config_epoch`. The writer flushes to the OS at least every `FLUSH_INTERVAL` (a killed
+//! `config_epoch`, `sequence` (the widening state). The writer flushes to the OS at least every `FLUSH_INTERVAL` (a killed
 //! process loses at most that much) and `sync_data`s every `SYNC_INTERVAL`. A reader stops at
 //! the first record that is incomplete or fails its CRC (a torn tail) and reports the bytes
 //! it ignored.
@@ -31,6 +31,12 @@ use magtrack_board::{DataFrame, Packet};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+use crate::sequence::SeqTracker;
+
+/// `source` of a recording made while replaying another: this prefix, then the replayed file.
+pub const REPLAY_SOURCE_PREFIX: &str = "replay:";
+/// The header's `format`.
+pub const FORMAT: &str = "magtrack-recording";
 /// The file's first 12 bytes.
 pub const MAGIC: &[u8; 12] = b"MAGTRACK-REC";
 /// The format version.
@@ -75,6 +81,10 @@ pub struct Header {
     pub calibration: Option<Value>,
     /// Configuration epoch at the start.
     pub config_epoch: u32,
+    /// The sequence widening at the start, so a reader widens as the live stream did (absent in
+    /// recordings made before it was written: the reader then starts afresh).
+    #[serde(default)]
+    pub sequence: Option<SeqTracker>,
 }
 
 /// One record read back.
@@ -356,7 +366,7 @@ mod tests {
 
     fn header() -> Header {
         Header {
-            format: "magtrack-recording".into(),
+            format: FORMAT.into(),
             version: 1,
             created_utc: "x".into(),
             created_utc_ns: 1,
@@ -366,6 +376,7 @@ mod tests {
             config: Value::Null,
             calibration: None,
             config_epoch: 0,
+            sequence: None,
         }
     }
 
@@ -418,71 +429,4 @@ mod tests {
             assert!(!valid_name(bad), "{bad}");
         }
     }
-}
-
-/// One recorded sample as the acquisition published it: sequence, device time and the
-/// calibrated field per sensor (µT), or `None` for a sensor that saturated or failed its read.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RecordedSample {
-    /// The board's sequence number, widened across u32 wraps.
-    pub seq: u64,
-    /// Device time, s.
-    pub t_s: f64,
-    /// Field per sensor, µT, array frame (calibration in effect applied), `None` if invalid.
-    pub field_ut: Vec<Option<[f64; 3]>>,
-}
-
-/// Every DATA frame of a recording converted as it was published: counts → µT with the range
-/// in effect, then the calibration in effect (header, then calibration records). Also the
-/// torn-tail bytes the reader ignored.
-pub fn recorded_samples(path: &Path) -> anyhow::Result<(Vec<RecordedSample>, u64)> {
-    use crate::calibration::Calibration;
-    let mut reader = Reader::open(path)?;
-    let range_of = |config: &Value| {
-        config
-            .get("range_ut")
-            .and_then(Value::as_u64)
-            .and_then(|v| u16::try_from(v).ok())
-            .and_then(magtrack_board::Range::from_range_ut)
-    };
-    let mut range = range_of(&reader.header.config).unwrap_or(magtrack_board::Range::Ut500);
-    let calibration_of = |v: &Option<Value>| -> anyhow::Result<Option<Calibration>> {
-        match v {
-            Some(v) if !v.is_null() => {
-                Calibration::from_value(v.clone()).map(Some).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
-            }
-            _ => Ok(None),
-        }
-    };
-    let mut calibration = calibration_of(&reader.header.calibration)?;
-    let mut widen = crate::SeqTracker::default();
-    let mut out = Vec::new();
-    for record in reader.by_ref() {
-        match record {
-            Record::Data { frame, .. } => {
-                let Some((seq, _)) = widen.next(frame.sequence) else { continue };
-                let field_ut = frame
-                    .counts
-                    .iter()
-                    .zip(&frame.status)
-                    .enumerate()
-                    .map(|(k, (c, status))| {
-                        if status.saturated() || status.read_error() {
-                            return None;
-                        }
-                        let raw = c.map(|v| magtrack_board::counts_to_ut(v, range));
-                        Some(match &calibration {
-                            Some(cal) => cal.apply(k, raw),
-                            None => raw,
-                        })
-                    })
-                    .collect();
-                out.push(RecordedSample { seq, t_s: frame.time_us as f64 * 1e-6, field_ut });
-            }
-            Record::Config(v) => range = range_of(&v["config"]).unwrap_or(range),
-            Record::Calibration(v) => calibration = calibration_of(&v.get("calibration").cloned())?,
-            _ => {}
-        }
-    }
-    Ok((out, reader.ignored_bytes()))
 }

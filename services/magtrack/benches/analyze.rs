@@ -30,11 +30,7 @@ fn write_samples(path: &std::path::Path, n: usize) -> std::io::Result<()> {
     let centre = reference.r_mm + reference.rotation * (structure.column(1) * 0.5);
     let mut rng = ChaCha8Rng::seed_from_u64(3600);
     let mut out = std::io::BufWriter::with_capacity(1 << 20, std::fs::File::create(path)?);
-    write!(out, "seq,t_s")?;
-    for s in 0..geometry.len() {
-        write!(out, ",s{s}_x_uT,s{s}_y_uT,s{s}_z_uT")?;
-    }
-    writeln!(out)?;
+    writeln!(out, "{}", magtrack_wire::csv::samples_header(geometry.len()).join(","))?;
     for i in 0..n {
         let t = i as f64 / RATE_HZ;
         let angle = 60f64.to_radians() * t;

@@ -4,9 +4,11 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use magtrack_acquisition::recording::{RecordedSample, recorded_samples};
+use magtrack_acquisition::recorded_samples;
 
-use crate::samples::{SampleRow, expected_header, write_atomically};
+use magtrack_wire::csv::{samples_header, write_samples_row};
+
+use crate::samples::{SampleRow, write_atomically};
 
 /// Arguments of `magtrack export`.
 #[derive(Debug, clap::Args)]
@@ -32,21 +34,24 @@ pub struct CalibrateArgs {
 pub fn is_recording(path: &Path) -> bool {
     let mut magic = [0u8; 12];
     std::fs::File::open(path).and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic)).is_ok()
-        && &magic == b"MAGTRACK-REC"
+        && &magic == magtrack_acquisition::recording::MAGIC
 }
 
 /// The recording's samples as rows, the samples with an invalid sensor left out; (rows, left out).
 pub fn rows(path: &Path) -> anyhow::Result<(Vec<SampleRow>, usize)> {
-    let (samples, ignored) = recorded_samples(path)?;
-    if ignored > 0 {
-        eprintln!("magtrack: {}: {ignored} bytes of a torn last record ignored", path.display());
+    let recorded = recorded_samples(path)?;
+    if recorded.ignored_bytes > 0 {
+        eprintln!("magtrack: {}: {} bytes of a torn last record ignored", path.display(), recorded.ignored_bytes);
     }
-    let total = samples.len();
-    let rows: Vec<SampleRow> = samples
-        .into_iter()
-        .filter_map(|s: RecordedSample| {
-            let field: Option<Vec<_>> = s.field_ut.iter().map(|b| b.map(magtrack_physics::Vec3::from)).collect();
-            Some(SampleRow { seq: s.seq, t_s: s.t_s, field_ut: field? })
+    let total = recorded.samples.len();
+    let rows: Vec<SampleRow> = recorded
+        .samples
+        .iter()
+        .filter(|s| s.all_sensors_valid())
+        .map(|s| SampleRow {
+            seq: s.seq,
+            t_s: s.device_time_s(),
+            field_ut: s.fields_ut().iter().map(|b| magtrack_physics::Vec3::from(*b)).collect(),
         })
         .collect();
     let skipped = total - rows.len();
@@ -59,13 +64,9 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<()> {
     let Some(first) = rows.first() else { bail!("{}: no valid sample in the recording", args.recording.display()) };
     let sensors = first.field_ut.len();
     write_atomically(&args.csv, |w| {
-        writeln!(w, "{}", expected_header(sensors).join(","))?;
+        writeln!(w, "{}", samples_header(sensors).join(","))?;
         for row in &rows {
-            write!(w, "{},{}", row.seq, row.t_s)?;
-            for b in &row.field_ut {
-                write!(w, ",{},{},{}", b.x, b.y, b.z)?;
-            }
-            writeln!(w)?;
+            write_samples_row(w, row.seq, row.t_s, row.field_ut.iter().map(|b| [b.x, b.y, b.z]))?;
         }
         Ok(())
     })?;

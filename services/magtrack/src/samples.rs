@@ -6,6 +6,7 @@ use std::path::Path;
 
 use anyhow::{Context, bail};
 use magtrack_physics::Vec3;
+use magtrack_wire::csv::samples_header;
 
 /// One row of a samples CSV.
 #[derive(Debug, Clone)]
@@ -13,17 +14,6 @@ pub struct SampleRow {
     pub seq: u64,
     pub t_s: f64,
     pub field_ut: Vec<Vec3>,
-}
-
-/// The header a samples CSV for `sensors` sensors must have.
-pub fn expected_header(sensors: usize) -> Vec<String> {
-    let mut h = vec!["seq".to_owned(), "t_s".to_owned()];
-    for k in 0..sensors {
-        for axis in ["x", "y", "z"] {
-            h.push(format!("s{k}_{axis}_uT"));
-        }
-    }
-    h
 }
 
 /// Reads a samples CSV for a geometry of `sensors` sensors.
@@ -37,7 +27,7 @@ pub fn parse_samples(input: impl std::io::Read, sensors: usize) -> anyhow::Resul
     let mut reader =
         csv::ReaderBuilder::new().has_headers(false).flexible(true).trim(csv::Trim::All).from_reader(input);
     let mut records = reader.records();
-    let expected = expected_header(sensors);
+    let expected = samples_header(sensors);
     let header = match records.next() {
         Some(r) => r.context("line 1: unreadable header")?,
         None => bail!("the file is empty; expected the header {}", expected.join(",")),

@@ -5,11 +5,14 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
-use magtrack_physics::rotation::{EulerZxz, quaternion};
-use magtrack_physics::structure::StructureEstimator;
+use magtrack_physics::structure::{Precision, StructureEstimator};
 use magtrack_physics::{
     Config, Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
 };
+
+use magtrack_tracker::pose::pose_of;
+use magtrack_wire::Pose;
+use magtrack_wire::csv::{pose_record, poses_header};
 
 use crate::samples::{SampleRow, read_samples, write_atomically};
 
@@ -72,36 +75,6 @@ pub(crate) fn parse_vec3(text: &str) -> Result<Vec3, String> {
         _ => Err(format!("{text:?}: expected three finite numbers x,y,z, not all zero")),
     }
 }
-
-/// The poses CSV's leading columns, fixed by contract.
-pub const POSE_COLUMNS: [&str; 23] = [
-    "seq", "t_s", "rx_mm", "ry_mm", "rz_mm", "bx_uT", "by_uT", "bz_uT", "m1x_mAm2", "m1y_mAm2", "m1z_mAm2", "dx_mm",
-    "dy_mm", "dz_mm", "m2x_mAm2", "m2y_mAm2", "m2z_mAm2", "qw", "qx", "qy", "qz", "rms_nT", "status",
-];
-
-/// Further columns, after the fixed ones.
-pub const EXTRA_COLUMNS: [&str; 20] = [
-    "mode",
-    "acquired",
-    "iterations",
-    "theta_mrad",
-    "phi_mrad",
-    "psi_mrad",
-    "e",
-    "f",
-    "sd_rx_mm",
-    "sd_ry_mm",
-    "sd_rz_mm",
-    "sd_bx_uT",
-    "sd_by_uT",
-    "sd_bz_uT",
-    "sd_rot_x_mrad",
-    "sd_rot_y_mrad",
-    "sd_rot_z_mrad",
-    "gaze_x",
-    "gaze_y",
-    "gaze_z",
-];
 
 /// Runs `magtrack track`.
 pub fn run(args: &TrackArgs) -> anyhow::Result<()> {
@@ -171,7 +144,7 @@ pub(crate) struct Tracked {
     pub(crate) field_model: &'static str,
     pub(crate) estimates: Vec<Estimate>,
     /// e, f of each sample's 15-parameter fit against ⟨R⟩, where there is one.
-    pub(crate) ef: Vec<Option<(f64, f64)>>,
+    pub(crate) ef: Vec<Option<Precision>>,
     /// ⟨R⟩ identified here (not given).
     pub(crate) identified: Option<Structure>,
 }
@@ -192,12 +165,12 @@ pub(crate) fn median_structure(estimates: &[Estimate]) -> Option<Structure> {
     Structure::median(&rs)
 }
 
-pub(crate) fn precision(estimates: &[Estimate], structure: Option<&Structure>) -> Vec<Option<(f64, f64)>> {
+pub(crate) fn precision(estimates: &[Estimate], structure: Option<&Structure>) -> Vec<Option<Precision>> {
     estimates
         .iter()
         .map(|e| {
             let s = structure?;
-            (e.status == Status::Locked).then(|| s.precision(&e.pose.moment_matrix()).map(|p| (p.e, p.f))).flatten()
+            (e.status == Status::Locked).then(|| s.precision(&e.pose.moment_matrix())).flatten()
         })
         .collect()
 }
@@ -270,47 +243,10 @@ pub(crate) fn write_poses(
     gaze: Option<&GazeReference>,
 ) -> anyhow::Result<()> {
     let mut out = csv::Writer::from_writer(w);
-    let mut header: Vec<&str> = POSE_COLUMNS.to_vec();
-    header.extend(EXTRA_COLUMNS);
-    header.push("torsion_deg");
-    header.push("field_model");
-    out.write_record(&header)?;
-    let num = |v: f64| v.to_string();
-    let blank = String::new;
+    out.write_record(poses_header())?;
     for ((row, e), ef) in rows.iter().zip(&result.estimates).zip(&result.ef) {
-        let locked = e.status == Status::Locked;
-        let mut rec: Vec<String> = vec![row.seq.to_string(), num(row.t_s)];
-        let p = &e.pose;
-        let q = quaternion(&e.rotation);
-        for v in [p.r_mm, p.b_geo_ut, p.m1_mam2, p.d_mm, p.m2_mam2] {
-            rec.extend(v.iter().map(|x| if locked { num(*x) } else { blank() }));
-        }
-        rec.extend([q.w, q.i, q.j, q.k].iter().map(|x| if locked { num(*x) } else { blank() }));
-        rec.push(num(e.report.rms_ut * 1e3));
-        rec.push((e.status as u8).to_string());
-        rec.push(e.parameters.to_string());
-        rec.push((e.acquired as u8).to_string());
-        rec.push(e.report.iterations.to_string());
-        let euler = EulerZxz::from_rotation(&e.rotation);
-        rec.extend(
-            [euler.theta_rad, euler.phi_rad, euler.psi_rad].iter().map(|a| if locked { num(a * 1e3) } else { blank() }),
-        );
-        match ef {
-            Some((e_, f_)) => rec.extend([num(*e_), num(*f_)]),
-            None => rec.extend([blank(), blank()]),
-        }
-        let sd: [Option<f64>; 9] = match (e.std15, e.std9) {
-            (_, Some(s)) => std::array::from_fn(|i| Some(if i >= 6 { s[i] * 1e3 } else { s[i] })),
-            (Some(s), None) => std::array::from_fn(|i| (i < 6).then(|| s[i])),
-            _ => [None; 9],
-        };
-        rec.extend(sd.iter().map(|v| v.map_or_else(blank, num)));
-        match gaze.filter(|_| locked).and_then(|g| g.evaluate(&p.moment_matrix())) {
-            Some(g) => rec.extend([num(g.gaze.x), num(g.gaze.y), num(g.gaze.z), num(g.torsion_deg)]),
-            None => rec.extend([blank(), blank(), blank(), blank()]),
-        }
-        rec.push(result.field_model.to_owned());
-        out.write_record(&rec)?;
+        let pose = Pose { seq: row.seq, ..pose_of(e, ef.as_ref(), gaze) };
+        out.write_record(pose_record(&pose, row.t_s, result.field_model))?;
     }
     out.flush()?;
     Ok(())

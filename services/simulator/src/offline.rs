@@ -5,20 +5,10 @@ use std::io::Write;
 use std::path::Path;
 
 use anyhow::Context;
+use magtrack_wire::csv::{samples_header, write_samples_row};
 
 use crate::sampler::Sampler;
 use crate::truth::{TruthLine, TruthWriter};
-
-/// Header of a samples CSV for `sensors` sensors: `seq,t_s,s0_x_uT,…`.
-pub fn csv_header(sensors: usize) -> String {
-    let mut h = String::from("seq,t_s");
-    for k in 0..sensors {
-        for axis in ["x", "y", "z"] {
-            h.push_str(&format!(",s{k}_{axis}_uT"));
-        }
-    }
-    h
-}
 
 /// Writes `samples` samples at `rate_hz` (no averaging) to `csv`, sample n at t = n / rate,
 /// and their truth to `truth` if given. The sampler should be calibrated (`Sampler::new(…, true)`).
@@ -32,7 +22,7 @@ pub fn write_samples_csv(
     anyhow::ensure!(rate_hz > 0, "the rate must be at least 1 Sa/s");
     let file = std::fs::File::create(csv).with_context(|| format!("cannot create {}", csv.display()))?;
     let mut out = std::io::BufWriter::new(file);
-    writeln!(out, "{}", csv_header(sampler.geometry().len()))?;
+    writeln!(out, "{}", samples_header(sampler.geometry().len()).join(","))?;
     if let Some(t) = truth.as_deref_mut() {
         t.write(&TruthLine::Sensors(sampler.truth_header()))?;
     }
@@ -41,11 +31,7 @@ pub fn write_samples_csv(
         let time_us = n * 1_000_000 / rate;
         let period_us = ((n + 1) * 1_000_000 / rate - time_us) as f64;
         let m = sampler.measure(n, time_us, period_us, 1);
-        write!(out, "{n},{}", time_us as f64 * 1e-6)?;
-        for b in &m.reading_ut {
-            write!(out, ",{},{},{}", b.x, b.y, b.z)?;
-        }
-        writeln!(out)?;
+        write_samples_row(&mut out, n, time_us as f64 * 1e-6, m.reading_ut.iter().map(|b| [b.x, b.y, b.z]))?;
         if let Some(t) = truth.as_deref_mut() {
             // Offline samples carry no counts: the range field is 0.
             t.write(&TruthLine::Frame(m.truth(rate_hz, 0, 1, false)))?;

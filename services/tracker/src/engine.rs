@@ -2,19 +2,16 @@
 //! control requests — mode, structure identification, gaze reference — some of which complete
 //! only after N more samples (their replies are returned when they do).
 
-use magtrack_physics::rotation::{EulerZxz, quaternion};
 use magtrack_physics::stats::Summary;
 use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet_angles};
 use magtrack_physics::{
     Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
 };
 use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest};
-use magtrack_wire::payload::{
-    POSE_ACQUIRED, POSE_GAZE, POSE_INVALID_SAMPLE, POSE_LOCKED, POSE_NO_LOCK, POSE_PRECISION, POSE_TWIN_SWAPPED,
-    SAMPLE_READ_ERROR, SAMPLE_SATURATED,
-};
 use magtrack_wire::{Pose, Sample};
 use serde_json::json;
+
+use crate::pose::{pose_of, unfitted_pose};
 
 /// Samples of the auto mode's stability windows, and their tolerance.
 pub const AUTO_WINDOW: usize = 200;
@@ -146,7 +143,7 @@ impl Engine {
             self.tracker.set_mode(mode);
         }
         let k = sample.sensor_count as usize;
-        let usable = k == self.geometry.len() && sample.flags & (SAMPLE_SATURATED | SAMPLE_READ_ERROR) == 0;
+        let usable = k == self.geometry.len() && sample.all_sensors_valid();
         let estimate = if usable {
             let field: Vec<Vec3> = sample.field_ut[..k].iter().map(|b| Vec3::from(*b)).collect();
             Some(self.tracker.update(&field))
@@ -226,86 +223,24 @@ impl Engine {
     }
 
     fn pose(&self, sample: &Sample, skipped: u64, e: Option<&Estimate>) -> Pose {
-        let nan3 = [f64::NAN; 3];
-        let mut pose = Pose {
+        let fitted = match e {
+            Some(e) => {
+                // e and f need a 15-parameter fit (the 9-parameter one is ⟨R⟩ by construction).
+                let precision = (e.parameters == 15)
+                    .then(|| self.structure.and_then(|s| s.precision(&e.pose.moment_matrix())))
+                    .flatten();
+                pose_of(e, precision.as_ref(), self.gaze.as_ref())
+            }
+            None => unfitted_pose(self.fitting()),
+        };
+        Pose {
             seq: sample.seq,
             device_time_us: sample.device_time_us,
             sample_host_monotonic_ns: sample.host_monotonic_ns,
             sample_published_monotonic_ns: sample.published_monotonic_ns,
-            fit_done_monotonic_ns: 0,
             skipped,
-            r_mm: nan3,
-            r2_mm: nan3,
-            d_mm: nan3,
-            m1_mam2: nan3,
-            m2_mam2: nan3,
-            b_geo_ut: nan3,
-            quaternion_wxyz: [f64::NAN; 4],
-            euler_zxz_mrad: nan3,
-            sd: [f64::NAN; 15],
-            rms_nt: f64::NAN,
-            e: f64::NAN,
-            f: f64::NAN,
-            gaze: nan3,
-            torsion_deg: f64::NAN,
-            head_tilt_deg: [f64::NAN; 2],
-            gaze_vs_field_deg: [f64::NAN; 2],
-            iterations: 0,
-            status: POSE_INVALID_SAMPLE,
-            mode: self.fitting(),
-            flags: 0,
-        };
-        let Some(e) = e else { return pose };
-        pose.mode = e.parameters;
-        pose.iterations = e.report.iterations;
-        pose.rms_nt = e.report.rms_ut * 1e3;
-        if e.status != Status::Locked {
-            pose.status = if e.status == Status::NoLock { POSE_NO_LOCK } else { POSE_INVALID_SAMPLE };
-            return pose;
+            ..fitted
         }
-        pose.status = POSE_LOCKED;
-        let p = &e.pose;
-        let arr = |v: Vec3| [v.x, v.y, v.z];
-        (pose.r_mm, pose.r2_mm, pose.d_mm) = (arr(p.r_mm), arr(p.r2_mm()), arr(p.d_mm));
-        (pose.m1_mam2, pose.m2_mam2, pose.b_geo_ut) = (arr(p.m1_mam2), arr(p.m2_mam2), arr(p.b_geo_ut));
-        let q = quaternion(&e.rotation);
-        pose.quaternion_wxyz = [q.w, q.i, q.j, q.k];
-        let euler = EulerZxz::from_rotation(&e.rotation);
-        pose.euler_zxz_mrad = [euler.theta_rad * 1e3, euler.phi_rad * 1e3, euler.psi_rad * 1e3];
-        if let Some(s) = e.std15 {
-            pose.sd.copy_from_slice(s.as_slice());
-        }
-        if let Some(s) = e.std9 {
-            pose.sd = [0.0; 15];
-            for i in 0..9 {
-                pose.sd[i] = if i >= 6 { s[i] * 1e3 } else { s[i] };
-            }
-        }
-        if e.acquired {
-            pose.flags |= POSE_ACQUIRED;
-        }
-        if e.twin_swapped {
-            pose.flags |= POSE_TWIN_SWAPPED;
-        }
-        if e.parameters == 15
-            && let Some(prec) = self.structure.and_then(|s| s.precision(&p.moment_matrix()))
-        {
-            (pose.e, pose.f) = (prec.e, prec.f);
-            pose.flags |= POSE_PRECISION;
-        }
-        let b_hat = p.b_geo_ut.try_normalize(1e-9);
-        if let Some(b) = b_hat {
-            pose.head_tilt_deg = head_tilt_deg(&b);
-        }
-        if let Some(g) = self.gaze.and_then(|g| g.evaluate(&p.moment_matrix())) {
-            pose.gaze = arr(g.gaze);
-            pose.torsion_deg = g.torsion_deg;
-            pose.flags |= POSE_GAZE;
-            if let Some(b) = b_hat {
-                pose.gaze_vs_field_deg = gaze_vs_field_deg(&g.gaze, &b);
-            }
-        }
-        pose
     }
 
     /// Handles a control request.
@@ -419,18 +354,3 @@ fn identification(ms: &[Mat3]) -> Option<(Structure, serde_json::Value)> {
     Some((median, table))
 }
 
-/// The ambient field's direction in the head (array) frame: its elevation from the y–z plane
-/// (toward +x, vertical) and its azimuth in that plane from −z (forward), degrees. A head tilt
-/// changes both; a turn about the field's own axis changes neither (Section V of the paper).
-pub fn head_tilt_deg(b: &Vec3) -> [f64; 2] {
-    [b.x.clamp(-1.0, 1.0).asin().to_degrees(), b.y.atan2(-b.z).to_degrees()]
-}
-
-/// The gaze relative to the ambient field: its angle from the field and its azimuth about the
-/// field from the plane containing the field and the array's vertical (x), degrees.
-pub fn gaze_vs_field_deg(gaze: &Vec3, b: &Vec3) -> [f64; 2] {
-    let angle = gaze.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
-    let e1 = (Vec3::x() - b * b.x).try_normalize(1e-9).unwrap_or_else(|| (Vec3::y() - b * b.y).normalize());
-    let e2 = b.cross(&e1);
-    [angle, gaze.dot(&e2).atan2(gaze.dot(&e1)).to_degrees()]
-}

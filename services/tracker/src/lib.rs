@@ -2,8 +2,12 @@
 //! it fits the newest sample and counts the skipped ones), publishes `magtrack/poses`, serves
 //! `magtrack/tracker/control` and publishes `magtrack/tracker/status`.
 
+/// The command line and the process set-up.
 pub mod cli;
+/// One sample in, one pose out, and the control requests (free of IPC).
 pub mod engine;
+/// The one projection of a fit onto the published `Pose`.
+pub mod pose;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -6,6 +6,7 @@
 
 pub mod clock;
 pub mod control;
+pub mod csv;
 pub mod error;
 pub mod names;
 pub mod payload;

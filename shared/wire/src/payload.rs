@@ -54,6 +54,24 @@ pub struct Sample {
     pub sensor_count: u16,
 }
 
+impl Sample {
+    /// The sensors in use: `field_ut[..sensor_count]`.
+    pub fn fields_ut(&self) -> &[[f64; 3]] {
+        &self.field_ut[..usize::from(self.sensor_count).min(MAX_SENSORS)]
+    }
+
+    /// No sensor saturated or failed its read: the sample can be fitted. The tracker and the
+    /// offline paths (`magtrack track`, `analyze`, `export`, calibration) all use this rule.
+    pub fn all_sensors_valid(&self) -> bool {
+        self.flags & (SAMPLE_SATURATED | SAMPLE_READ_ERROR) == 0
+    }
+
+    /// The board's time of the measurement, s.
+    pub fn device_time_s(&self) -> f64 {
+        self.device_time_us as f64 * 1e-6
+    }
+}
+
 /// Pose status: a fit in lock.
 pub const POSE_LOCKED: u8 = 0;
 /// Pose status: no acceptable solution at this sample.

@@ -565,8 +565,8 @@ fn fields(a: &Analysis) -> Plot<Figure> {
 }
 
 fn precision(a: &Analysis) -> Plot<Figure> {
-    let e = series(a, &a.pass15.estimates, |i, _| a.ef[i].map(|v| v.0));
-    let f = series(a, &a.pass15.estimates, |i, _| a.ef[i].map(|v| v.1));
+    let e = series(a, &a.pass15.estimates, |i, _| a.ef[i].map(|v| v.e));
+    let f = series(a, &a.pass15.estimates, |i, _| a.ef[i].map(|v| v.f));
     let svg = svg((1400, 620), "Precision along the trajectory", |root| {
         let panels = root.split_evenly((2, 1));
         time_panel(&panels[0], "e = λ1/λ3 − 1 (anisotropy)", "e", &[line("", BLUE_15, e)])?;

@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use magtrack_physics::structure::Precision;
 use magtrack_physics::{Config, Estimate, FitMode, GazeReference, Mat3, Status, Structure, TrackerOptions, Vec3};
 
 use crate::samples::SampleRow;
@@ -84,7 +85,7 @@ pub struct Analysis {
     /// The 9-parameter pass with the median ⟨R⟩.
     pub pass9: Pass,
     /// e, f of each 15-parameter sample against the median ⟨R⟩.
-    pub ef: Vec<Option<(f64, f64)>>,
+    pub ef: Vec<Option<Precision>>,
     /// ⟨R⟩, element-wise median of the R⁽ⁿ⁾ (used by the 9-parameter pass).
     pub median: Structure,
     /// ⟨R⟩, mean of the R⁽ⁿ⁾.

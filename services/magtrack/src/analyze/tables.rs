@@ -339,8 +339,8 @@ impl Tables {
             pose_9,
             tracking: vec![pass_stats(&analysis.pass15), pass_stats(&analysis.pass9)],
             precision: PrecisionStats {
-                e: spread(ef.iter().filter_map(|v| v.map(|(e, _)| e)).collect()),
-                f: spread(ef.iter().filter_map(|v| v.map(|(_, f)| f)).collect()),
+                e: spread(ef.iter().filter_map(|v| v.map(|p| p.e)).collect()),
+                f: spread(ef.iter().filter_map(|v| v.map(|p| p.f)).collect()),
             },
         }
     }

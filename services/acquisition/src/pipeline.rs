@@ -1,0 +1,218 @@
+//! What happens to every frame, live or replayed: sequence widening, loss counters, the
+//! recording, the calibration session, the conversion to a `Sample` and its publication.
+
+use std::collections::VecDeque;
+
+use magtrack_board::{BoardConfig, CorruptReason, DataFrame, Packet, RawConfig};
+use magtrack_wire::Sample;
+use magtrack_wire::clock::{monotonic_ns, utc_ns};
+use magtrack_wire::control::{AcquisitionConfig, RecordingState};
+use serde_json::{Value, json};
+use tracing::{debug, info, warn};
+
+use crate::calibration::{Calibration, Collector, rfc3339};
+use crate::recording::{self, Header, KIND_CALIBRATION, KIND_CONFIG, Record};
+use crate::sample::SampleSettings;
+use crate::sequence::SeqTracker;
+use crate::source::Event;
+
+/// Counters of the frames.
+#[derive(Debug, Default, Clone)]
+pub struct Stats {
+    pub frames: u64,
+    pub crc_errors: u64,
+    pub corrupt_frames: u64,
+    pub sequence_gaps: u64,
+    pub lost_samples: u64,
+    pub reconnects: u64,
+    window: VecDeque<u64>,
+}
+
+impl Stats {
+    /// Frames received in the last second before `now_ns`.
+    pub fn rate(&mut self, now_ns: u64) -> f64 {
+        while self.window.front().is_some_and(|t| *t + 1_000_000_000 < now_ns) {
+            self.window.pop_front();
+        }
+        self.window.len() as f64
+    }
+}
+
+/// The wire form of board settings.
+pub fn acquisition_config(raw: &RawConfig) -> AcquisitionConfig {
+    AcquisitionConfig {
+        rate_hz: u32::from(raw.rate_hz),
+        range_ut: u32::from(raw.range_ut),
+        filter: u32::from(raw.averaging),
+        streaming: raw.streaming,
+    }
+}
+
+/// The frame pipeline's state.
+#[derive(Debug)]
+pub struct Pipeline {
+    pub stats: Stats,
+    /// Settings, epoch and calibration in effect: what a frame's conversion depends on.
+    pub settings: SampleSettings,
+    /// A `--calibration` given for a replay overrides the recording's own.
+    pub calibration_fixed: bool,
+    pub collector: Option<Collector>,
+    pub recorder: Option<recording::Writer>,
+    /// The widening of the board's sequence (its state starts every recording).
+    pub seq: SeqTracker,
+}
+
+impl Pipeline {
+    /// A pipeline for a board configured as `board`, before any connection.
+    pub fn new(board: &BoardConfig) -> Pipeline {
+        Pipeline {
+            stats: Stats::default(),
+            settings: SampleSettings::new(acquisition_config(&board.to_raw()), board.range()),
+            calibration_fixed: false,
+            collector: None,
+            recorder: None,
+            seq: SeqTracker::default(),
+        }
+    }
+
+    fn record_json(&mut self, kind: u8, mut value: Value) {
+        if let (Some(w), Some(obj)) = (self.recorder.as_mut(), value.as_object_mut()) {
+            obj.insert("host_monotonic_ns".into(), json!(monotonic_ns()));
+            obj.insert("host_utc_ns".into(), json!(utc_ns()));
+            if let Err(e) = w.write_json(kind, &value) {
+                warn!("recording write failed: {e}");
+            }
+        }
+    }
+
+    /// The settings in force changed (or were confirmed after a connection).
+    pub fn set_config(&mut self, config: AcquisitionConfig) {
+        let old = self.settings.config;
+        let changed = config.rate_hz != old.rate_hz
+            || config.range_ut != old.range_ut
+            || config.filter != old.filter
+            || self.settings.epoch == 0;
+        self.settings.set_config(config);
+        if changed {
+            self.settings.epoch += 1;
+            self.record_json(KIND_CONFIG, json!({"epoch": self.settings.epoch, "config": config}));
+        }
+    }
+
+    /// A new calibration (or none) is in effect.
+    pub fn set_calibration(&mut self, calibration: Option<Calibration>) {
+        self.settings.calibration = calibration;
+        self.settings.epoch += 1;
+        let doc = self.settings.calibration.as_ref().map(Calibration::to_value);
+        self.record_json(KIND_CALIBRATION, json!({"epoch": self.settings.epoch, "calibration": doc}));
+    }
+
+    /// Handles a source event other than a link closing; `link` is the current link and
+    /// `publish` sends a sample on.
+    pub fn handle(&mut self, event: Event, publish: &mut dyn FnMut(Sample), link: Option<u64>) {
+        match event {
+            Event::Packet { link: l, packet: Packet::Data(frame), host_monotonic_ns, host_utc_ns }
+                if Some(l) == link =>
+            {
+                self.on_frame(&frame, host_monotonic_ns, host_utc_ns, publish);
+            }
+            Event::Packet { packet, .. } => debug!(?packet, "stray packet ignored"),
+            Event::Corrupt { link: l, reason } if Some(l) == link => {
+                if reason == CorruptReason::BadCrc {
+                    self.stats.crc_errors += 1;
+                } else {
+                    self.stats.corrupt_frames += 1;
+                }
+            }
+            Event::Corrupt { .. } | Event::Closed { .. } => {}
+            Event::ReplayHeader { header } => {
+                if let Ok(c) = serde_json::from_value::<AcquisitionConfig>(header.config.clone()) {
+                    self.set_config(c);
+                }
+                if !self.calibration_fixed {
+                    let cal = header.calibration.clone().and_then(|v| Calibration::from_recorded(v).ok().flatten());
+                    self.set_calibration(cal);
+                }
+            }
+            Event::Replay { record } => match record {
+                Record::Data { host_utc_ns, frame, .. } => self.on_frame(&frame, monotonic_ns(), host_utc_ns, publish),
+                Record::Config(v) => {
+                    if let Ok(c) = serde_json::from_value::<AcquisitionConfig>(v["config"].clone()) {
+                        self.set_config(c);
+                    }
+                }
+                Record::Calibration(v) if !self.calibration_fixed => {
+                    let cal = Calibration::from_recorded(v["calibration"].clone()).ok().flatten();
+                    self.set_calibration(cal);
+                }
+                _ => {}
+            },
+            Event::ReplayEnd { ignored, error } => match error {
+                Some(e) => warn!("replay failed: {e}"),
+                None => info!(frames = self.stats.frames, ignored_bytes = ignored, "replay finished"),
+            },
+        }
+    }
+
+    /// A DATA frame: counted, recorded, collected, converted and published (duplicates dropped).
+    pub fn on_frame(&mut self, frame: &DataFrame, host_monotonic_ns: u64, host_utc_ns: u64, publish: &mut dyn FnMut(Sample)) {
+        let Some((seq, lost)) = self.seq.next(frame.sequence) else {
+            debug!(seq = frame.sequence, "duplicate DATA frame dropped");
+            return;
+        };
+        self.stats.frames += 1;
+        if lost > 0 {
+            self.stats.sequence_gaps += 1;
+            self.stats.lost_samples += lost;
+        }
+        self.stats.window.push_back(host_monotonic_ns);
+        if self.stats.window.len() > 4096 {
+            self.stats.window.pop_front();
+        }
+        // Recorded before it is published: a consumer never sees a frame the file lacks
+        // for longer than one flush interval.
+        if let Some(w) = self.recorder.as_mut()
+            && let Err(e) = w.write_data(host_monotonic_ns, host_utc_ns, frame)
+        {
+            warn!("recording write failed: {e}");
+        }
+        let sample = self.settings.sample(frame, seq, host_monotonic_ns, host_utc_ns);
+        if let Some(c) = self.collector.as_mut() {
+            c.push(&sample);
+        }
+        publish(sample);
+    }
+
+    /// The header of a recording started now from `source`: the settings, calibration, epoch
+    /// and sequence widening in effect, so a reader converts its frames as they are published.
+    pub fn recording_header(&self, source: String, device_info: Option<Value>) -> Header {
+        let geometry = magtrack_physics::Config::defaults();
+        let now = utc_ns();
+        Header {
+            format: recording::FORMAT.into(),
+            version: u32::from(recording::VERSION),
+            created_utc: rfc3339(now),
+            created_utc_ns: now,
+            source,
+            device_info,
+            geometry: json!({"sensors_mm": geometry.array.sensors_mm, "noise_ut": geometry.array.noise_ut}),
+            config: serde_json::to_value(self.settings.config).unwrap_or(Value::Null),
+            calibration: self.settings.calibration.as_ref().map(Calibration::to_value),
+            config_epoch: self.settings.epoch,
+            sequence: Some(self.seq),
+        }
+    }
+
+    /// The recording in progress, if any.
+    pub fn recording_state(&self) -> RecordingState {
+        match &self.recorder {
+            Some(w) => RecordingState {
+                active: true,
+                file: Some(w.path().display().to_string()),
+                frames: w.frames(),
+                bytes: w.bytes(),
+            },
+            None => RecordingState::default(),
+        }
+    }
+}

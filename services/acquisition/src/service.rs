@@ -1,0 +1,283 @@
+//! The service: its state on the main thread, the main loop (events, control, reconnection,
+//! status at 2 Hz) and its shutdown.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use magtrack_board::{BoardConfig, BoardInfo};
+use magtrack_wire::clock::monotonic_ns;
+use magtrack_wire::control::AcquisitionStatus;
+use serde_json::{Value, json};
+use tracing::{debug, info, warn};
+
+use crate::board::{Board, BoardError};
+use crate::calibration::Calibration;
+use crate::config::{Config, SourceConfig};
+use crate::pipeline::{Pipeline, acquisition_config};
+use crate::publish::Ports;
+use crate::recording::REPLAY_SOURCE_PREFIX;
+use crate::source::{self, DeviceLink, Event};
+
+/// Longest the main loop waits for an event before it looks at control and status.
+pub const LOOP_WAIT: Duration = Duration::from_millis(2);
+/// Status interval (2 Hz).
+pub const STATUS_INTERVAL: Duration = Duration::from_millis(500);
+/// First reconnection delay; doubled after each failure up to `BACKOFF_MAX`.
+pub const BACKOFF_MIN: Duration = Duration::from_millis(100);
+/// Longest reconnection delay.
+pub const BACKOFF_MAX: Duration = Duration::from_secs(1);
+/// Events the source threads may queue.
+pub const CHANNEL_BOUND: usize = 16_384;
+
+/// Runs the service until `shutdown` is set.
+pub fn run(config: Config, shutdown: Arc<AtomicBool>) -> anyhow::Result<()> {
+    let ports = Ports::open(&config.names).map_err(|e| anyhow::anyhow!("cannot open the IPC services: {e}"))?;
+    let mut acq = Acquisition::new(config)?;
+    acq.run(&ports, &shutdown);
+    acq.shutdown(&ports);
+    Ok(())
+}
+
+/// The replay thread.
+#[derive(Debug)]
+pub struct Replay {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// The service's state, on the main thread.
+#[derive(Debug)]
+pub struct Acquisition {
+    pub config: Config,
+    pub tx: SyncSender<Event>,
+    pub rx: Receiver<Event>,
+    pub link: Option<DeviceLink>,
+    pub link_gen: u64,
+    pub board: Board,
+    pub info: Option<BoardInfo>,
+    /// Settings applied at every connection (streaming = wanted on).
+    pub wanted: BoardConfig,
+    pub next_attempt: Instant,
+    pub backoff: Duration,
+    pub connected_once: bool,
+    pub replay: Option<Replay>,
+    pub pipe: Pipeline,
+    last_status: Instant,
+}
+
+impl Acquisition {
+    fn new(config: Config) -> anyhow::Result<Acquisition> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(CHANNEL_BOUND);
+        let mut pipe = Pipeline::new(&config.board);
+        if let Some(path) = &config.calibration {
+            pipe.settings.calibration = Some(Calibration::load(path)?);
+            pipe.calibration_fixed = true;
+            info!(file = %path.display(), "calibration loaded");
+        }
+        let mut replay = None;
+        if let SourceConfig::Replay { path, as_fast_as_possible } = &config.source {
+            pipe.settings.replay = true;
+            let stop = Arc::new(AtomicBool::new(false));
+            let thread = source::spawn_replay(path.clone(), *as_fast_as_possible, tx.clone(), stop.clone())?;
+            replay = Some(Replay { stop, thread: Some(thread) });
+        }
+        let now = Instant::now();
+        Ok(Acquisition {
+            wanted: config.board,
+            config,
+            tx,
+            rx,
+            link: None,
+            link_gen: 0,
+            board: Board::default(),
+            info: None,
+            next_attempt: now,
+            backoff: BACKOFF_MIN,
+            connected_once: false,
+            replay,
+            pipe,
+            last_status: now - STATUS_INTERVAL,
+        })
+    }
+
+    fn run(&mut self, ports: &Ports, shutdown: &AtomicBool) {
+        while !shutdown.load(Ordering::Relaxed) {
+            match self.rx.recv_timeout(LOOP_WAIT) {
+                Ok(event) => {
+                    self.dispatch(event, ports);
+                    for _ in 0..4096 {
+                        match self.rx.try_recv() {
+                            Ok(event) => self.dispatch(event, ports),
+                            Err(_) => break,
+                        }
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => {} // we hold a sender: cannot happen
+            }
+            ports.serve(&mut |req| self.handle(req, ports));
+            if self.link.is_none()
+                && matches!(self.config.source, SourceConfig::Device(_))
+                && Instant::now() >= self.next_attempt
+            {
+                self.try_connect(ports);
+            }
+            if let Some(w) = self.pipe.recorder.as_mut()
+                && let Err(e) = w.tick()
+            {
+                warn!("recording flush failed: {e}");
+            }
+            if self.last_status.elapsed() >= STATUS_INTERVAL {
+                self.last_status = Instant::now();
+                ports.publish_status(&self.status());
+            }
+        }
+    }
+
+    fn shutdown(&mut self, ports: &Ports) {
+        if let Some(w) = self.pipe.recorder.take() {
+            let _ = w.finish();
+        }
+        if let Some(mut r) = self.replay.take() {
+            r.stop.store(true, Ordering::Relaxed);
+            while self.rx.try_recv().is_ok() {}
+            if let Some(t) = r.thread.take() {
+                let _ = t.join();
+            }
+        }
+        if self.link.is_some() && self.wanted.streaming() {
+            let _ = self.with_link(ports, |board, link, rx, other| board.stop(link, rx, other));
+        }
+        self.link = None;
+        info!("stopped");
+    }
+
+    pub(crate) fn dispatch(&mut self, event: Event, ports: &Ports) {
+        let current = self.link.as_ref().map(|l| l.id);
+        if let Event::Closed { link, why } = &event {
+            if Some(*link) == current {
+                self.disconnect(why);
+            }
+            return;
+        }
+        self.pipe.handle(event, &mut |s| ports.publish_sample(s), current);
+    }
+
+    /// Runs a board command on the current link; frames arriving meanwhile go through the
+    /// pipeline. A lost link is dropped (and reconnected later).
+    pub(crate) fn with_link<T>(
+        &mut self,
+        ports: &Ports,
+        f: impl FnOnce(&mut Board, &mut DeviceLink, &Receiver<Event>, &mut dyn FnMut(Event)) -> Result<T, BoardError>,
+    ) -> Option<Result<T, BoardError>> {
+        let Acquisition { link, board, rx, pipe, .. } = self;
+        let link = link.as_mut()?;
+        let id = link.id;
+        let result = f(board, link, rx, &mut |event| pipe.handle(event, &mut |s| ports.publish_sample(s), Some(id)));
+        if let Err(e @ (BoardError::Disconnected(_) | BoardError::Timeout { .. })) = &result {
+            let why = e.to_string();
+            self.disconnect(&why);
+        }
+        Some(result)
+    }
+
+    fn disconnect(&mut self, why: &str) {
+        if self.link.take().is_some() {
+            warn!("device lost: {why}");
+        }
+        self.backoff = BACKOFF_MIN;
+        self.next_attempt = Instant::now() + BACKOFF_MIN;
+    }
+
+    fn try_connect(&mut self, ports: &Ports) {
+        let SourceConfig::Device(path) = &self.config.source else {
+            return;
+        };
+        let path = path.clone();
+        self.link_gen += 1;
+        let id = self.link_gen;
+        let schedule = |acq: &mut Acquisition| {
+            acq.next_attempt = Instant::now() + acq.backoff;
+            acq.backoff = (acq.backoff * 2).min(BACKOFF_MAX);
+        };
+        let mut link = match DeviceLink::open(&path, id, self.tx.clone()) {
+            Ok(l) => l,
+            Err(e) => {
+                debug!(device = %path.display(), "cannot open: {e}");
+                schedule(self);
+                return;
+            }
+        };
+        let wanted = self.wanted;
+        let Acquisition { board, rx, pipe, .. } = self;
+        match board.connect(&mut link, rx, wanted, &mut |event| pipe.handle(event, &mut |s| ports.publish_sample(s), Some(id))) {
+            Ok((info, confirmed)) => {
+                info!(device = %path.display(), serial = format_args!("{:016X}", info.serial_number), ?confirmed, "connected");
+                self.link = Some(link);
+                self.info = Some(info);
+                if self.connected_once {
+                    self.pipe.stats.reconnects += 1;
+                }
+                self.connected_once = true;
+                self.backoff = BACKOFF_MIN;
+                self.pipe.set_config(acquisition_config(&confirmed));
+            }
+            Err(e) => {
+                warn!(device = %path.display(), "connection failed: {e}");
+                drop(link);
+                schedule(self);
+            }
+        }
+    }
+
+    pub(crate) fn device_info(&self) -> Option<Value> {
+        self.info.map(|i| {
+            json!({
+                "protocol_version": i.protocol_version,
+                "firmware": format!("{}.{}.{}", i.firmware.major, i.firmware.minor, i.firmware.patch),
+                "sensor_count": i.sensor_count,
+                "serial_number": format!("{:016X}", i.serial_number),
+            })
+        })
+    }
+
+    pub(crate) fn source_name(&self) -> String {
+        match &self.config.source {
+            SourceConfig::Device(p) => p.display().to_string(),
+            SourceConfig::Replay { path, .. } => format!("{REPLAY_SOURCE_PREFIX}{}", path.display()),
+        }
+    }
+
+    fn status(&mut self) -> AcquisitionStatus {
+        let now = monotonic_ns();
+        let connected = match &self.config.source {
+            SourceConfig::Device(_) => self.link.is_some(),
+            SourceConfig::Replay { .. } => {
+                self.replay.as_ref().is_some_and(|r| r.thread.as_ref().is_some_and(|t| !t.is_finished()))
+            }
+        };
+        AcquisitionStatus {
+            time_monotonic_ns: now,
+            pid: std::process::id(),
+            connected,
+            source: self.source_name(),
+            device_info: self.device_info(),
+            config: self.pipe.settings.config,
+            measured_rate_hz: self.pipe.stats.rate(now),
+            frames: self.pipe.stats.frames,
+            crc_errors: self.pipe.stats.crc_errors,
+            corrupt_frames: self.pipe.stats.corrupt_frames,
+            sequence_gaps: self.pipe.stats.sequence_gaps,
+            lost_samples: self.pipe.stats.lost_samples,
+            reconnects: self.pipe.stats.reconnects,
+            recording: self.pipe.recording_state(),
+            calibration: self.pipe.settings.calibration.as_ref().map(|c| c.doc.summary()),
+            calibrating: self.pipe.collector.is_some(),
+            config_epoch: self.pipe.settings.epoch,
+        }
+    }
+}
+
