@@ -3,11 +3,8 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 use crate::{Config, SourceConfig};
-use anyhow::Context;
 use clap::Parser;
 use magtrack_board::RawConfig;
 use magtrack_wire::Names;
@@ -71,26 +68,6 @@ fn config_from(cli: Cli) -> anyhow::Result<Config> {
 
 /// Runs the command line `args` (the program name first) to its exit code.
 pub fn main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
-    let _ = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .try_init();
-    let result = (|| {
-        let config = config_from(Cli::try_parse_from(args).unwrap_or_else(|e| e.exit()))?;
-        let shutdown = Arc::new(AtomicBool::new(false));
-        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-            signal_hook::flag::register(signal, shutdown.clone()).context("cannot install the signal handler")?;
-        }
-        crate::run(config, shutdown)
-    })();
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("magtrack-acquisition: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    let cli = Cli::try_parse_from(args).unwrap_or_else(|e| e.exit());
+    magtrack_process::service_main("magtrack-acquisition", |shutdown| crate::run(config_from(cli)?, shutdown))
 }

@@ -7,12 +7,12 @@ use magtrack_wire::control::{AcquisitionRequest, ControlError, ErrorKind, Reply}
 use serde_json::{Value, json};
 use tracing::info;
 
-use crate::board::BoardError;
+use crate::SourceConfig;
+use crate::board_client::BoardError;
 use crate::calibration::{Calibration, Collector};
+use crate::pipeline::acquisition_config;
 use crate::publish::Ports;
 use crate::recording;
-use crate::SourceConfig;
-use crate::pipeline::acquisition_config;
 use crate::service::Acquisition;
 
 fn not_connected(what: &str) -> Reply {

@@ -9,7 +9,7 @@
 //! while frames are handled as they arrive.
 
 /// The board's command client: requests, replies by request id, timeouts, retries.
-pub mod board;
+pub mod board_client;
 /// The calibration document, its application and calibration sessions.
 pub mod calibration;
 /// The command line and the process set-up.

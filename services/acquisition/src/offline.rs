@@ -31,7 +31,8 @@ pub fn recorded_samples(path: &Path) -> anyhow::Result<RecordedSamples> {
     let header = reader.header.clone();
     let config: AcquisitionConfig = serde_json::from_value(header.config.clone())
         .with_context(|| at("the header's config is not an acquisition configuration"))?;
-    let range = range_of(&config).ok_or_else(|| anyhow!(at(&format!("range_ut {} is not a board range", config.range_ut))))?;
+    let range =
+        range_of(&config).ok_or_else(|| anyhow!(at(&format!("range_ut {} is not a board range", config.range_ut))))?;
     let mut settings = SampleSettings::new(config, range);
     settings.epoch = header.config_epoch;
     settings.replay = header.source.starts_with(REPLAY_SOURCE_PREFIX);
@@ -71,4 +72,3 @@ fn epoch(record: &Value, at: &dyn Fn(&str) -> String) -> anyhow::Result<u32> {
         .and_then(|e| u32::try_from(e).ok())
         .ok_or_else(|| anyhow!(at("a config or calibration record has no epoch")))
 }
-

@@ -155,7 +155,13 @@ impl Pipeline {
     }
 
     /// A DATA frame: counted, recorded, collected, converted and published (duplicates dropped).
-    pub fn on_frame(&mut self, frame: &DataFrame, host_monotonic_ns: u64, host_utc_ns: u64, publish: &mut dyn FnMut(Sample)) {
+    pub fn on_frame(
+        &mut self,
+        frame: &DataFrame,
+        host_monotonic_ns: u64,
+        host_utc_ns: u64,
+        publish: &mut dyn FnMut(Sample),
+    ) {
         let Some((seq, lost)) = self.seq.next(frame.sequence) else {
             debug!(seq = frame.sequence, "duplicate DATA frame dropped");
             return;

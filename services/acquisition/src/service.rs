@@ -3,17 +3,19 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use magtrack_board::{BoardConfig, BoardInfo};
+use magtrack_process::Shutdown;
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::AcquisitionStatus;
 use serde_json::{Value, json};
 use tracing::{debug, info, warn};
 
-use crate::board::{Board, BoardError};
+use crate::board_client::{BoardClient, BoardError};
 use crate::calibration::Calibration;
 use crate::config::{Config, SourceConfig};
 use crate::pipeline::{Pipeline, acquisition_config};
@@ -33,10 +35,10 @@ pub const BACKOFF_MAX: Duration = Duration::from_secs(1);
 pub const CHANNEL_BOUND: usize = 16_384;
 
 /// Runs the service until `shutdown` is set.
-pub fn run(config: Config, shutdown: Arc<AtomicBool>) -> anyhow::Result<()> {
+pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
     let ports = Ports::open(&config.names).map_err(|e| anyhow::anyhow!("cannot open the IPC services: {e}"))?;
     let mut acq = Acquisition::new(config)?;
-    acq.run(&ports, &shutdown);
+    acq.run(&ports, shutdown.flag());
     acq.shutdown(&ports);
     Ok(())
 }
@@ -56,7 +58,7 @@ pub struct Acquisition {
     pub rx: Receiver<Event>,
     pub link: Option<DeviceLink>,
     pub link_gen: u64,
-    pub board: Board,
+    pub board: BoardClient,
     pub info: Option<BoardInfo>,
     /// Settings applied at every connection (streaming = wanted on).
     pub wanted: BoardConfig,
@@ -92,7 +94,7 @@ impl Acquisition {
             rx,
             link: None,
             link_gen: 0,
-            board: Board::default(),
+            board: BoardClient::default(),
             info: None,
             next_attempt: now,
             backoff: BACKOFF_MIN,
@@ -171,7 +173,7 @@ impl Acquisition {
     pub(crate) fn with_link<T>(
         &mut self,
         ports: &Ports,
-        f: impl FnOnce(&mut Board, &mut DeviceLink, &Receiver<Event>, &mut dyn FnMut(Event)) -> Result<T, BoardError>,
+        f: impl FnOnce(&mut BoardClient, &mut DeviceLink, &Receiver<Event>, &mut dyn FnMut(Event)) -> Result<T, BoardError>,
     ) -> Option<Result<T, BoardError>> {
         let Acquisition { link, board, rx, pipe, .. } = self;
         let link = link.as_mut()?;
@@ -213,7 +215,9 @@ impl Acquisition {
         };
         let wanted = self.wanted;
         let Acquisition { board, rx, pipe, .. } = self;
-        match board.connect(&mut link, rx, wanted, &mut |event| pipe.handle(event, &mut |s| ports.publish_sample(s), Some(id))) {
+        match board
+            .connect(&mut link, rx, wanted, &mut |event| pipe.handle(event, &mut |s| ports.publish_sample(s), Some(id)))
+        {
             Ok((info, confirmed)) => {
                 info!(device = %path.display(), serial = format_args!("{:016X}", info.serial_number), ?confirmed, "connected");
                 self.link = Some(link);
@@ -280,4 +284,3 @@ impl Acquisition {
         }
     }
 }
-

@@ -1,11 +1,9 @@
 //! `magtrack`: the user's command — `up` (the whole system), `track` (samples CSV → poses CSV),
 //! `analyze` (offline tables, figures, report), `export` and `calibrate` (recordings); `__service` runs one service (used by `up`).
 
-mod analyze;
-mod recordings;
-mod samples;
-mod track;
 mod up;
+
+use magtrack_analysis::{analyze, recordings, track};
 
 use clap::{Parser, Subcommand};
 

@@ -6,12 +6,11 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
+use magtrack_process::Shutdown;
 use serde::Deserialize;
 
 /// Arguments of `magtrack up` (each overrides its key of the configuration file).
@@ -319,10 +318,7 @@ fn terminate(child: &Child) {
 /// Runs `magtrack up` until SIGINT or SIGTERM.
 pub fn run(args: &UpArgs) -> anyhow::Result<()> {
     let config = UpConfig::load(args)?;
-    let shutdown = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&shutdown)).context("cannot install the signal handler")?;
-    }
+    let shutdown = Shutdown::on_signals().context("cannot install the signal handler")?;
     std::fs::create_dir_all(&config.run_dir).with_context(|| format!("cannot create {}", config.run_dir.display()))?;
     std::fs::create_dir_all(&config.acquisition.recordings)
         .with_context(|| format!("cannot create {}", config.acquisition.recordings.display()))?;
@@ -349,7 +345,7 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
         (t, _) => t.to_owned(),
     };
     let (mut url, mut announced) = (None, false);
-    while !shutdown.load(Ordering::Relaxed) {
+    while !shutdown.is_requested() {
         for c in children.iter_mut() {
             if let Some(child) = &mut c.child
                 && let Ok(Some(status)) = child.try_wait()

@@ -5,12 +5,11 @@
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 use crate::{Scenario, SimConfig, SimEvent, Window};
 use anyhow::Context;
 use clap::Parser;
+use magtrack_process::Shutdown;
 
 /// A simulated magtrack magnetometer board (protocol v1) with ground truth.
 #[derive(Debug, Parser)]
@@ -96,7 +95,7 @@ fn config_from(cli: &Cli) -> anyhow::Result<SimConfig> {
     })
 }
 
-fn run(cli: &Cli) -> anyhow::Result<()> {
+fn run(cli: &Cli, shutdown: Shutdown) -> anyhow::Result<()> {
     let config = config_from(cli)?;
     if let Some(path) = &cli.factory_calibration {
         let sampler = crate::Sampler::new(&config.scenario, &config.physics, config.seed, false)?;
@@ -111,10 +110,6 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         tracing::info!(samples = cli.samples, csv = %csv.display(), "samples written");
         return Ok(());
     }
-    let shutdown = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, shutdown.clone()).context("cannot install the signal handler")?;
-    }
     let summary = crate::run(&config, &shutdown, &mut |event| {
         if let SimEvent::Device(path) = event {
             let mut out = std::io::stdout().lock();
@@ -128,19 +123,6 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
 
 /// Runs the command line `args` (the program name first) to its exit code.
 pub fn main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
-    let _ = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .try_init();
     let cli = Cli::parse_from(args);
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("magtrack-simulator: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    magtrack_process::service_main("magtrack-simulator", |shutdown| run(&cli, shutdown))
 }

@@ -2,27 +2,35 @@
 //! with seeded sensor imperfections, scenarios, faults and ground truth, and an offline CSV mode.
 //! Other crates start it in-process (`Simulator::start`) or spawn the binary.
 
-pub mod board;
+/// The command line and the process set-up.
 pub mod cli;
+/// The emulated board: commands, DATA on a device clock, faults on the link.
+pub mod emulated_board;
+/// The pseudo-terminal standing in for the board's USB serial device.
 pub mod link;
+/// The true state of the world at device time t, per scenario kind.
 pub mod motion;
+/// The offline mode: a scenario as a samples CSV and its truth.
 pub mod offline;
+/// One sample: the world, the true field per sensor, the readings.
 pub mod sampler;
+/// Scenario files and presets.
 pub mod scenario;
+/// The sensor model: offsets, gains, misalignment, noise, quantisation.
 pub mod sensor;
+/// Ground truth as JSON lines.
 pub mod truth;
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
 use anyhow::Context;
 use magtrack_board::{BoardInfo, FirmwareVersion, PROTOCOL_VERSION, SENSORS};
+use magtrack_process::Shutdown;
 
-pub use board::{BoardOptions, RunSummary, SimEvent, run_board};
+pub use emulated_board::{BoardOptions, RunSummary, SimEvent, run_board};
 pub use offline::write_samples_csv;
 pub use sampler::{Measurement, Sampler};
 pub use scenario::{FaultSpec, MagnetFieldSpec, MotionSpec, Scenario, TrueField, Window};
@@ -69,11 +77,7 @@ impl SimConfig {
 }
 
 /// Runs the live board until `shutdown` is set (the binary's main loop).
-pub fn run(
-    config: &SimConfig,
-    shutdown: &AtomicBool,
-    on_event: &mut dyn FnMut(&SimEvent),
-) -> anyhow::Result<RunSummary> {
+pub fn run(config: &SimConfig, shutdown: &Shutdown, on_event: &mut dyn FnMut(&SimEvent)) -> anyhow::Result<RunSummary> {
     let mut sampler = Sampler::new(&config.scenario, &config.physics, config.seed, false)?;
     let mut truth = match &config.truth {
         Some(path) => {
@@ -90,7 +94,7 @@ pub fn run(
         info: config.board_info(),
         seed: config.seed,
     };
-    run_board(&mut sampler, &options, truth.as_mut(), shutdown, on_event)
+    run_board(&mut sampler, &options, truth.as_mut(), shutdown.flag(), on_event)
 }
 
 /// The offline mode: `samples` samples at `rate_hz` to a samples CSV (and the truth file).
@@ -103,7 +107,7 @@ pub fn run_offline(config: &SimConfig, rate_hz: u16, samples: u64, csv: &Path) -
 /// A live simulator on its own thread, for other crates' tests.
 #[derive(Debug)]
 pub struct Simulator {
-    shutdown: Arc<AtomicBool>,
+    shutdown: Shutdown,
     events: mpsc::Receiver<SimEvent>,
     device: PathBuf,
     thread: Option<JoinHandle<anyhow::Result<RunSummary>>>,
@@ -112,7 +116,7 @@ pub struct Simulator {
 impl Simulator {
     /// Starts the board and waits (up to 5 s) for its first pty.
     pub fn start(config: SimConfig) -> anyhow::Result<Simulator> {
-        let shutdown = Arc::new(AtomicBool::new(false));
+        let shutdown = Shutdown::new();
         let (tx, events) = mpsc::channel();
         let thread = std::thread::Builder::new().name("simulator".into()).spawn({
             let shutdown = shutdown.clone();
@@ -145,7 +149,7 @@ impl Simulator {
 
     /// Stops the board and returns its counters.
     pub fn stop(mut self) -> anyhow::Result<RunSummary> {
-        self.shutdown.store(true, Ordering::Relaxed);
+        self.shutdown.request();
         let thread = self.thread.take().context("already stopped")?;
         thread.join().map_err(|_| anyhow::anyhow!("the simulator thread panicked"))?
     }
@@ -153,7 +157,7 @@ impl Simulator {
 
 impl Drop for Simulator {
     fn drop(&mut self) {
-        self.shutdown.store(true, Ordering::Relaxed);
+        self.shutdown.request();
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }

@@ -353,4 +353,3 @@ fn identification(ms: &[Mat3]) -> Option<(Structure, serde_json::Value)> {
     });
     Some((median, table))
 }
-

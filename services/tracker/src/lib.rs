@@ -10,11 +10,11 @@ pub mod engine;
 pub mod pose;
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use magtrack_physics::{Config as PhysicsConfig, Structure};
+use magtrack_process::Shutdown;
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerStatus};
 use magtrack_wire::{JsonMessage, Names, services};
@@ -51,7 +51,7 @@ fn parse_mode(text: &str) -> Result<TrackMode, String> {
 }
 
 /// Runs the tracker until `shutdown` is set.
-pub fn run(config: &Config, shutdown: &AtomicBool) -> anyhow::Result<()> {
+pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
     let physics = match &config.geometry {
         Some(path) => PhysicsConfig::from_toml(
             &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
@@ -107,7 +107,7 @@ pub fn run(config: &Config, shutdown: &AtomicBool) -> anyhow::Result<()> {
     let status_period = Duration::from_secs_f64(1.0 / config.status_hz.clamp(0.1, 10.0));
     let mut next_status = Instant::now();
     let mut window = RateWindow::default();
-    while !shutdown.load(Ordering::Relaxed) {
+    while !shutdown.is_requested() {
         let mut busy = false;
         // The lossy queue: take everything waiting, fit only the newest.
         let mut newest = None;

@@ -1,6 +1,6 @@
-//! The live board: answers commands through `magtrack_board::BoardState`, streams DATA on
-//! absolute deadlines of a device clock running `speed` × real time, and applies the faults
-//! (dropped frames, corrupted bytes, stalls, disconnects) on the pty link.
+//! The emulated board, the simulator's device: answers commands through
+//! `magtrack_board::BoardState`, streams DATA on absolute deadlines of a device clock running
+//! `speed` × real time, and applies the faults (drops, corrupted bytes, stalls, disconnects).
 
 use std::collections::VecDeque;
 use std::io::{Read, Write};

@@ -38,7 +38,7 @@ pub enum BoardError {
 
 /// The host side of the command protocol.
 #[derive(Debug, Default)]
-pub struct Board {
+pub struct BoardClient {
     last_id: u16,
 }
 
@@ -53,7 +53,7 @@ fn name(p: &Packet) -> &'static str {
     }
 }
 
-impl Board {
+impl BoardClient {
     fn next_id(&mut self) -> u16 {
         self.last_id = if self.last_id == u16::MAX { 1 } else { self.last_id + 1 };
         self.last_id

@@ -1,0 +1,11 @@
+//! magtrack-process: what every service process shares, so each `cli.rs` only parses its
+//! arguments — the one shutdown handle every `run(config, shutdown)` takes (`shutdown`), and
+//! the process entry: logging, SIGINT/SIGTERM, the error line and the exit code (`entry`).
+
+/// The process entry: logging, signals, the error line, the exit code.
+pub mod entry;
+/// The shutdown handle.
+pub mod shutdown;
+
+pub use entry::{init_logging, service_main};
+pub use shutdown::Shutdown;
