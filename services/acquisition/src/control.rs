@@ -1,9 +1,10 @@
-//! Control requests: every `AcquisitionRequest` gets a `Reply`. Values are validated with the
+//! Control requests: every `AcquisitionRequest` gets a `Reply`. Values are checked against the
+//! contract's limits (`magtrack_wire::control`, the same the gateway checks) and then the
 //! board's own rule (`RawConfig::validate`) before the device is touched; a refused request
 //! changes nothing.
 
-use magtrack_board::{NackCode, RawConfig};
-use magtrack_wire::control::{AcquisitionRequest, ControlError, ErrorKind, Reply};
+use magtrack_board::RawConfig;
+use magtrack_wire::control::{self, AcquisitionRequest, ControlError, ErrorKind, Reply};
 use serde_json::{Value, json};
 use tracing::info;
 
@@ -31,40 +32,28 @@ fn board_error(e: &BoardError) -> Reply {
     }
 }
 
-fn rate_error(v: impl std::fmt::Display) -> ControlError {
-    ControlError::invalid("rate_hz", format!("{v} given; allowed 1–200 Sa/s"))
-}
-fn range_error(v: impl std::fmt::Display) -> ControlError {
-    ControlError::invalid("range_ut", format!("{v} given; allowed 200 or 500 (±µT)"))
-}
-fn filter_error(v: impl std::fmt::Display) -> ControlError {
-    ControlError::invalid("filter", format!("{v} given; allowed 1, 2, 4, 8, 16"))
-}
-
-/// The settings `set_config` asks for, on top of `current`, validated by the board's rule.
+/// The settings `set_config` asks for, on top of `current`, checked against the contract's
+/// limits and then the board's rule.
 pub fn requested_config(
     current: &RawConfig,
     rate_hz: Option<u32>,
     range_ut: Option<u32>,
     filter: Option<u32>,
 ) -> Result<RawConfig, ControlError> {
+    control::validate_config(rate_hz, range_ut, filter)?;
     let mut raw = *current;
+    // Within the limits every value fits the board's field widths; the conversions cannot fail.
     if let Some(v) = rate_hz {
-        raw.rate_hz = u16::try_from(v).map_err(|_| rate_error(v))?;
+        raw.rate_hz = u16::try_from(v).map_err(|_| ControlError::rate_hz(v))?;
     }
     if let Some(v) = range_ut {
-        raw.range_ut = u16::try_from(v).map_err(|_| range_error(v))?;
+        raw.range_ut = u16::try_from(v).map_err(|_| ControlError::range_ut(v))?;
     }
     if let Some(v) = filter {
-        raw.averaging = u8::try_from(v).map_err(|_| filter_error(v))?;
+        raw.averaging = u8::try_from(v).map_err(|_| ControlError::filter(v))?;
     }
-    match raw.validate() {
-        Ok(_) => Ok(raw),
-        Err(NackCode::RateOutOfRange) => Err(rate_error(raw.rate_hz)),
-        Err(NackCode::RangeInvalid) => Err(range_error(raw.range_ut)),
-        Err(NackCode::AveragingInvalid) => Err(filter_error(raw.averaging)),
-        Err(code) => Err(ControlError::new(ErrorKind::InvalidValue, format!("refused: {code:?}"))),
-    }
+    // The contract and the board agree (tested below); a refusal here is a disagreement.
+    raw.validate().map(|_| raw).map_err(|code| ControlError::new(ErrorKind::InvalidValue, format!("refused: {code:?}")))
 }
 
 impl Acquisition {
@@ -286,5 +275,23 @@ mod tests {
         }
         let ok = requested_config(&cur, Some(50), Some(200), Some(4)).unwrap();
         assert_eq!(ok, RawConfig { rate_hz: 50, range_ut: 200, averaging: 4, streaming: true });
+    }
+
+    #[test]
+    fn the_contracts_limits_are_the_boards() {
+        let good = RawConfig { rate_hz: 100, range_ut: 500, averaging: 1, streaming: false };
+        for v in 0..=1000u16 {
+            let contract = |rate, range, filter| control::validate_config(rate, range, filter).is_ok();
+            let board = |raw: RawConfig| raw.validate().is_ok();
+            assert_eq!(contract(Some(v.into()), None, None), board(RawConfig { rate_hz: v, ..good }), "rate {v}");
+            assert_eq!(contract(None, Some(v.into()), None), board(RawConfig { range_ut: v, ..good }), "range {v}");
+            if let Ok(a) = u8::try_from(v) {
+                assert_eq!(
+                    contract(None, None, Some(v.into())),
+                    board(RawConfig { averaging: a, ..good }),
+                    "filter {v}"
+                );
+            }
+        }
     }
 }

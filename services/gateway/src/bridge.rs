@@ -1,23 +1,27 @@
-//! iceoryx2 ↔ tokio. iceoryx2 ports are not `Send`, so every port lives on a dedicated std
-//! thread: one per stream (poses, samples) that sleeps on the stream's wake event and fans
-//! each message out to the WebSocket clients' queues (`Hub`); one for the two status
+//! iceoryx2 ↔ tokio: the IPC threads. iceoryx2 ports are not `Send`, so every port lives on
+//! a dedicated std thread: one per stream (poses, samples) that sleeps on the stream's wake
+//! event and hands each message to the stream's `Hub` (`fanout`); one for the two status
 //! services feeding latest-value `watch` channels; one per control service owning its client,
 //! fed by an mpsc of calls each with a oneshot for the reply and a deadline.
 
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError};
-use std::sync::{Arc, Mutex, Weak};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use iceoryx2::prelude::ZeroCopySend;
 use magtrack_wire::clock::monotonic_ns;
-use magtrack_wire::control::Reply;
-use magtrack_wire::{JsonMessage, Names, services};
+use magtrack_wire::control::{AcquisitionStatus, Reply, TrackerStatus};
+use magtrack_wire::services::{IpcNode, StreamService};
+use magtrack_wire::{JsonMessage, Names, WireError, services};
+use serde::de::DeserializeOwned;
 use serde_json::Value;
-use tokio::sync::{Notify, oneshot, watch};
+use tokio::sync::{oneshot, watch};
 
 use crate::error::ApiError;
+use crate::fanout::Hub;
 use crate::ws::{pose_json, sample_json};
 
 /// A status is "alive" when younger than this.
@@ -25,99 +29,31 @@ pub const ALIVE: Duration = Duration::from_secs(3);
 /// Longest sleep of a stream thread between polls.
 const POLL: Duration = Duration::from_millis(5);
 
-/// One WebSocket client's bounded latest-wins queue.
-#[derive(Debug)]
-pub struct ClientQueue {
-    state: Mutex<QueueState>,
-    /// Woken after every push.
-    pub notify: Notify,
-    capacity: usize,
-    decimate: u64,
-}
+/// A status document that says when it was made (the alive check).
+pub trait Stamped {
+    /// When it was made, CLOCK_MONOTONIC ns.
+    fn made_monotonic_ns(&self) -> u64;
 
-#[derive(Debug)]
-struct QueueState {
-    items: VecDeque<Arc<str>>,
-    missed: u64,
-    full_since: Option<Instant>,
-    seen: u64,
-}
-
-impl ClientQueue {
-    fn push(&self, item: &Arc<str>, dropped: &AtomicU64) {
-        {
-            let mut s = self.state.lock().unwrap();
-            s.seen += 1;
-            if !(s.seen - 1).is_multiple_of(self.decimate) {
-                return;
-            }
-            if s.items.len() >= self.capacity {
-                s.items.pop_front();
-                s.missed += 1;
-                dropped.fetch_add(1, Ordering::Relaxed);
-                if s.full_since.is_none() {
-                    s.full_since = Some(Instant::now());
-                }
-            }
-            s.items.push_back(Arc::clone(item));
-        }
-        self.notify.notify_one();
-    }
-
-    /// The oldest message and the messages dropped before it since the last one.
-    pub fn pop(&self) -> Option<(Arc<str>, u64)> {
-        let mut s = self.state.lock().unwrap();
-        let item = s.items.pop_front()?;
-        let missed = std::mem::take(&mut s.missed);
-        s.full_since = None;
-        Some((item, missed))
-    }
-
-    /// The queue has been full, dropping messages, for longer than `limit`.
-    pub fn stuck(&self, limit: Duration) -> bool {
-        self.state.lock().unwrap().full_since.is_some_and(|t| t.elapsed() > limit)
+    /// How long ago it was made.
+    fn age(&self) -> Duration {
+        Duration::from_nanos(monotonic_ns().saturating_sub(self.made_monotonic_ns()))
     }
 }
 
-/// Fans a stream out to the clients' queues.
-#[derive(Debug, Default)]
-pub struct Hub {
-    clients: Mutex<Vec<Weak<ClientQueue>>>,
-    /// Messages received from iceoryx2.
-    pub received: AtomicU64,
-    /// Messages dropped from client queues (all clients).
-    pub dropped: AtomicU64,
-}
-
-impl Hub {
-    /// A new client queue; it leaves the hub when dropped.
-    pub fn subscribe(&self, capacity: usize, decimate: u64) -> Arc<ClientQueue> {
-        let q = Arc::new(ClientQueue {
-            state: Mutex::new(QueueState { items: VecDeque::new(), missed: 0, full_since: None, seen: 0 }),
-            notify: Notify::new(),
-            capacity: capacity.max(1),
-            decimate: decimate.max(1),
-        });
-        self.clients.lock().unwrap().push(Arc::downgrade(&q));
-        q
-    }
-
-    /// Sends `item` to every client.
-    pub fn publish(&self, item: Arc<str>) {
-        self.received.fetch_add(1, Ordering::Relaxed);
-        let mut clients = self.clients.lock().unwrap();
-        clients.retain(|w| match w.upgrade() {
-            Some(q) => {
-                q.push(&item, &self.dropped);
-                true
-            }
-            None => false,
-        });
+impl Stamped for AcquisitionStatus {
+    fn made_monotonic_ns(&self) -> u64 {
+        self.time_monotonic_ns
     }
 }
 
-/// The latest status document of a service and when the gateway received it.
-pub type Latest = Option<Value>;
+impl Stamped for TrackerStatus {
+    fn made_monotonic_ns(&self) -> u64 {
+        self.time_monotonic_ns
+    }
+}
+
+/// The latest status document of a service, if one was seen.
+pub type Latest<T> = Option<T>;
 
 /// Which control service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -160,9 +96,9 @@ pub struct Bridge {
     /// Samples as JSON.
     pub samples: Arc<Hub>,
     /// Latest acquisition status.
-    pub acquisition_status: watch::Receiver<Latest>,
+    pub acquisition_status: watch::Receiver<Latest<AcquisitionStatus>>,
     /// Latest tracker status.
-    pub tracker_status: watch::Receiver<Latest>,
+    pub tracker_status: watch::Receiver<Latest<TrackerStatus>>,
     acquisition: SyncSender<Call>,
     tracker: SyncSender<Call>,
     stop: Arc<AtomicBool>,
@@ -195,13 +131,21 @@ impl Bridge {
         {
             let (names, stop, hub, ready) = (names.clone(), stop.clone(), poses.clone(), ready_tx.clone());
             threads.push(spawn("gateway-poses", move || {
-                stream_thread(&names.poses(), &names.poses_wake(), true, &hub, &stop, ready)
+                stream_thread(services::poses, pose_json, &names.poses(), &names.poses_wake(), &hub, &stop, ready)
             })?);
         }
         {
             let (names, stop, hub, ready) = (names.clone(), stop.clone(), samples.clone(), ready_tx.clone());
             threads.push(spawn("gateway-samples", move || {
-                stream_thread(&names.samples(), &names.samples_wake(), false, &hub, &stop, ready)
+                stream_thread(
+                    services::samples,
+                    sample_json,
+                    &names.samples(),
+                    &names.samples_wake(),
+                    &hub,
+                    &stop,
+                    ready,
+                )
             })?);
         }
         {
@@ -234,15 +178,22 @@ impl Bridge {
         })
     }
 
-    /// The latest status of `target` if it is alive.
-    pub fn alive(&self, target: Target) -> Option<Value> {
-        let rx = match target {
-            Target::Acquisition => &self.acquisition_status,
-            Target::Tracker => &self.tracker_status,
-        };
-        let doc = rx.borrow().clone()?;
-        let t = doc.get("time_monotonic_ns")?.as_u64()?;
-        (monotonic_ns().saturating_sub(t) < ALIVE.as_nanos() as u64).then_some(doc)
+    /// The latest acquisition status if it is alive.
+    pub fn acquisition(&self) -> Option<AcquisitionStatus> {
+        self.acquisition_status.borrow().clone().filter(|s| s.age() < ALIVE)
+    }
+
+    /// The latest tracker status if it is alive.
+    pub fn tracker(&self) -> Option<TrackerStatus> {
+        self.tracker_status.borrow().clone().filter(|s| s.age() < ALIVE)
+    }
+
+    /// `target` published a status younger than `ALIVE`.
+    pub fn is_alive(&self, target: Target) -> bool {
+        match target {
+            Target::Acquisition => self.acquisition().is_some(),
+            Target::Tracker => self.tracker().is_some(),
+        }
     }
 
     /// Sends `request` to `target`, waits up to `timeout` (None: the default), and returns the
@@ -277,7 +228,7 @@ impl Bridge {
             Ok(Ok(Reply::Error(e))) => Err(e.into()),
             Ok(Err(CallError::NotRunning)) => Err(not_running()),
             Ok(Err(CallError::Timeout(t))) => {
-                if self.alive(target).is_some() {
+                if self.is_alive(target) {
                     Err(ApiError::new(
                         axum::http::StatusCode::GATEWAY_TIMEOUT,
                         "timeout",
@@ -308,10 +259,12 @@ impl Drop for Bridge {
     }
 }
 
-fn stream_thread(
+/// The stream of `T` opened by `open`: every message goes to `hub` as `encode` writes it.
+fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    open: fn(&IpcNode, &str) -> Result<StreamService<T>, WireError>,
+    encode: fn(&T) -> String,
     stream: &str,
     wake: &str,
-    poses: bool,
     hub: &Hub,
     stop: &AtomicBool,
     ready: std::sync::mpsc::Sender<anyhow::Result<()>>,
@@ -322,56 +275,41 @@ fn stream_thread(
             .listener_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("{wake} listener: {e:?}"))?;
-        Ok((node, listener))
+        let subscriber = open(&node, stream)
+            .map_err(|e| anyhow::anyhow!("{stream}: {e}"))?
+            .subscriber_builder()
+            .buffer_size(services::STREAM_BUFFER)
+            .create()
+            .map_err(|e| anyhow::anyhow!("{stream}: iceoryx2: {e:?}"))?;
+        Ok((node, listener, subscriber))
     })();
-    let (node, listener) = match opened {
-        Ok(x) => x,
+    let (_node, listener, subscriber) = match opened {
+        Ok(x) => {
+            let _ = ready.send(Ok(()));
+            x
+        }
         Err(e) => {
             let _ = ready.send(Err(anyhow::anyhow!("{e:#}")));
             return Err(e);
         }
     };
-    macro_rules! pump {
-        ($service:expr, $encode:expr) => {{
-            let subscriber = match $service.and_then(|s| {
-                s.subscriber_builder()
-                    .buffer_size(services::STREAM_BUFFER)
-                    .create()
-                    .map_err(|e| magtrack_wire::WireError::Ipc(format!("{e:?}")))
-            }) {
-                Ok(s) => {
-                    let _ = ready.send(Ok(()));
-                    s
-                }
-                Err(e) => {
-                    let _ = ready.send(Err(anyhow::anyhow!("{stream}: {e}")));
-                    return Err(e.into());
-                }
-            };
-            while !stop.load(Ordering::Relaxed) {
-                let mut any = false;
-                while let Some(m) = subscriber.receive().map_err(|e| anyhow::anyhow!("{stream}: {e:?}"))? {
-                    any = true;
-                    hub.publish(Arc::from($encode(m.payload())));
-                }
-                if !any {
-                    services::wait_for_wake(&listener, POLL)?;
-                }
-            }
-        }};
-    }
-    if poses {
-        pump!(services::poses(&node, stream), pose_json);
-    } else {
-        pump!(services::samples(&node, stream), sample_json);
+    while !stop.load(Ordering::Relaxed) {
+        let mut any = false;
+        while let Some(m) = subscriber.receive().map_err(|e| anyhow::anyhow!("{stream}: {e:?}"))? {
+            any = true;
+            hub.publish(Arc::from(encode(m.payload())));
+        }
+        if !any {
+            services::wait_for_wake(&listener, POLL)?;
+        }
     }
     Ok(())
 }
 
 fn status_thread(
     names: &Names,
-    acquisition: watch::Sender<Latest>,
-    tracker: watch::Sender<Latest>,
+    acquisition: watch::Sender<Latest<AcquisitionStatus>>,
+    tracker: watch::Sender<Latest<TrackerStatus>>,
     stop: &AtomicBool,
     ready: std::sync::mpsc::Sender<anyhow::Result<()>>,
 ) -> anyhow::Result<()> {
@@ -398,18 +336,27 @@ fn status_thread(
         }
     };
     while !stop.load(Ordering::Relaxed) {
-        for (sub, tx) in [(&a, &acquisition), (&t, &tracker)] {
-            let mut latest = None;
-            while let Some(m) = sub.receive().map_err(|e| anyhow::anyhow!("status: {e:?}"))? {
-                latest = m.payload().decode::<Value>().ok();
-            }
-            if let Some(doc) = latest {
-                tx.send_replace(Some(doc));
-            }
-        }
+        take_latest(&a, &acquisition)?;
+        take_latest(&t, &tracker)?;
         if node.wait(Duration::from_millis(20)).is_err() {
             break;
         }
+    }
+    Ok(())
+}
+
+/// Drains `sub` and keeps its newest document that reads as a `T` (one that does not is
+/// not that service's status, and is skipped).
+fn take_latest<T: DeserializeOwned>(
+    sub: &iceoryx2::port::subscriber::Subscriber<services::Service, JsonMessage, ()>,
+    tx: &watch::Sender<Latest<T>>,
+) -> anyhow::Result<()> {
+    let mut latest = None;
+    while let Some(m) = sub.receive().map_err(|e| anyhow::anyhow!("status: {e:?}"))? {
+        latest = m.payload().decode::<T>().ok().or(latest);
+    }
+    if let Some(doc) = latest {
+        tx.send_replace(Some(doc));
     }
     Ok(())
 }

@@ -1,14 +1,27 @@
 //! magtrack-gateway: magtrack's iceoryx2 services as a local HTTP/WebSocket API — REST under
 //! `/api/v1` (OpenAPI at `/api/openapi.json`, Swagger UI at `/api/docs`), pose and sample
 //! streams over WebSocket, and a browser page at `/`. See API.md.
+//!
+//! This file assembles the application (`app`: routes, limits, auth, CORS) and runs it
+//! (`run`). The parts:
 
+/// The REST routes, one file per subject, and the OpenAPI document.
 pub mod api;
+/// The bearer token: generation and the check on state-changing requests.
 pub mod auth;
+/// The iceoryx2 threads: streams, status, control calls.
 pub mod bridge;
+/// The command line.
 pub mod cli;
+/// The settings.
 pub mod config;
+/// The one error type, `{error, detail}` with a status.
 pub mod error;
+/// Each stream's fan-out to the WebSocket clients' queues.
+pub mod fanout;
+/// The browser page.
 pub mod page;
+/// The WebSocket streams.
 pub mod ws;
 
 use std::future::Future;
@@ -23,7 +36,7 @@ use axum::extract::Request;
 use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
+use axum::routing::get;
 use magtrack_wire::Names;
 use tokio::sync::watch;
 use tower::ServiceBuilder;
@@ -172,32 +185,12 @@ async fn method_not_allowed() -> ApiError {
 
 /// The whole application.
 pub fn app(state: AppState) -> Router {
-    use api::*;
     let timeout = |d: Duration| ServiceBuilder::new().layer(HandleErrorLayer::new(handle_error)).timeout(d);
-    let short = Router::new()
-        .route("/api/v1/status", get(status))
-        .route("/api/v1/acquisition/config", get(get_config).put(put_config))
-        .route("/api/v1/acquisition/start", post(start))
-        .route("/api/v1/acquisition/stop", post(stop))
-        .route("/api/v1/calibration/start", post(calibration_start))
-        .route("/api/v1/calibration/finish", post(calibration_finish))
-        .route("/api/v1/calibration", get(calibration_get).put(calibration_put).delete(calibration_delete))
-        .route("/api/v1/recordings/start", post(recording_start))
-        .route("/api/v1/recordings/stop", post(recording_stop))
-        .route("/api/v1/recordings", get(recordings))
-        .route("/api/v1/tracker/mode", get(get_mode).put(put_mode))
-        .route("/api/v1/tracker/structure", get(get_structure).put(put_structure))
-        .route("/api/v1/tracker/reset", post(reset))
-        .route("/api/v1/stream/poses", get(ws::poses))
-        .route("/api/v1/stream/samples", get(ws::samples))
-        .route("/", get(page::index))
-        .layer(timeout(Duration::from_secs(state.config.request_timeout_s.max(1))));
+    let (short, long) = api::routes();
+    let short =
+        short.route("/", get(page::index)).layer(timeout(Duration::from_secs(state.config.request_timeout_s.max(1))));
     // Downloads stream for as long as they take; collecting requests wait for their samples.
-    let long = Router::new()
-        .route("/api/v1/recordings/{name}", get(recording_download))
-        .route("/api/v1/tracker/identify", post(identify))
-        .route("/api/v1/tracker/gaze-reference", post(set_gaze).delete(clear_gaze))
-        .layer(timeout(Duration::from_secs(125)));
+    let long = long.layer(timeout(Duration::from_secs(125)));
     let origins: Vec<HeaderValue> = state.origins.iter().filter_map(|o| o.parse().ok()).collect();
     let cors = CorsLayer::new()
         .allow_origin(origins)
@@ -206,7 +199,7 @@ pub fn app(state: AppState) -> Router {
     Router::new()
         .merge(short)
         .merge(long)
-        .merge(SwaggerUi::new("/api/docs").url("/api/openapi.json", ApiDoc::openapi()))
+        .merge(SwaggerUi::new("/api/docs").url("/api/openapi.json", api::ApiDoc::openapi()))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), auth::require_token))

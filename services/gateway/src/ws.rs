@@ -18,8 +18,8 @@ use magtrack_wire::{Pose, Sample};
 use serde::Serialize;
 
 use crate::AppState;
-use crate::bridge::{ClientQueue, Hub};
 use crate::error::ApiError;
+use crate::fanout::{ClientQueue, Hub};
 
 fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)

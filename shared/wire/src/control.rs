@@ -1,8 +1,28 @@
 //! Control requests, their typed replies and the status documents, carried as JSON in a
-//! `JsonMessage`. The gateway relays these as they are; Python reads them with `json`.
+//! `JsonMessage`, and the limits every value is checked against (`validate`). The gateway
+//! relays these as they are; Python reads them with `json`.
+
+use std::fmt::Display;
+use std::ops::RangeInclusive;
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+
+// The one home of the allowed values: acquisition, tracker and gateway all check against
+// these, so an HTTP client, a Python client and the service never disagree.
+
+/// Sample rates, Sa/s.
+pub const RATE_HZ: RangeInclusive<u32> = 1..=200;
+/// Field ranges, ±µT.
+pub const RANGES_UT: [u32; 2] = [200, 500];
+/// On-board averaging factors.
+pub const FILTERS: [u32; 5] = [1, 2, 4, 8, 16];
+/// Locked samples a structure identification may collect.
+pub const IDENTIFY_SAMPLES: RangeInclusive<u32> = 10..=100_000;
+/// Locked samples a gaze reference may collect.
+pub const GAZE_SAMPLES: RangeInclusive<u32> = 1..=100_000;
+/// Shortest gaze direction accepted (it is normalised, so only zero is meaningless).
+pub const MIN_DIRECTION_NORM: f64 = 1e-9;
 
 /// A request to `magtrack/acquisition/control`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,8 +73,36 @@ pub enum AcquisitionRequest {
     RecordingList,
 }
 
+impl AcquisitionRequest {
+    /// Checks the request's values against the limits; requests without values always pass.
+    pub fn validate(&self) -> Result<(), ControlError> {
+        match self {
+            AcquisitionRequest::SetConfig { rate_hz, range_ut, filter } => {
+                validate_config(*rate_hz, *range_ut, *filter)
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Checks the values of a `set_config` (absent ones are kept, so always pass) in wire order
+/// (rate, range, filter): the first bad one is reported.
+pub fn validate_config(rate_hz: Option<u32>, range_ut: Option<u32>, filter: Option<u32>) -> Result<(), ControlError> {
+    if let Some(v) = rate_hz.filter(|v| !RATE_HZ.contains(v)) {
+        return Err(ControlError::rate_hz(v));
+    }
+    if let Some(v) = range_ut.filter(|v| !RANGES_UT.contains(v)) {
+        return Err(ControlError::range_ut(v));
+    }
+    if let Some(v) = filter.filter(|v| !FILTERS.contains(v)) {
+        return Err(ControlError::filter(v));
+    }
+    Ok(())
+}
+
 /// Acquisition settings.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct AcquisitionConfig {
     /// Sa/s.
     pub rate_hz: u32,
@@ -68,6 +116,7 @@ pub struct AcquisitionConfig {
 
 /// The tracker's fit mode as the control messages spell it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum TrackMode {
     /// 15 parameters.
     #[serde(rename = "15")]
@@ -78,6 +127,33 @@ pub enum TrackMode {
     /// 15 until ⟨R⟩ is stable, then 9.
     #[serde(rename = "auto")]
     Auto,
+}
+
+impl TrackMode {
+    /// Every mode, in the order the messages list them.
+    pub const ALL: [TrackMode; 3] = [TrackMode::Full, TrackMode::Rigid, TrackMode::Auto];
+
+    /// The name the control messages (and the command line) use: "15", "9" or "auto".
+    pub fn name(self) -> &'static str {
+        match self {
+            TrackMode::Full => "15",
+            TrackMode::Rigid => "9",
+            TrackMode::Auto => "auto",
+        }
+    }
+}
+
+impl Display for TrackMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for TrackMode {
+    type Err = ControlError;
+    fn from_str(s: &str) -> Result<Self, ControlError> {
+        TrackMode::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| ControlError::mode(format!("{s:?}")))
+    }
 }
 
 /// A request to `magtrack/tracker/control`.
@@ -114,6 +190,32 @@ pub enum TrackerRequest {
     ClearGazeReference,
     /// Drop the lock; the next sample is locked afresh.
     ResetLock,
+}
+
+impl TrackerRequest {
+    /// Checks the request's values against the limits; requests without values always pass.
+    pub fn validate(&self) -> Result<(), ControlError> {
+        match self {
+            TrackerRequest::IdentifyStructure { samples } => samples_within("samples", *samples, &IDENTIFY_SAMPLES),
+            TrackerRequest::SetGazeReference { samples, direction } => {
+                samples_within("samples", *samples, &GAZE_SAMPLES)?;
+                let norm = direction.iter().map(|x| x * x).sum::<f64>().sqrt();
+                if !norm.is_finite() || norm < MIN_DIRECTION_NORM {
+                    return Err(ControlError::invalid("direction", "allowed three finite numbers, not all zero"));
+                }
+                Ok(())
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+fn samples_within(field: &str, samples: u32, allowed: &RangeInclusive<u32>) -> Result<(), ControlError> {
+    if allowed.contains(&samples) {
+        Ok(())
+    } else {
+        Err(ControlError::invalid(field, format!("{samples} given; allowed {}–{}", allowed.start(), allowed.end())))
+    }
 }
 
 /// What kind of failure a control request met; the gateway maps it to an HTTP status.
@@ -154,6 +256,38 @@ impl ControlError {
     pub fn new(kind: ErrorKind, detail: impl Into<String>) -> Self {
         Self { kind, field: None, detail: detail.into() }
     }
+
+    /// A `rate_hz` outside `RATE_HZ` (`given` as the client wrote it).
+    pub fn rate_hz(given: impl Display) -> Self {
+        Self::invalid("rate_hz", format!("{given} given; allowed {}–{} Sa/s", RATE_HZ.start(), RATE_HZ.end()))
+    }
+
+    /// A `range_ut` not in `RANGES_UT`.
+    pub fn range_ut(given: impl Display) -> Self {
+        Self::invalid("range_ut", format!("{given} given; allowed {} (±µT)", one_of(&RANGES_UT, " or ")))
+    }
+
+    /// A `filter` not in `FILTERS`.
+    pub fn filter(given: impl Display) -> Self {
+        Self::invalid("filter", format!("{given} given; allowed {}", one_of(&FILTERS, ", ")))
+    }
+
+    /// A `mode` that is none of `TrackMode::ALL`.
+    pub fn mode(given: impl Display) -> Self {
+        Self::invalid(
+            "mode",
+            format!("{given} given; allowed {}", one_of(&TrackMode::ALL.map(|m| format!("{:?}", m.name())), " or ")),
+        )
+    }
+}
+
+/// `values` as a sentence: "200 or 500" with `last` = " or ", "1, 2, 4, 8, 16" with ", ".
+fn one_of(values: &[impl Display], last: &str) -> String {
+    let text: Vec<String> = values.iter().map(ToString::to_string).collect();
+    match text.split_last() {
+        Some((l, rest)) if !rest.is_empty() => format!("{}{last}{l}", rest.join(", ")),
+        _ => text.concat(),
+    }
 }
 
 /// The reply to every control request.
@@ -178,6 +312,7 @@ impl Reply {
 
 /// The recording state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RecordingState {
     /// Recording now.
     pub active: bool,
@@ -192,6 +327,7 @@ pub struct RecordingState {
 
 /// Acquisition status, on `magtrack/acquisition/status` (1–10 Hz).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct AcquisitionStatus {
     /// When this status was made, CLOCK_MONOTONIC ns (alive check).
     pub time_monotonic_ns: u64,
@@ -233,6 +369,7 @@ pub struct AcquisitionStatus {
 
 /// Tracker status, on `magtrack/tracker/status` (1–10 Hz).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TrackerStatus {
     /// When this status was made, CLOCK_MONOTONIC ns.
     pub time_monotonic_ns: u64,
@@ -279,5 +416,38 @@ mod tests {
             serde_json::to_string(&e).unwrap(),
             r#"{"result":"error","kind":"invalid_value","field":"rate_hz","detail":"500 given; allowed 1–200 Sa/s"}"#
         );
+    }
+
+    #[test]
+    fn limits_name_the_field_the_value_and_what_is_allowed() {
+        let set = |rate_hz, range_ut, filter| AcquisitionRequest::SetConfig { rate_hz, range_ut, filter }.validate();
+        assert_eq!(set(Some(1), Some(200), Some(16)), Ok(()));
+        assert_eq!(set(None, None, None), Ok(()));
+        assert_eq!(set(Some(0), None, None), Err(ControlError::invalid("rate_hz", "0 given; allowed 1–200 Sa/s")));
+        assert_eq!(
+            set(Some(100), Some(300), None),
+            Err(ControlError::invalid("range_ut", "300 given; allowed 200 or 500 (±µT)"))
+        );
+        assert_eq!(set(None, None, Some(3)), Err(ControlError::invalid("filter", "3 given; allowed 1, 2, 4, 8, 16")));
+        // The first bad field in wire order is the one reported.
+        assert_eq!(set(Some(500), Some(300), Some(3)).unwrap_err().field.as_deref(), Some("rate_hz"));
+
+        let identify = |samples| TrackerRequest::IdentifyStructure { samples }.validate();
+        assert_eq!(identify(10), Ok(()));
+        assert_eq!(identify(5), Err(ControlError::invalid("samples", "5 given; allowed 10–100000")));
+        let gaze = |samples, direction| TrackerRequest::SetGazeReference { samples, direction }.validate();
+        assert_eq!(gaze(1, [0.0, 0.0, 2.0]), Ok(()));
+        assert_eq!(gaze(0, [0.0, 0.0, 1.0]), Err(ControlError::invalid("samples", "0 given; allowed 1–100000")));
+        assert_eq!(gaze(5, [0.0; 3]).unwrap_err().field.as_deref(), Some("direction"));
+        assert_eq!(gaze(5, [f64::NAN, 0.0, 1.0]).unwrap_err().field.as_deref(), Some("direction"));
+    }
+
+    #[test]
+    fn modes_read_and_print_as_the_messages_spell_them() {
+        for m in TrackMode::ALL {
+            assert_eq!(m.to_string().parse::<TrackMode>(), Ok(m));
+            assert_eq!(serde_json::to_value(m).unwrap(), Value::String(m.to_string()));
+        }
+        assert_eq!("12".parse::<TrackMode>().unwrap_err().detail, r#""12" given; allowed "15", "9" or "auto""#);
     }
 }

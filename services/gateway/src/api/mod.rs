@@ -1,0 +1,205 @@
+//! The REST routes under `/api/v1`: the route table, and what every handler shares — the JSON
+//! body extractors, the documented error replies, and the relay of a checked request to a
+//! service. The handlers live with their subject in the submodules.
+
+pub mod acquisition;
+pub mod calibration;
+pub mod openapi;
+pub mod recordings;
+pub mod status;
+pub mod tracker;
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use axum::Json;
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{FromRequest, Request};
+use axum::http::StatusCode;
+use axum::routing::{MethodRouter, get, post};
+use magtrack_wire::control::{AcquisitionRequest, TrackerRequest};
+use serde::Deserialize;
+use serde::de::DeserializeOwned;
+use serde_json::Value;
+use utoipa::openapi::{ContentBuilder, Ref, RefOr, ResponseBuilder};
+
+pub use self::openapi::ApiDoc;
+use crate::AppState;
+use crate::bridge::Target;
+use crate::error::ApiError;
+
+/// The routes that answer promptly (bounded by the request timeout), and those that may take
+/// long: downloads stream for as long as they take, collecting requests wait for their samples.
+pub fn routes() -> (Router<AppState>, Router<AppState>) {
+    let short = [
+        ("/api/v1/status", get(status::status)),
+        ("/api/v1/acquisition/config", get(acquisition::get_config).put(acquisition::put_config)),
+        ("/api/v1/acquisition/start", post(acquisition::start)),
+        ("/api/v1/acquisition/stop", post(acquisition::stop)),
+        ("/api/v1/calibration/start", post(calibration::calibration_start)),
+        ("/api/v1/calibration/finish", post(calibration::calibration_finish)),
+        (
+            "/api/v1/calibration",
+            get(calibration::calibration_get).put(calibration::calibration_put).delete(calibration::calibration_delete),
+        ),
+        ("/api/v1/recordings/start", post(recordings::recording_start)),
+        ("/api/v1/recordings/stop", post(recordings::recording_stop)),
+        ("/api/v1/recordings", get(recordings::recordings)),
+        ("/api/v1/tracker/mode", get(tracker::get_mode).put(tracker::put_mode)),
+        ("/api/v1/tracker/structure", get(tracker::get_structure).put(tracker::put_structure)),
+        ("/api/v1/tracker/reset", post(tracker::reset)),
+        ("/api/v1/stream/poses", get(crate::ws::poses)),
+        ("/api/v1/stream/samples", get(crate::ws::samples)),
+    ];
+    let long = [
+        ("/api/v1/recordings/{name}", get(recordings::recording_download)),
+        ("/api/v1/tracker/identify", post(tracker::identify)),
+        ("/api/v1/tracker/gaze-reference", post(tracker::set_gaze).delete(tracker::clear_gaze)),
+    ];
+    (router(short), router(long))
+}
+
+fn router<const N: usize>(routes: [(&str, MethodRouter<AppState>); N]) -> Router<AppState> {
+    routes.into_iter().fold(Router::new(), |r, (path, method)| r.route(path, method))
+}
+
+/// What a relayed request answers: the service's reply value.
+pub(crate) type ApiResult = Result<Json<Value>, ApiError>;
+
+/// Checks `r` against the contract's limits, then asks the acquisition.
+pub(crate) async fn acq(s: &AppState, r: AcquisitionRequest) -> ApiResult {
+    r.validate()?;
+    Ok(Json(s.bridge.call(Target::Acquisition, &r, None).await?))
+}
+
+/// Checks `r` against the contract's limits, then asks the tracker (within `timeout`, or the
+/// default).
+pub(crate) async fn trk(s: &AppState, r: TrackerRequest, timeout: Option<Duration>) -> ApiResult {
+    r.validate()?;
+    Ok(Json(s.bridge.call(Target::Tracker, &r, timeout).await?))
+}
+
+/// `axum::Json` whose rejections are `ApiError`s (400, 413, 415 with `{error, detail}`).
+#[derive(Debug)]
+pub struct ApiJson<T>(pub T);
+
+impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
+    type Rejection = ApiError;
+    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
+        let Json(value) = Json::<Value>::from_request(req, state).await.map_err(ApiError::from)?;
+        if !value.is_object() {
+            return Err(ApiError::bad_request(format!("body: expected a JSON object, got {}", kind(&value))));
+        }
+        serde_json::from_value(value).map(ApiJson).map_err(|e| ApiError::bad_request(format!("body: {e}")))
+    }
+}
+
+fn kind(v: &Value) -> &'static str {
+    match v {
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "an array",
+        Value::Object(_) => "an object",
+    }
+}
+
+/// A JSON body that may be absent (empty body = `T::default()`).
+pub(crate) fn optional_body<T: DeserializeOwned + Default>(body: Result<Bytes, BytesRejection>) -> Result<T, ApiError> {
+    let body = body.map_err(|e| {
+        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::new(StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", "body: at most 1 MiB allowed")
+        } else {
+            ApiError::bad_request(format!("body: {}", e.body_text()))
+        }
+    })?;
+    if body.iter().all(|b| b.is_ascii_whitespace()) {
+        return Ok(T::default());
+    }
+    let value: Value = serde_json::from_slice(&body).map_err(|e| ApiError::bad_request(format!("body: {e}")))?;
+    match value {
+        Value::Null => Ok(T::default()),
+        Value::Object(_) => serde_json::from_value(value).map_err(|e| ApiError::bad_request(format!("body: {e}"))),
+        other => Err(ApiError::bad_request(format!("body: expected a JSON object or nothing, got {}", kind(&other)))),
+    }
+}
+
+/// An integer, also written as a float with no fraction (9787.0), as JSON Schema allows.
+fn as_integer(v: &Value) -> Option<u32> {
+    v.as_u64()
+        .or_else(|| v.as_f64().filter(|f| f.fract() == 0.0 && *f >= 0.0 && *f <= u32::MAX as f64).map(|f| f as u64))
+        .and_then(|n| u32::try_from(n).ok())
+}
+
+/// An integer field; `expected` completes "…given; " in the error.
+fn integer_field<'de, D: serde::Deserializer<'de>>(d: D, field: &str, expected: &str) -> Result<u32, D::Error> {
+    let v = Value::deserialize(d)?;
+    as_integer(&v).ok_or_else(|| serde::de::Error::custom(format!("{field}: {v} given; {expected}")))
+}
+
+/// An optional integer field (absent or null: `None`).
+fn optional_integer_field<'de, D: serde::Deserializer<'de>>(
+    d: D,
+    field: &str,
+    expected: &str,
+) -> Result<Option<u32>, D::Error> {
+    match Option::<Value>::deserialize(d)? {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => {
+            as_integer(&v).map(Some).ok_or_else(|| serde::de::Error::custom(format!("{field}: {v} given; {expected}")))
+        }
+    }
+}
+
+/// A document whose header is `{"format": format, "version": 1, …}`.
+pub(crate) fn document(v: Value, format: &str) -> Result<Value, ApiError> {
+    if v.get("format").and_then(Value::as_str) != Some(format) {
+        return Err(ApiError::invalid(
+            "format",
+            format!("{} given; expected \"{format}\"", v.get("format").unwrap_or(&Value::Null)),
+        ));
+    }
+    if v.get("version").and_then(Value::as_f64) != Some(1.0) {
+        return Err(ApiError::invalid(
+            "version",
+            format!("{} given; expected 1", v.get("version").unwrap_or(&Value::Null)),
+        ));
+    }
+    Ok(v)
+}
+
+/// The error replies every route may give (documented once).
+#[derive(Debug)]
+pub struct Errors;
+
+impl utoipa::IntoResponses for Errors {
+    fn responses() -> BTreeMap<String, RefOr<utoipa::openapi::response::Response>> {
+        [
+            ("400", "Bad input: `detail` names the field and what is allowed"),
+            ("401", "State-changing request without the right bearer token"),
+            ("404", "Not found"),
+            ("405", "Method not allowed"),
+            ("409", "Not possible in the current state"),
+            ("413", "Body over 1 MiB"),
+            ("415", "Body not application/json"),
+            ("500", "A service failed"),
+            ("503", "A magtrack service is not running, the device is not connected, or the gateway is overloaded"),
+            ("504", "The service did not reply in time"),
+        ]
+        .into_iter()
+        .map(|(code, text)| {
+            let response = ResponseBuilder::new()
+                .description(text)
+                .content(
+                    "application/json",
+                    ContentBuilder::new().schema(Some(Ref::from_schema_name("ErrorBody"))).build(),
+                )
+                .build();
+            (code.to_owned(), RefOr::T(response))
+        })
+        .collect()
+    }
+}

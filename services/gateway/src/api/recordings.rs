@@ -1,0 +1,145 @@
+//! `/api/v1/recordings/…`: start and stop a recording (relayed to the acquisition), and the
+//! recordings folder, listed and downloaded by the gateway itself.
+
+use axum::Json;
+use axum::body::{Body, Bytes};
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{Path, State};
+use axum::http::{HeaderMap, header};
+use axum::response::{IntoResponse, Response};
+use magtrack_wire::control::{AcquisitionRequest, RecordingState};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::{ApiResult, Errors, acq, optional_body};
+use crate::AppState;
+use crate::error::ApiError;
+
+/// Start a recording.
+#[derive(Debug, Default, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingStart {
+    /// File name in the recordings folder: 1–128 of A–Z a–z 0–9 . _ -, not starting with a dot.
+    /// Default: rec-<UTC time>.mtrec.
+    #[schema(pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")]
+    pub name: Option<String>,
+}
+
+/// One recording file.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct RecordingFile {
+    /// File name.
+    pub name: String,
+    /// Size, bytes.
+    pub bytes: u64,
+}
+
+/// The recordings folder.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct RecordingList {
+    /// The folder the gateway serves.
+    pub folder: String,
+    /// Its files, by name.
+    pub recordings: Vec<RecordingFile>,
+    /// The acquisition's recording state (null if it is not running).
+    pub state: Option<RecordingState>,
+}
+
+/// A recording file name: 1–128 of A–Z a–z 0–9 . _ -, not starting with a dot.
+pub fn valid_name(name: &str) -> bool {
+    (1..=128).contains(&name.len())
+        && !name.starts_with('.')
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
+}
+
+fn check_name(name: &str) -> Result<(), ApiError> {
+    if valid_name(name) {
+        return Ok(());
+    }
+    Err(ApiError::invalid(
+        "name",
+        format!("{name:?}: allowed 1–128 characters of A–Z a–z 0–9 . _ - (not starting with a dot)"),
+    ))
+}
+
+/// Start recording (body optional).
+#[utoipa::path(post, path = "/api/v1/recordings/start", tag = "recordings", security(("bearer" = [])),
+    request_body(content = Option<RecordingStart>, description = "Optional"),
+    responses((status = 200, body = Value, description = "The recording state"), Errors))]
+pub async fn recording_start(State(s): State<AppState>, body: Result<Bytes, BytesRejection>) -> ApiResult {
+    let body: RecordingStart = optional_body(body)?;
+    if let Some(name) = &body.name {
+        check_name(name)?;
+    }
+    acq(&s, AcquisitionRequest::RecordingStart { name: body.name }).await
+}
+
+/// Stop recording; replies with the finished recording's summary.
+#[utoipa::path(post, path = "/api/v1/recordings/stop", tag = "recordings", security(("bearer" = [])),
+    responses((status = 200, body = Value, description = "`{file, frames, bytes, duration_s}`"), Errors))]
+pub async fn recording_stop(State(s): State<AppState>) -> ApiResult {
+    acq(&s, AcquisitionRequest::RecordingStop).await
+}
+
+/// The recordings folder's files (read by the gateway) and the recording state.
+#[utoipa::path(get, path = "/api/v1/recordings", tag = "recordings", responses((status = 200, body = RecordingList), Errors))]
+pub async fn recordings(State(s): State<AppState>) -> Result<Json<RecordingList>, ApiError> {
+    let dir = s.config.recordings.clone();
+    let mut list = Vec::new();
+    if let Ok(mut entries) = tokio::fs::read_dir(&dir).await {
+        while let Ok(Some(e)) = entries.next_entry().await {
+            if let (Ok(meta), Some(name)) = (e.metadata().await, e.file_name().to_str())
+                && meta.is_file()
+                && valid_name(name)
+            {
+                list.push(RecordingFile { name: name.to_owned(), bytes: meta.len() });
+            }
+        }
+    }
+    list.sort_by(|a, b| a.name.cmp(&b.name));
+    let state = s.bridge.acquisition().map(|a| a.recording);
+    Ok(Json(RecordingList { folder: dir.display().to_string(), recordings: list, state }))
+}
+
+/// Download a recording.
+#[utoipa::path(get, path = "/api/v1/recordings/{name}", tag = "recordings",
+    params(("name" = String, Path, pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$", description = "File name")),
+    responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>, description = "The file"), Errors))]
+pub async fn recording_download(
+    State(s): State<AppState>,
+    name: Result<Path<String>, axum::extract::rejection::PathRejection>,
+) -> Result<Response, ApiError> {
+    let Path(name) = name.map_err(|e| ApiError::bad_request(format!("name: {}", e.body_text())))?;
+    check_name(&name)?;
+    let path = s.config.recordings.join(&name);
+    let file = match tokio::fs::File::open(&path).await {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(ApiError::not_found(format!("name: no recording {name:?}")));
+        }
+        Err(e) => return Err(ApiError::internal(format!("{name}: {e}"))),
+    };
+    let meta = file.metadata().await.map_err(|e| ApiError::internal(format!("{name}: {e}")))?;
+    if !meta.is_file() {
+        return Err(ApiError::not_found(format!("name: no recording {name:?}")));
+    }
+    let stream = futures_util::stream::unfold(file, |mut file| async move {
+        use tokio::io::AsyncReadExt;
+        let mut buf = vec![0u8; 64 * 1024];
+        match file.read(&mut buf).await {
+            Ok(0) => None,
+            Ok(n) => {
+                buf.truncate(n);
+                Some((Ok::<_, std::io::Error>(Bytes::from(buf)), file))
+            }
+            Err(e) => Some((Err(e), file)),
+        }
+    });
+    let mut headers = HeaderMap::new();
+    headers.insert(header::CONTENT_TYPE, header::HeaderValue::from_static("application/octet-stream"));
+    headers.insert(header::CONTENT_LENGTH, meta.len().into());
+    if let Ok(v) = format!("attachment; filename=\"{name}\"").parse() {
+        headers.insert(header::CONTENT_DISPOSITION, v);
+    }
+    Ok((headers, Body::from_stream(stream)).into_response())
+}

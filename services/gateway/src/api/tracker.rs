@@ -1,0 +1,156 @@
+//! `/api/v1/tracker/…`: the tracker's mode, structure ⟨R⟩, gaze reference and lock, relayed
+//! to `magtrack/tracker/control`.
+
+use std::time::Duration;
+
+use axum::extract::State;
+use magtrack_wire::control::{ControlError, GAZE_SAMPLES, IDENTIFY_SAMPLES, TrackMode, TrackerRequest};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use utoipa::ToSchema;
+use utoipa::openapi::Schema;
+
+use super::openapi::integer_within;
+use super::{ApiJson, ApiResult, Errors, document, integer_field, trk};
+use crate::AppState;
+
+/// The `format` of a structure document.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub enum StructureFormat {
+    /// The only one.
+    #[serde(rename = "magtrack-structure")]
+    MagtrackStructure,
+}
+
+/// A structure document ⟨R⟩ (documented here by its header; the tracker checks the rest:
+/// r11_mam2, r12_mm, r22_mm, r13_mam2, r23_mam2, r33_mam2).
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct StructureDoc {
+    /// "magtrack-structure".
+    pub format: StructureFormat,
+    /// 1.
+    #[schema(minimum = 1, maximum = 1)]
+    pub version: u32,
+}
+
+/// `{"mode": "15" | "9" | "auto"}`.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ModeDoc {
+    /// The mode.
+    #[serde(deserialize_with = "mode")]
+    pub mode: TrackMode,
+}
+
+/// Identify the structure ⟨R⟩ from the next locked samples.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifyBody {
+    /// Samples.
+    #[schema(schema_with = identify_samples_schema)]
+    #[serde(deserialize_with = "samples")]
+    pub samples: u32,
+}
+
+/// Set the gaze reference from a fixation.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GazeBody {
+    /// Samples.
+    #[schema(schema_with = gaze_samples_schema)]
+    #[serde(deserialize_with = "samples")]
+    pub samples: u32,
+    /// The fixated direction, array frame (any non-zero length; normalised by the tracker).
+    #[schema(min_items = 3, max_items = 3)]
+    #[serde(deserialize_with = "direction")]
+    pub direction: [f64; 3],
+}
+
+fn identify_samples_schema() -> Schema {
+    integer_within(&IDENTIFY_SAMPLES, false, "Samples")
+}
+fn gaze_samples_schema() -> Schema {
+    integer_within(&GAZE_SAMPLES, false, "Samples")
+}
+
+fn samples<'de, D: serde::Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+    integer_field(d, "samples", "expected an integer")
+}
+
+fn direction<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 3], D::Error> {
+    let v = Value::deserialize(d)?;
+    serde_json::from_value(v.clone()).map_err(|_| {
+        serde::de::Error::custom(format!("direction: {v} given; allowed three finite numbers, not all zero"))
+    })
+}
+
+fn mode<'de, D: serde::Deserializer<'de>>(d: D) -> Result<TrackMode, D::Error> {
+    let v = Value::deserialize(d)?;
+    serde_json::from_value(v.clone())
+        .map_err(|_| serde::de::Error::custom(format!("mode: {}", ControlError::mode(v).detail)))
+}
+
+/// Deadline of a request that collects `samples` samples: samples / rate + 2 s, at most 120 s.
+fn collecting_deadline(s: &AppState, samples: u32) -> Duration {
+    let rate = s.bridge.acquisition().map(|a| f64::from(a.config.rate_hz)).filter(|r| *r >= 1.0).unwrap_or(1.0);
+    Duration::from_secs_f64((samples as f64 / rate + 2.0).min(120.0))
+}
+
+/// The tracker's mode.
+#[utoipa::path(get, path = "/api/v1/tracker/mode", tag = "tracker", responses((status = 200, body = ModeDoc), Errors))]
+pub async fn get_mode(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::GetMode, None).await
+}
+
+/// Set the tracker's mode.
+#[utoipa::path(put, path = "/api/v1/tracker/mode", tag = "tracker", request_body = ModeDoc, security(("bearer" = [])),
+    responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
+pub async fn put_mode(State(s): State<AppState>, ApiJson(m): ApiJson<ModeDoc>) -> ApiResult {
+    trk(&s, TrackerRequest::SetMode { mode: m.mode }, None).await
+}
+
+/// Identify the structure ⟨R⟩ from the next `samples` locked samples (waits for them).
+#[utoipa::path(post, path = "/api/v1/tracker/identify", tag = "tracker", request_body = IdentifyBody, security(("bearer" = [])),
+    responses((status = 200, body = Value, description = "⟨R⟩, α β γ and the table"), Errors))]
+pub async fn identify(State(s): State<AppState>, ApiJson(b): ApiJson<IdentifyBody>) -> ApiResult {
+    let deadline = collecting_deadline(&s, b.samples);
+    trk(&s, TrackerRequest::IdentifyStructure { samples: b.samples }, Some(deadline)).await
+}
+
+/// The structure document in use (or null).
+#[utoipa::path(get, path = "/api/v1/tracker/structure", tag = "tracker",
+    responses((status = 200, body = Value, description = "A magtrack-structure v1 document or null"), Errors))]
+pub async fn get_structure(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::GetStructure, None).await
+}
+
+/// Use a structure document.
+#[utoipa::path(put, path = "/api/v1/tracker/structure", tag = "tracker", security(("bearer" = [])),
+    request_body(content = StructureDoc, description = "A magtrack-structure version 1 document"),
+    responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
+pub async fn put_structure(State(s): State<AppState>, ApiJson(doc): ApiJson<Value>) -> ApiResult {
+    let structure = document(doc, "magtrack-structure")?;
+    trk(&s, TrackerRequest::PutStructure { structure }, None).await
+}
+
+/// Set the gaze reference from the next `samples` locked samples of a fixation on `direction`.
+#[utoipa::path(post, path = "/api/v1/tracker/gaze-reference", tag = "tracker", request_body = GazeBody, security(("bearer" = [])),
+    responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
+pub async fn set_gaze(State(s): State<AppState>, ApiJson(b): ApiJson<GazeBody>) -> ApiResult {
+    let deadline = collecting_deadline(&s, b.samples);
+    trk(&s, TrackerRequest::SetGazeReference { samples: b.samples, direction: b.direction }, Some(deadline)).await
+}
+
+/// Clear the gaze reference.
+#[utoipa::path(delete, path = "/api/v1/tracker/gaze-reference", tag = "tracker", security(("bearer" = [])),
+    responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
+pub async fn clear_gaze(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::ClearGazeReference, None).await
+}
+
+/// Drop the lock; the next sample is locked afresh.
+#[utoipa::path(post, path = "/api/v1/tracker/reset", tag = "tracker", security(("bearer" = [])),
+    responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
+pub async fn reset(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::ResetLock, None).await
+}
