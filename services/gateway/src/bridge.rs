@@ -259,6 +259,15 @@ impl Drop for Bridge {
     }
 }
 
+/// Tells `Bridge::start` whether a thread's ports opened, and passes the outcome on.
+fn announce<T>(opened: anyhow::Result<T>, ready: &Ready) -> anyhow::Result<T> {
+    let _ = ready.send(opened.as_ref().map(|_| ()).map_err(|e| anyhow::anyhow!("{e:#}")));
+    opened
+}
+
+/// Where a thread reports whether its ports opened.
+type Ready = std::sync::mpsc::Sender<anyhow::Result<()>>;
+
 /// The stream of `T` opened by `open`: every message goes to `hub` as `encode` writes it.
 fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
     open: fn(&IpcNode, &str) -> Result<StreamService<T>, WireError>,
@@ -267,7 +276,7 @@ fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
     wake: &str,
     hub: &Hub,
     stop: &AtomicBool,
-    ready: std::sync::mpsc::Sender<anyhow::Result<()>>,
+    ready: Ready,
 ) -> anyhow::Result<()> {
     let opened = (|| -> anyhow::Result<_> {
         let node = services::node("magtrack-gateway")?;
@@ -283,16 +292,7 @@ fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
             .map_err(|e| anyhow::anyhow!("{stream}: iceoryx2: {e:?}"))?;
         Ok((node, listener, subscriber))
     })();
-    let (_node, listener, subscriber) = match opened {
-        Ok(x) => {
-            let _ = ready.send(Ok(()));
-            x
-        }
-        Err(e) => {
-            let _ = ready.send(Err(anyhow::anyhow!("{e:#}")));
-            return Err(e);
-        }
-    };
+    let (_node, listener, subscriber) = announce(opened, &ready)?;
     while !stop.load(Ordering::Relaxed) {
         let mut any = false;
         while let Some(m) = subscriber.receive().map_err(|e| anyhow::anyhow!("{stream}: {e:?}"))? {
@@ -311,7 +311,7 @@ fn status_thread(
     acquisition: watch::Sender<Latest<AcquisitionStatus>>,
     tracker: watch::Sender<Latest<TrackerStatus>>,
     stop: &AtomicBool,
-    ready: std::sync::mpsc::Sender<anyhow::Result<()>>,
+    ready: Ready,
 ) -> anyhow::Result<()> {
     let opened = (|| -> anyhow::Result<_> {
         let node = services::node("magtrack-gateway")?;
@@ -325,16 +325,7 @@ fn status_thread(
         let t = sub(&names.tracker_status())?;
         Ok((node, a, t))
     })();
-    let (node, a, t) = match opened {
-        Ok(x) => {
-            let _ = ready.send(Ok(()));
-            x
-        }
-        Err(e) => {
-            let _ = ready.send(Err(anyhow::anyhow!("{e:#}")));
-            return Err(e);
-        }
-    };
+    let (node, a, t) = announce(opened, &ready)?;
     while !stop.load(Ordering::Relaxed) {
         take_latest(&a, &acquisition)?;
         take_latest(&t, &tracker)?;
@@ -361,12 +352,7 @@ fn take_latest<T: DeserializeOwned>(
     Ok(())
 }
 
-fn control_thread(
-    name: &str,
-    calls: Receiver<Call>,
-    stop: &AtomicBool,
-    ready: std::sync::mpsc::Sender<anyhow::Result<()>>,
-) -> anyhow::Result<()> {
+fn control_thread(name: &str, calls: Receiver<Call>, stop: &AtomicBool, ready: Ready) -> anyhow::Result<()> {
     let opened = (|| -> anyhow::Result<_> {
         let node = services::node("magtrack-gateway")?;
         let client: services::ControlClient = services::control(&node, name)?
@@ -375,16 +361,7 @@ fn control_thread(
             .map_err(|e| anyhow::anyhow!("{name} client: {e:?}"))?;
         Ok((node, client))
     })();
-    let (node, client) = match opened {
-        Ok(x) => {
-            let _ = ready.send(Ok(()));
-            x
-        }
-        Err(e) => {
-            let _ = ready.send(Err(anyhow::anyhow!("{e:#}")));
-            return Err(e);
-        }
-    };
+    let (node, client) = announce(opened, &ready)?;
     let max_in_flight = client.max_active_requests().max(1);
     let mut queue: VecDeque<Call> = VecDeque::new();
     let mut in_flight = Vec::new();
