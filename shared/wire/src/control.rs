@@ -32,13 +32,13 @@ pub enum AcquisitionRequest {
     GetConfig,
     /// Change any of rate, range, filter; reply: the new `AcquisitionConfig`.
     SetConfig {
-        /// Sa/s, 1–200.
+        /// Sa/s, within [`RATE_HZ`].
         #[serde(default)]
         rate_hz: Option<u32>,
-        /// ±µT, 200 or 500.
+        /// ±µT, one of [`RANGES_UT`].
         #[serde(default)]
         range_ut: Option<u32>,
-        /// On-board averaging, 1, 2, 4, 8 or 16.
+        /// On-board averaging, one of [`FILTERS`].
         #[serde(default)]
         filter: Option<u32>,
     },
@@ -169,7 +169,7 @@ pub enum TrackerRequest {
     },
     /// Identify ⟨R⟩ from the next `samples` locked samples; reply: ⟨R⟩, α β γ and the table.
     IdentifyStructure {
-        /// Samples, 10–100000.
+        /// Samples, within [`IDENTIFY_SAMPLES`].
         samples: u32,
     },
     /// Reply: the structure document in use (or null).
@@ -181,7 +181,7 @@ pub enum TrackerRequest {
     },
     /// Set the gaze reference from the next `samples` locked samples of a fixation on `direction`.
     SetGazeReference {
-        /// Samples, 1–100000.
+        /// Samples, within [`GAZE_SAMPLES`].
         samples: u32,
         /// The fixated direction, array frame (normalised by the tracker).
         direction: [f64; 3],
