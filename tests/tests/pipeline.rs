@@ -12,7 +12,7 @@ use magtrack_simulator::{read_truth, truth_frames};
 use magtrack_system_tests::{namespace, spawn, stop, wait_for};
 use magtrack_wire::control::{AcquisitionRequest, Reply};
 use magtrack_wire::payload::POSE_LOCKED;
-use magtrack_wire::{Names, Pose, services};
+use magtrack_wire::{Names, Pose, ipc};
 use nalgebra::{Quaternion, UnitQuaternion};
 
 fn quaternion(q: [f64; 4]) -> UnitQuaternion<f64> {
@@ -84,9 +84,9 @@ fn simulator_acquisition_tracker_against_ground_truth_and_restarts() {
     );
     let ws_poses = ws_poses(&url, 400);
 
-    let node = services::node("e2e-pipeline").unwrap();
-    let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
-    let control = services::control(&node, &names.acquisition_control()).unwrap().client_builder().create().unwrap();
+    let node = ipc::node("e2e-pipeline").unwrap();
+    let poses = ipc::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
+    let control = ipc::control(&node, &names.acquisition_control()).unwrap().client_builder().create().unwrap();
     let mut collected: Vec<Pose> = Vec::new();
     let collect = |seconds: f64, collected: &mut Vec<Pose>| {
         let end = Instant::now() + Duration::from_secs_f64(seconds);
@@ -102,7 +102,7 @@ fn simulator_acquisition_tracker_against_ground_truth_and_restarts() {
     };
     // Running: start a recording once the stream flows.
     assert!(collect(3.0, &mut collected) > 100, "poses flow");
-    let reply = services::call(
+    let reply = ipc::call(
         &node,
         &control,
         &AcquisitionRequest::RecordingStart { name: Some("e2e.rec".into()) },
@@ -118,7 +118,7 @@ fn simulator_acquisition_tracker_against_ground_truth_and_restarts() {
     std::thread::sleep(Duration::from_millis(300));
     tracker = spawn("magtrack-tracker", &[], &ns, d);
     assert!(collect(3.0, &mut collected) > 300, "poses resume after the tracker's restart");
-    let reply = services::call(&node, &control, &AcquisitionRequest::RecordingStop, Duration::from_secs(3)).unwrap();
+    let reply = ipc::call(&node, &control, &AcquisitionRequest::RecordingStop, Duration::from_secs(3)).unwrap();
     assert!(matches!(reply, Reply::Done { .. }), "{reply:?}");
 
     // kill -9 of the acquisition: the stream resumes after its restart.

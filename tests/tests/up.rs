@@ -6,12 +6,12 @@ use std::time::{Duration, Instant};
 
 use magtrack_system_tests::{alive, child_pid, namespace, signal, spawn, wait_for};
 use magtrack_wire::payload::POSE_LOCKED;
-use magtrack_wire::{Names, services};
+use magtrack_wire::{Names, ipc};
 use rustix::process::Signal;
 
 /// The iceoryx2 services of namespace `ns` that exist now.
 fn services_of(ns: &str) -> Vec<String> {
-    services::service_names().unwrap().into_iter().filter(|n| n.starts_with(&format!("{ns}/"))).collect()
+    ipc::service_names().unwrap().into_iter().filter(|n| n.starts_with(&format!("{ns}/"))).collect()
 }
 
 /// The processes `up` supervises, by their `__service` name.
@@ -30,8 +30,8 @@ fn up_repairs_killed_children_and_stops_cleanly() {
     let mut up = start_up(&ns, dir.path());
     let pid = up.id();
 
-    let node = services::node("e2e-up").unwrap();
-    let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
+    let node = ipc::node("e2e-up").unwrap();
+    let poses = ipc::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
     let locked_within = |timeout: Duration| {
         wait_for(timeout, || {
             let mut locked = None;

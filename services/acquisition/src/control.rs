@@ -4,7 +4,7 @@
 //! changes nothing.
 
 use magtrack_board::RawConfig;
-use magtrack_wire::control::{self, AcquisitionRequest, ControlError, ErrorKind, Reply};
+use magtrack_wire::control::{self, AcquisitionRequest, ControlError, ErrorKind, Reply, check_recording_name};
 use serde_json::{Value, json};
 use tracing::info;
 
@@ -209,13 +209,8 @@ impl Acquisition {
             let stamp = crate::calibration::rfc3339(magtrack_wire::clock::utc_ns()).replace([':', '-'], "");
             format!("rec-{}.mtrec", stamp.replace('.', "_"))
         });
-        if !recording::valid_name(&name) {
-            return Reply::Error(ControlError::invalid(
-                "name",
-                format!(
-                    "{name:?}: allowed 1–128 characters of A–Z a–z 0–9 . _ - (no directories, not starting with a dot)"
-                ),
-            ));
+        if let Err(e) = check_recording_name(&name) {
+            return Reply::Error(e);
         }
         if let Err(e) = std::fs::create_dir_all(&self.config.recordings) {
             return Reply::Error(ControlError::new(

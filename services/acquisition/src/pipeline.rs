@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 use magtrack_board::{BoardConfig, CorruptReason, DataFrame, Packet, RawConfig};
 use magtrack_wire::Sample;
 use magtrack_wire::clock::{monotonic_ns, utc_ns};
-use magtrack_wire::control::{AcquisitionConfig, RecordingState};
+use magtrack_wire::control::{AcquisitionConfig, FrameCounters, RecordingState};
 use serde_json::{Value, json};
 use tracing::{debug, info, warn};
 
@@ -16,15 +16,10 @@ use crate::sample::SampleSettings;
 use crate::sequence::SeqTracker;
 use crate::source::Event;
 
-/// Counters of the frames.
+/// Counters of the frames, and the receive times of the last second's.
 #[derive(Debug, Default, Clone)]
 pub struct Stats {
-    pub frames: u64,
-    pub crc_errors: u64,
-    pub corrupt_frames: u64,
-    pub sequence_gaps: u64,
-    pub lost_samples: u64,
-    pub reconnects: u64,
+    pub counters: FrameCounters,
     window: VecDeque<u64>,
 }
 
@@ -119,9 +114,9 @@ impl Pipeline {
             Event::Packet { packet, .. } => debug!(?packet, "stray packet ignored"),
             Event::Corrupt { link: l, reason } if Some(l) == link => {
                 if reason == CorruptReason::BadCrc {
-                    self.stats.crc_errors += 1;
+                    self.stats.counters.crc_errors += 1;
                 } else {
-                    self.stats.corrupt_frames += 1;
+                    self.stats.counters.corrupt_frames += 1;
                 }
             }
             Event::Corrupt { .. } | Event::Closed { .. } => {}
@@ -149,7 +144,7 @@ impl Pipeline {
             },
             Event::ReplayEnd { ignored, error } => match error {
                 Some(e) => warn!("replay failed: {e}"),
-                None => info!(frames = self.stats.frames, ignored_bytes = ignored, "replay finished"),
+                None => info!(frames = self.stats.counters.frames, ignored_bytes = ignored, "replay finished"),
             },
         }
     }
@@ -166,10 +161,10 @@ impl Pipeline {
             debug!(seq = frame.sequence, "duplicate DATA frame dropped");
             return;
         };
-        self.stats.frames += 1;
+        self.stats.counters.frames += 1;
         if lost > 0 {
-            self.stats.sequence_gaps += 1;
-            self.stats.lost_samples += lost;
+            self.stats.counters.sequence_gaps += 1;
+            self.stats.counters.lost_samples += lost;
         }
         self.stats.window.push_back(host_monotonic_ns);
         if self.stats.window.len() > 4096 {

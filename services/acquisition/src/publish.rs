@@ -1,18 +1,18 @@
 //! The iceoryx2 side: the samples and status publishers and the control server, all opened
-//! through `magtrack_wire::services`. iceoryx2 ports are not `Send`: this struct lives on the
+//! through `magtrack_wire::ipc`. iceoryx2 ports are not `Send`: this struct lives on the
 //! main loop's thread and nowhere else.
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
 use magtrack_wire::control::{AcquisitionRequest, AcquisitionStatus, ControlError, ErrorKind, Reply};
-use magtrack_wire::services::{self, IpcNode, Service};
+use magtrack_wire::ipc::{self, IpcNode, Service};
 use magtrack_wire::{JsonMessage, Names, Sample, WireError};
 use tracing::warn;
 
 /// Every port of the service.
 pub struct Ports {
     _node: IpcNode,
-    samples: services::StreamPublisher<Sample>,
+    samples: ipc::StreamPublisher<Sample>,
     status: Publisher<Service, JsonMessage, ()>,
     control: Server<Service, JsonMessage, (), JsonMessage, ()>,
 }
@@ -26,13 +26,13 @@ impl std::fmt::Debug for Ports {
 impl Ports {
     /// Opens (or creates) the services of `names`.
     pub fn open(names: &Names) -> Result<Ports, WireError> {
-        let node = services::node("magtrack-acquisition")?;
-        let samples = services::StreamPublisher::new(
-            &services::samples(&node, &names.samples())?,
-            &services::wake(&node, &names.samples_wake())?,
+        let node = ipc::node("magtrack-acquisition")?;
+        let samples = ipc::StreamPublisher::new(
+            &ipc::samples(&node, &names.samples())?,
+            &ipc::wake(&node, &names.samples_wake())?,
         )?;
-        let status = services::status(&node, &names.acquisition_status())?.publisher_builder().create().map_err(ipc)?;
-        let control = services::control(&node, &names.acquisition_control())?.server_builder().create().map_err(ipc)?;
+        let status = ipc::status(&node, &names.acquisition_status())?.publisher_builder().create().map_err(ipc)?;
+        let control = ipc::control(&node, &names.acquisition_control())?.server_builder().create().map_err(ipc)?;
         Ok(Ports { _node: node, samples, status, control })
     }
 

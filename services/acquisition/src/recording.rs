@@ -350,14 +350,6 @@ impl Iterator for Reader {
     }
 }
 
-/// True for a recording name of `[A-Za-z0-9._-]`, 1–128 characters, not starting with a dot.
-pub fn valid_name(name: &str) -> bool {
-    !name.is_empty()
-        && name.len() <= 128
-        && !name.starts_with('.')
-        && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'))
-}
-
 #[cfg(test)]
 mod tests {
     use magtrack_board::SensorStatus;
@@ -420,13 +412,5 @@ mod tests {
         let mut r = Reader::open(&path).unwrap();
         assert_eq!(r.by_ref().count(), 100);
         assert_eq!(r.ignored_bytes(), rec_len as u64);
-    }
-
-    #[test]
-    fn names_are_restricted() {
-        assert!(valid_name("run-1_a.mtrec"));
-        for bad in ["", "../x", "a/b", ".hidden", "a b", "é"] {
-            assert!(!valid_name(bad), "{bad}");
-        }
     }
 }

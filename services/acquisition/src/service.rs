@@ -223,7 +223,7 @@ impl Acquisition {
                 self.link = Some(link);
                 self.info = Some(info);
                 if self.connected_once {
-                    self.pipe.stats.reconnects += 1;
+                    self.pipe.stats.counters.reconnects += 1;
                 }
                 self.connected_once = true;
                 self.backoff = BACKOFF_MIN;
@@ -271,12 +271,7 @@ impl Acquisition {
             device_info: self.device_info(),
             config: self.pipe.settings.config,
             measured_rate_hz: self.pipe.stats.rate(now),
-            frames: self.pipe.stats.frames,
-            crc_errors: self.pipe.stats.crc_errors,
-            corrupt_frames: self.pipe.stats.corrupt_frames,
-            sequence_gaps: self.pipe.stats.sequence_gaps,
-            lost_samples: self.pipe.stats.lost_samples,
-            reconnects: self.pipe.stats.reconnects,
+            counters: self.pipe.stats.counters,
             recording: self.pipe.recording_state(),
             calibration: self.pipe.settings.calibration.as_ref().map(|c| c.doc.summary()),
             calibrating: self.pipe.collector.is_some(),

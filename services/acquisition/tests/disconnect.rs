@@ -49,20 +49,23 @@ fn survives_a_disconnect_and_resumes() {
         std::thread::sleep(Duration::from_millis(2));
     }
     let first_after = first_after.expect("samples resumed");
-    let status =
-        ipc.wait_status(Duration::from_secs(3), |s| s.connected && s.reconnects == 1).expect("reconnected status");
+    let status = ipc
+        .wait_status(Duration::from_secs(3), |s| s.connected && s.counters.reconnects == 1)
+        .expect("reconnected status");
     eprintln!(
         "disconnect: pty gone {:.2} s; first sample {:.0} ms after the new pty; status: reconnects {}, lost {} in {} gaps",
         (back_at - gone_at.unwrap()).as_secs_f64(),
         first_after.as_secs_f64() * 1e3,
-        status.reconnects,
-        status.lost_samples,
-        status.sequence_gaps
+        status.counters.reconnects,
+        status.counters.lost_samples,
+        status.counters.sequence_gaps
     );
     assert!(first_after < Duration::from_secs(2), "back after {first_after:?}");
-    assert!(status.lost_samples > 100, "the disconnect shows as lost samples");
+    assert!(status.counters.lost_samples > 100, "the disconnect shows as lost samples");
     std::thread::sleep(Duration::from_millis(500));
-    let later = ipc.wait_status(Duration::from_secs(2), |s| s.frames > status.frames).expect("frames keep coming");
+    let later = ipc
+        .wait_status(Duration::from_secs(2), |s| s.counters.frames > status.counters.frames)
+        .expect("frames keep coming");
     assert!(later.connected);
     assert!(acq.child.try_wait().unwrap().is_none(), "acquisition still running");
     let code = acq.terminate();

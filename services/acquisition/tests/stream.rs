@@ -80,8 +80,8 @@ fn ten_thousand_samples_without_gaps_and_calibrated_right() {
     );
     assert!(rms < 2.0 * sigma, "rms error {rms} vs σ {sigma}");
     let status = ipc.wait_status(Duration::from_secs(2), |_| true).unwrap();
-    assert_eq!(status.sequence_gaps, 0);
-    assert_eq!(status.crc_errors, 0);
+    assert_eq!(status.counters.sequence_gaps, 0);
+    assert_eq!(status.counters.crc_errors, 0);
     assert!(status.calibration.is_some());
     drop(sim);
 }

@@ -14,8 +14,8 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::ZeroCopySend;
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{AcquisitionStatus, Reply, TrackerStatus};
-use magtrack_wire::services::{IpcNode, StreamService};
-use magtrack_wire::{JsonMessage, Names, WireError, services};
+use magtrack_wire::ipc::{IpcNode, StreamService};
+use magtrack_wire::{JsonMessage, Names, WireError, ipc};
 use serde::de::DeserializeOwned;
 use serde_json::Value;
 use tokio::sync::{oneshot, watch};
@@ -131,21 +131,13 @@ impl Bridge {
         {
             let (names, stop, hub, ready) = (names.clone(), stop.clone(), poses.clone(), ready_tx.clone());
             threads.push(spawn("gateway-poses", move || {
-                stream_thread(services::poses, pose_json, &names.poses(), &names.poses_wake(), &hub, &stop, ready)
+                stream_thread(ipc::poses, pose_json, &names.poses(), &names.poses_wake(), &hub, &stop, ready)
             })?);
         }
         {
             let (names, stop, hub, ready) = (names.clone(), stop.clone(), samples.clone(), ready_tx.clone());
             threads.push(spawn("gateway-samples", move || {
-                stream_thread(
-                    services::samples,
-                    sample_json,
-                    &names.samples(),
-                    &names.samples_wake(),
-                    &hub,
-                    &stop,
-                    ready,
-                )
+                stream_thread(ipc::samples, sample_json, &names.samples(), &names.samples_wake(), &hub, &stop, ready)
             })?);
         }
         {
@@ -279,15 +271,15 @@ fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
     ready: Ready,
 ) -> anyhow::Result<()> {
     let opened = (|| -> anyhow::Result<_> {
-        let node = services::node("magtrack-gateway")?;
-        let listener = services::wake(&node, wake)?
+        let node = ipc::node("magtrack-gateway")?;
+        let listener = ipc::wake(&node, wake)?
             .listener_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("{wake} listener: {e:?}"))?;
         let subscriber = open(&node, stream)
             .map_err(|e| anyhow::anyhow!("{stream}: {e}"))?
             .subscriber_builder()
-            .buffer_size(services::STREAM_BUFFER)
+            .buffer_size(ipc::STREAM_BUFFER)
             .create()
             .map_err(|e| anyhow::anyhow!("{stream}: iceoryx2: {e:?}"))?;
         Ok((node, listener, subscriber))
@@ -300,7 +292,7 @@ fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
             hub.publish(Arc::from(encode(m.payload())));
         }
         if !any {
-            services::wait_for_wake(&listener, POLL)?;
+            ipc::wait_for_wake(&listener, POLL)?;
         }
     }
     Ok(())
@@ -314,9 +306,9 @@ fn status_thread(
     ready: Ready,
 ) -> anyhow::Result<()> {
     let opened = (|| -> anyhow::Result<_> {
-        let node = services::node("magtrack-gateway")?;
+        let node = ipc::node("magtrack-gateway")?;
         let sub = |name: &str| -> anyhow::Result<_> {
-            services::status(&node, name)?
+            ipc::status(&node, name)?
                 .subscriber_builder()
                 .create()
                 .map_err(|e| anyhow::anyhow!("{name} subscriber: {e:?}"))
@@ -339,7 +331,7 @@ fn status_thread(
 /// Drains `sub` and keeps its newest document that reads as a `T` (one that does not is
 /// not that service's status, and is skipped).
 fn take_latest<T: DeserializeOwned>(
-    sub: &iceoryx2::port::subscriber::Subscriber<services::Service, JsonMessage, ()>,
+    sub: &iceoryx2::port::subscriber::Subscriber<ipc::Service, JsonMessage, ()>,
     tx: &watch::Sender<Latest<T>>,
 ) -> anyhow::Result<()> {
     let mut latest = None;
@@ -354,8 +346,8 @@ fn take_latest<T: DeserializeOwned>(
 
 fn control_thread(name: &str, calls: Receiver<Call>, stop: &AtomicBool, ready: Ready) -> anyhow::Result<()> {
     let opened = (|| -> anyhow::Result<_> {
-        let node = services::node("magtrack-gateway")?;
-        let client: services::ControlClient = services::control(&node, name)?
+        let node = ipc::node("magtrack-gateway")?;
+        let client: ipc::ControlClient = ipc::control(&node, name)?
             .client_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("{name} client: {e:?}"))?;

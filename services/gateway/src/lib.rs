@@ -24,7 +24,6 @@ pub mod page;
 /// The WebSocket streams.
 pub mod ws;
 
-use std::future::Future;
 use std::ops::Deref;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -37,6 +36,7 @@ use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
+use magtrack_process::Shutdown;
 use magtrack_wire::Names;
 use tokio::sync::watch;
 use tower::ServiceBuilder;
@@ -218,8 +218,8 @@ pub fn app(state: AppState) -> Router {
 }
 
 /// Binds, prints `token <hex>` (if generated) and `listening http://ADDR`, serves until
-/// `shutdown` completes, then closes the WebSocket clients (1001) and stops within ~4 s.
-pub async fn run(config: Config, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+/// `shutdown` is requested, then closes the WebSocket clients (1001) and stops within ~4 s.
+pub async fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
     use axum::serve::ListenerExt;
     use std::io::Write;
     let listener = tokio::net::TcpListener::bind(config.listen).await?;
@@ -246,7 +246,11 @@ pub async fn run(config: Config, shutdown: impl Future<Output = ()> + Send + 'st
     });
     let tx_signal = tx.clone();
     let server = axum::serve(listener, app(state.clone())).with_graceful_shutdown(async move {
-        shutdown.await;
+        // The request is a flag (set by a signal handler or the embedding process): look at
+        // it often enough that a stop is never noticeably late.
+        while !shutdown.is_requested() {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
         let _ = tx_signal.send(true);
     });
     let mut stopping = rx.clone();

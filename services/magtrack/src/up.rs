@@ -157,8 +157,8 @@ impl UpConfig {
         if let Some(s) = args.speed {
             config.board.speed = s;
         }
-        if !["15", "9", "auto"].contains(&config.tracker.mode.as_str()) {
-            bail!("tracker.mode = {:?}; allowed \"15\", \"9\", \"auto\"", config.tracker.mode);
+        if let Err(e) = config.tracker.mode.parse::<magtrack_wire::control::TrackMode>() {
+            bail!("tracker.mode = {}", e.detail);
         }
         if !(config.board.speed.is_finite() && config.board.speed > 0.0) {
             bail!("board.speed = {}; must be a positive number", config.board.speed);
@@ -323,7 +323,7 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&config.acquisition.recordings)
         .with_context(|| format!("cannot create {}", config.acquisition.recordings.display()))?;
     // Opening a node removes what dead nodes (a crashed earlier run) left in shared memory.
-    drop(magtrack_wire::services::node("magtrack-up")?);
+    drop(magtrack_wire::ipc::node("magtrack-up")?);
     let exe = std::env::current_exe().context("cannot find the magtrack executable")?;
     let (said_tx, said_rx) = mpsc::channel();
     let mut children: Vec<Supervised> = config
@@ -409,7 +409,7 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
             let _ = child.wait();
         }
     }
-    drop(magtrack_wire::services::node("magtrack-up")?);
+    drop(magtrack_wire::ipc::node("magtrack-up")?);
     if let Some(link) = board_link {
         let _ = std::fs::remove_file(link);
     }

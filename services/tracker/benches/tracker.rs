@@ -10,7 +10,7 @@ use magtrack_physics::Config;
 use magtrack_simulator::Scenario;
 use magtrack_simulator::motion::Motion;
 use magtrack_wire::payload::POSE_LOCKED;
-use magtrack_wire::{Names, Sample, services};
+use magtrack_wire::{Names, Sample, ipc};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -28,13 +28,13 @@ fn main() {
     let seconds = 20.0;
     let namespace = format!("bench-tracker-{}", std::process::id());
     let names = Names::new(&namespace);
-    let node = services::node("tracker-bench").unwrap();
-    let publisher = services::StreamPublisher::new(
-        &services::samples(&node, &names.samples()).unwrap(),
-        &services::wake(&node, &names.samples_wake()).unwrap(),
+    let node = ipc::node("tracker-bench").unwrap();
+    let publisher = ipc::StreamPublisher::new(
+        &ipc::samples(&node, &names.samples()).unwrap(),
+        &ipc::wake(&node, &names.samples_wake()).unwrap(),
     )
     .unwrap();
-    let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
+    let poses = ipc::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_magtrack-tracker"))
         .env("MAGTRACK_NAMESPACE", &namespace)
         .env("RUST_LOG", "warn")

@@ -1,5 +1,5 @@
 //! The tracker's command line (`magtrack-tracker`, and `magtrack up` runs the same):
-//! configuration, logging, then `run` until SIGINT or SIGTERM.
+//! its configuration, then `run` until SIGINT or SIGTERM (`magtrack_process`).
 
 use std::process::ExitCode;
 

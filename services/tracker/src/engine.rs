@@ -7,7 +7,7 @@ use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet
 use magtrack_physics::{
     Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
 };
-use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest};
+use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerState};
 use magtrack_wire::{Pose, Sample};
 use serde_json::json;
 
@@ -17,8 +17,6 @@ use crate::pose::{pose_of, unfitted_pose};
 pub const AUTO_WINDOW: usize = 200;
 /// Relative (Frobenius) agreement of the two windows' median ⟨R⟩.
 pub const AUTO_TOLERANCE: f64 = 0.01;
-/// Bounds of N for the collecting requests.
-const MAX_COLLECT: u32 = 100_000;
 
 /// A request that completes after more samples: its id and what to reply then.
 #[derive(Debug)]
@@ -66,7 +64,7 @@ pub struct Engine {
     gaze_collect: Option<GazeCollect>,
     gaze: Option<GazeReference>,
     next_id: u64,
-    state: &'static str,
+    state: TrackerState,
 }
 
 impl Engine {
@@ -85,12 +83,12 @@ impl Engine {
             gaze_collect: None,
             gaze: None,
             next_id: 1,
-            state: "waiting",
+            state: TrackerState::Waiting,
         }
     }
 
     /// "waiting", "acquiring", "tracking" or "lost".
-    pub fn state(&self) -> &'static str {
+    pub fn state(&self) -> TrackerState {
         self.state
     }
 
@@ -155,9 +153,9 @@ impl Engine {
             None => Vec::new(),
         };
         self.state = match estimate.map(|e| e.status) {
-            Some(Status::Locked) => "tracking",
-            Some(Status::NoLock) if self.state == "tracking" => "lost",
-            Some(Status::NoLock) => "acquiring",
+            Some(Status::Locked) => TrackerState::Tracking,
+            Some(Status::NoLock) if self.state == TrackerState::Tracking => TrackerState::Lost,
+            Some(Status::NoLock) => TrackerState::Acquiring,
             _ => self.state,
         };
         let mut pose = self.pose(sample, skipped, estimate.as_ref());
@@ -245,6 +243,10 @@ impl Engine {
 
     /// Handles a control request.
     pub fn request(&mut self, request: TrackerRequest) -> Outcome {
+        // The contract's limits, the same the gateway checks before it relays a request.
+        if let Err(e) = request.validate() {
+            return Outcome::Now(Reply::Error(e));
+        }
         match request {
             TrackerRequest::GetMode => {
                 Outcome::Now(Reply::done(json!({"mode": self.requested, "fitting": self.fitting()})))
@@ -257,9 +259,6 @@ impl Engine {
                 Outcome::Now(Reply::done(json!({"mode": mode, "fitting": self.fitting()})))
             }
             TrackerRequest::IdentifyStructure { samples } => {
-                if !(10..=MAX_COLLECT).contains(&samples) {
-                    return Outcome::Now(invalid("samples", format!("{samples} given; allowed 10–{MAX_COLLECT}")));
-                }
                 if self.identify.is_some() {
                     return Outcome::Now(Reply::Error(ControlError::new(
                         ErrorKind::Conflict,
@@ -283,13 +282,7 @@ impl Engine {
                 Err(e) => Outcome::Now(invalid("structure", format!("{e}; expected a magtrack-structure v1 document"))),
             },
             TrackerRequest::SetGazeReference { samples, direction } => {
-                if !(1..=MAX_COLLECT).contains(&samples) {
-                    return Outcome::Now(invalid("samples", format!("{samples} given; allowed 1–{MAX_COLLECT}")));
-                }
                 let u = Vec3::from(direction);
-                if !(u.iter().all(|v| v.is_finite()) && u.norm() > 0.0) {
-                    return Outcome::Now(invalid("direction", "need three finite numbers, not all zero".into()));
-                }
                 let id = self.id();
                 self.gaze_collect = Some(GazeCollect { id, wanted: samples as usize, direction: u, ms: Vec::new() });
                 Outcome::Deferred(id)
@@ -301,7 +294,7 @@ impl Engine {
             }
             TrackerRequest::ResetLock => {
                 self.tracker.reset();
-                self.state = "acquiring";
+                self.state = TrackerState::Acquiring;
                 Outcome::Now(Reply::done(serde_json::Value::Null))
             }
         }

@@ -17,7 +17,7 @@ use magtrack_physics::{Config as PhysicsConfig, Structure};
 use magtrack_process::Shutdown;
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerStatus};
-use magtrack_wire::{JsonMessage, Names, services};
+use magtrack_wire::{JsonMessage, Names, ipc};
 
 use crate::engine::{Engine, Outcome};
 
@@ -46,8 +46,7 @@ pub struct Config {
 }
 
 fn parse_mode(text: &str) -> Result<TrackMode, String> {
-    serde_json::from_value(serde_json::Value::String(text.to_owned()))
-        .map_err(|_| format!("{text:?}: expected 15, 9 or auto"))
+    text.parse::<TrackMode>().map_err(|e| e.detail)
 }
 
 /// Runs the tracker until `shutdown` is set.
@@ -78,25 +77,23 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         }
     }
     let names = config.namespace.as_deref().map(Names::new).unwrap_or_else(Names::from_env);
-    let node = services::node("magtrack-tracker")?;
-    let subscriber = services::samples(&node, &names.samples())?
+    let node = ipc::node("magtrack-tracker")?;
+    let subscriber = ipc::samples(&node, &names.samples())?
         .subscriber_builder()
-        .buffer_size(services::STREAM_BUFFER)
+        .buffer_size(ipc::STREAM_BUFFER)
         .create()
         .map_err(|e| anyhow::anyhow!("samples subscriber: {e:?}"))?;
-    let publisher = services::StreamPublisher::new(
-        &services::poses(&node, &names.poses())?,
-        &services::wake(&node, &names.poses_wake())?,
-    )?;
-    let wake = services::wake(&node, &names.samples_wake())?
+    let publisher =
+        ipc::StreamPublisher::new(&ipc::poses(&node, &names.poses())?, &ipc::wake(&node, &names.poses_wake())?)?;
+    let wake = ipc::wake(&node, &names.samples_wake())?
         .listener_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("samples wake listener: {e:?}"))?;
-    let status = services::status(&node, &names.tracker_status())?
+    let status = ipc::status(&node, &names.tracker_status())?
         .publisher_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("status publisher: {e:?}"))?;
-    let server = services::control(&node, &names.tracker_control())?
+    let server = ipc::control(&node, &names.tracker_control())?
         .server_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
@@ -151,7 +148,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             let doc = TrackerStatus {
                 time_monotonic_ns: monotonic_ns(),
                 pid: std::process::id(),
-                state: engine.state().to_owned(),
+                state: engine.state(),
                 mode: engine.mode(),
                 fitting: engine.fitting(),
                 fit_rate_hz: rate,
@@ -172,15 +169,15 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             // requests, status and samples of a publisher that does not notify are seen.
             let until_status = next_status.saturating_duration_since(Instant::now());
             // A signal interrupts the wait; the shutdown flag is checked at the loop's top.
-            let _ = services::wait_for_wake(&wake, until_status.min(Duration::from_micros(config.poll_us)));
+            let _ = ipc::wait_for_wake(&wake, until_status.min(Duration::from_micros(config.poll_us)));
         }
     }
     tracing::info!(poses, skipped, "tracker stopped");
     Ok(())
 }
 
-fn respond(request: &services::ActiveControlRequest, reply: &Reply) {
-    if let Err(e) = services::reply(request, reply) {
+fn respond(request: &ipc::ActiveControlRequest, reply: &Reply) {
+    if let Err(e) = ipc::reply(request, reply) {
         tracing::warn!("reply not sent: {e}");
     }
 }

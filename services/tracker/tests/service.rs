@@ -10,7 +10,7 @@ use magtrack_simulator::Scenario;
 use magtrack_simulator::motion::Motion;
 use magtrack_wire::control::{Reply, TrackerRequest};
 use magtrack_wire::payload::POSE_LOCKED;
-use magtrack_wire::{Names, Sample, services};
+use magtrack_wire::{Names, Sample, ipc};
 
 fn spawn_tracker(namespace: &str) -> Child {
     Command::new(env!("CARGO_BIN_EXE_magtrack-tracker"))
@@ -76,17 +76,17 @@ impl Source {
 fn the_tracker_binary_tracks_answers_and_survives_restarts() {
     let namespace = format!("test-tracker-{}", std::process::id());
     let names = Names::new(&namespace);
-    let node = services::node("tracker-test").unwrap();
-    let samples = services::samples(&node, &names.samples()).unwrap();
-    let wake = services::wake(&node, &names.samples_wake()).unwrap();
-    let mut publisher = services::StreamPublisher::new(&samples, &wake).unwrap();
-    let poses = services::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
-    let client = services::control(&node, &names.tracker_control()).unwrap().client_builder().create().unwrap();
+    let node = ipc::node("tracker-test").unwrap();
+    let samples = ipc::samples(&node, &names.samples()).unwrap();
+    let wake = ipc::wake(&node, &names.samples_wake()).unwrap();
+    let mut publisher = ipc::StreamPublisher::new(&samples, &wake).unwrap();
+    let poses = ipc::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
+    let client = ipc::control(&node, &names.tracker_control()).unwrap().client_builder().create().unwrap();
     let mut source = Source::new();
     let mut tracker = spawn_tracker(&namespace);
 
     // Play at 200 Sa/s until `until` says stop; returns the poses received.
-    let mut play = |publisher: &services::StreamPublisher<Sample>, seconds: f64, stop_at_lock: bool| {
+    let mut play = |publisher: &ipc::StreamPublisher<Sample>, seconds: f64, stop_at_lock: bool| {
         let start = Instant::now();
         let mut got = Vec::new();
         let mut n = 0u64;
@@ -116,10 +116,10 @@ fn the_tracker_binary_tracks_answers_and_survives_restarts() {
     eprintln!("sample → pose latency, max {:.0} µs", *latencies.iter().max().unwrap() as f64 / 1e3);
 
     // Control: mode, then an identification answered after its samples.
-    let reply = services::call(&node, &client, &TrackerRequest::GetMode, Duration::from_secs(2)).unwrap();
+    let reply = ipc::call(&node, &client, &TrackerRequest::GetMode, Duration::from_secs(2)).unwrap();
     assert!(matches!(reply, Reply::Done { .. }), "{reply:?}");
-    let bad = services::call(&node, &client, &TrackerRequest::IdentifyStructure { samples: 1 }, Duration::from_secs(2))
-        .unwrap();
+    let bad =
+        ipc::call(&node, &client, &TrackerRequest::IdentifyStructure { samples: 1 }, Duration::from_secs(2)).unwrap();
     assert!(matches!(bad, Reply::Error(ref e) if e.field.as_deref() == Some("samples")), "{bad:?}");
     let pending = client
         .loan_uninit()
@@ -145,7 +145,7 @@ fn the_tracker_binary_tracks_answers_and_survives_restarts() {
 
     // The publisher (acquisition) restarts: the stream resumes.
     drop(publisher);
-    publisher = services::StreamPublisher::new(&samples, &wake).unwrap();
+    publisher = ipc::StreamPublisher::new(&samples, &wake).unwrap();
     let got = play(&publisher, 1.0, false);
     assert!(got.iter().filter(|(p, _)| p.status == POSE_LOCKED).count() > 100, "stream resumed");
 

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use magtrack_physics::structure::{Precision, StructureEstimator};
 use magtrack_physics::{
     Config, Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
@@ -12,21 +12,21 @@ use magtrack_physics::{
 
 use magtrack_tracker::pose::pose_of;
 use magtrack_wire::Pose;
+use magtrack_wire::control::TrackMode;
 use magtrack_wire::csv::{pose_record, poses_header};
 
 use crate::samples::{SampleRow, read_samples, write_atomically};
 
-/// Which fit `track` runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ModeArg {
-    /// 15 parameters: r, B_geo, m1, D, m2.
-    #[value(name = "15")]
-    Full,
-    /// 9 parameters with a known structure (--structure, else the configured assembly).
-    #[value(name = "9")]
-    Rigid,
-    /// 15 parameters until ⟨R⟩ is stable, then the whole input refitted with 9.
-    Auto,
+/// The values of `--mode`: the contract's mode names, with what each does here.
+fn mode_parser() -> impl clap::builder::TypedValueParser<Value = TrackMode> {
+    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+    let help = |m: TrackMode| match m {
+        TrackMode::Full => "15 parameters: r, B_geo, m1, D, m2",
+        TrackMode::Rigid => "9 parameters with a known structure (--structure, else the configured assembly)",
+        TrackMode::Auto => "15 parameters until ⟨R⟩ is stable, then the whole input refitted with 9",
+    };
+    PossibleValuesParser::new(TrackMode::ALL.map(|m| PossibleValue::new(m.name()).help(help(m))))
+        .map(|name| name.parse().unwrap_or(TrackMode::Auto))
 }
 
 /// Arguments of `magtrack track`.
@@ -39,8 +39,8 @@ pub struct TrackArgs {
     #[arg(long)]
     pub output: PathBuf,
     /// Fit: 15, 9 or auto.
-    #[arg(long, value_enum, default_value = "auto")]
-    pub mode: ModeArg,
+    #[arg(long, default_value = "auto", value_parser = mode_parser())]
+    pub mode: TrackMode,
     /// Configuration TOML (sensor array, assembly); the shipped defaults if absent.
     #[arg(long)]
     pub geometry: Option<PathBuf>,
@@ -107,13 +107,13 @@ pub fn run(args: &TrackArgs) -> anyhow::Result<()> {
     }
     let options = TrackerOptions::for_noise(geometry.noise_ut());
     let mut result = match args.mode {
-        ModeArg::Full => {
+        TrackMode::Full => {
             let estimates = track(&geometry, FitMode::Full15, options, &rows);
             let structure = given.or_else(|| median_structure(&estimates));
             let ef = precision(&estimates, structure.as_ref());
             Tracked { field_model, estimates, ef, identified: structure.filter(|_| given.is_none()) }
         }
-        ModeArg::Rigid => {
+        TrackMode::Rigid => {
             let structure = given.map_or_else(|| config.assembly.structure().map(|r| Structure { r }), Ok)?;
             Tracked {
                 field_model,
@@ -122,7 +122,7 @@ pub fn run(args: &TrackArgs) -> anyhow::Result<()> {
                 identified: None,
             }
         }
-        ModeArg::Auto => auto(&geometry, options, &rows, given, args)?,
+        TrackMode::Auto => auto(&geometry, options, &rows, given, args)?,
     };
     if let (Some(path), Some(s)) = (&args.save_structure, &result.identified) {
         let text = serde_json::to_string_pretty(&s.to_file(Some("median"), None))?;

@@ -218,6 +218,27 @@ fn samples_within(field: &str, samples: u32, allowed: &RangeInclusive<u32>) -> R
     }
 }
 
+/// Longest recording file name, characters.
+pub const RECORDING_NAME_MAX: usize = 128;
+
+/// Checks a recording's file name: 1–`RECORDING_NAME_MAX` of A–Z a–z 0–9 . _ -, not starting
+/// with a dot (so no directories, no hidden files). The acquisition and the gateway both use it.
+pub fn check_recording_name(name: &str) -> Result<(), ControlError> {
+    let valid = (1..=RECORDING_NAME_MAX).contains(&name.len())
+        && !name.starts_with('.')
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b));
+    if valid {
+        Ok(())
+    } else {
+        Err(ControlError::invalid(
+            "name",
+            format!(
+                "{name:?}: allowed 1–{RECORDING_NAME_MAX} characters of A–Z a–z 0–9 . _ - (no directories, not starting with a dot)"
+            ),
+        ))
+    }
+}
+
 /// What kind of failure a control request met; the gateway maps it to an HTTP status.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -325,6 +346,24 @@ pub struct RecordingState {
     pub bytes: u64,
 }
 
+/// The acquisition's counters of frames and losses, counted where they happen.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct FrameCounters {
+    /// DATA frames received.
+    pub frames: u64,
+    /// Frames that failed their CRC.
+    pub crc_errors: u64,
+    /// Frames otherwise corrupt (COBS, length, type).
+    pub corrupt_frames: u64,
+    /// Gaps in the sequence numbers.
+    pub sequence_gaps: u64,
+    /// Samples missing in those gaps.
+    pub lost_samples: u64,
+    /// Reconnections to the device.
+    pub reconnects: u64,
+}
+
 /// Acquisition status, on `magtrack/acquisition/status` (1–10 Hz).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -344,18 +383,9 @@ pub struct AcquisitionStatus {
     pub config: AcquisitionConfig,
     /// Measured sample rate over the last second, Sa/s.
     pub measured_rate_hz: f64,
-    /// DATA frames received.
-    pub frames: u64,
-    /// Frames that failed their CRC.
-    pub crc_errors: u64,
-    /// Frames otherwise corrupt (COBS, length, type).
-    pub corrupt_frames: u64,
-    /// Gaps in the sequence numbers.
-    pub sequence_gaps: u64,
-    /// Samples missing in those gaps.
-    pub lost_samples: u64,
-    /// Reconnections to the device.
-    pub reconnects: u64,
+    /// What arrived and what was lost (flattened: the fields stand in the status itself).
+    #[serde(flatten)]
+    pub counters: FrameCounters,
     /// The recording.
     pub recording: RecordingState,
     /// The calibration in effect: its id/date and quality, or null.
@@ -367,6 +397,21 @@ pub struct AcquisitionStatus {
     pub config_epoch: u32,
 }
 
+/// Where the tracker is, in the status (JSON: the lower-case name).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum TrackerState {
+    /// No sample has arrived yet.
+    Waiting,
+    /// Samples arrive; no lock yet (or the lock was reset).
+    Acquiring,
+    /// In lock.
+    Tracking,
+    /// The lock was lost; the next samples try to lock afresh.
+    Lost,
+}
+
 /// Tracker status, on `magtrack/tracker/status` (1–10 Hz).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -375,8 +420,8 @@ pub struct TrackerStatus {
     pub time_monotonic_ns: u64,
     /// The process id.
     pub pid: u32,
-    /// "waiting" (no samples), "acquiring", "tracking" or "lost".
-    pub state: String,
+    /// Where the tracker is: waiting, acquiring, tracking or lost.
+    pub state: TrackerState,
     /// The requested mode.
     pub mode: TrackMode,
     /// The parameters being fitted now (15 or 9).
@@ -403,6 +448,18 @@ pub struct TrackerStatus {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn recording_names_are_restricted() {
+        assert!(check_recording_name("run-1_a.mtrec").is_ok());
+        assert!(check_recording_name(&"a".repeat(RECORDING_NAME_MAX)).is_ok());
+        let long = "a".repeat(RECORDING_NAME_MAX + 1);
+        for bad in ["", "../x", "a/b", ".hidden", "a b", "é", long.as_str()] {
+            let e = check_recording_name(bad).unwrap_err();
+            assert_eq!(e.field.as_deref(), Some("name"), "{bad}");
+            assert!(e.detail.contains("allowed 1–128 characters"), "{}", e.detail);
+        }
+    }
 
     #[test]
     fn requests_and_replies_read_as_documented() {

@@ -1,16 +1,24 @@
 //! magtrack-wire: the IPC contract between magtrack's processes and any local consumer —
 //! iceoryx2 service names and settings, the zero-copy payloads (`#[repr(C)]`, explicit type
-//! names so Python and C++ can open them), and the JSON control and status messages.
+//! names so Python and C++ can open them), the JSON control and status messages with the limits
+//! of their values, and the samples and poses CSV formats.
 // The ZeroCopySend derive emits `unsafe impl`s: the one place this workspace allows unsafe.
 #![allow(unsafe_code)]
 
+/// CLOCK_MONOTONIC and UTC timestamps comparable across processes.
 pub mod clock;
+/// The JSON control requests, replies and status documents, and the limits of their values.
 pub mod control;
+/// The samples CSV and the poses CSV (a pose's projection).
 pub mod csv;
+/// The crate's error.
 pub mod error;
+/// Opening the iceoryx2 services with the agreed settings.
+pub mod ipc;
+/// The services' names under a namespace.
 pub mod names;
+/// The zero-copy payloads: `Sample`, `Pose`, `JsonMessage`.
 pub mod payload;
-pub mod services;
 
 pub use error::WireError;
 pub use names::Names;

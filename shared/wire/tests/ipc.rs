@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use magtrack_wire::control::{AcquisitionRequest, ControlError, Reply};
-use magtrack_wire::{JsonMessage, Names, Sample, services};
+use magtrack_wire::{JsonMessage, Names, Sample, ipc};
 
 fn sample(seq: u64) -> Sample {
     Sample {
@@ -28,12 +28,12 @@ fn sample(seq: u64) -> Sample {
 #[test]
 fn samples_flow_and_a_slow_subscriber_loses_the_oldest() {
     let names = Names::new(&format!("wire-test-{}", std::process::id()));
-    let node = services::node("wire-test").unwrap();
-    let service = services::samples(&node, &names.samples()).unwrap();
+    let node = ipc::node("wire-test").unwrap();
+    let service = ipc::samples(&node, &names.samples()).unwrap();
     let publisher = service.publisher_builder().create().unwrap();
     let subscriber = service.subscriber_builder().create().unwrap();
     // More than the buffer: safe overflow drops the oldest, the publisher never blocks.
-    let n = services::STREAM_BUFFER as u64 + 44;
+    let n = ipc::STREAM_BUFFER as u64 + 44;
     for seq in 0..n {
         publisher.send_copy(sample(seq)).unwrap();
     }
@@ -41,8 +41,8 @@ fn samples_flow_and_a_slow_subscriber_loses_the_oldest() {
     while let Some(s) = subscriber.receive().unwrap() {
         got.push(s.payload().seq);
     }
-    assert_eq!(got.len(), services::STREAM_BUFFER);
-    assert_eq!(*got.first().unwrap(), n - services::STREAM_BUFFER as u64, "oldest dropped");
+    assert_eq!(got.len(), ipc::STREAM_BUFFER);
+    assert_eq!(*got.first().unwrap(), n - ipc::STREAM_BUFFER as u64, "oldest dropped");
     assert_eq!(*got.last().unwrap(), n - 1);
 }
 
@@ -53,8 +53,8 @@ fn a_control_request_is_answered_by_a_server_thread() {
     let server_name = name.clone();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let server = std::thread::spawn(move || {
-        let node = services::node("wire-server").unwrap();
-        let service = services::control(&node, &server_name).unwrap();
+        let node = ipc::node("wire-server").unwrap();
+        let service = ipc::control(&node, &server_name).unwrap();
         let server = service.server_builder().create().unwrap();
         ready_tx.send(()).unwrap();
         for _ in 0..2000 {
@@ -74,10 +74,10 @@ fn a_control_request_is_answered_by_a_server_thread() {
         panic!("no request arrived");
     });
     ready_rx.recv().unwrap();
-    let node = services::node("wire-client").unwrap();
-    let client = services::control(&node, &name).unwrap().client_builder().create().unwrap();
+    let node = ipc::node("wire-client").unwrap();
+    let client = ipc::control(&node, &name).unwrap().client_builder().create().unwrap();
     let request = AcquisitionRequest::SetConfig { rate_hz: Some(500), range_ut: None, filter: None };
-    let reply = services::call(&node, &client, &request, Duration::from_secs(2)).unwrap();
+    let reply = ipc::call(&node, &client, &request, Duration::from_secs(2)).unwrap();
     assert_eq!(reply, Reply::Error(ControlError::invalid("rate_hz", "500 given; allowed 1–200")));
     server.join().unwrap();
 }

@@ -10,7 +10,7 @@ use iceoryx2::port::client::Client;
 use iceoryx2::port::subscriber::Subscriber;
 use magtrack_simulator::{Scenario, SimConfig, Simulator};
 use magtrack_wire::control::{AcquisitionRequest, AcquisitionStatus, Reply};
-use magtrack_wire::services::{self, IpcNode, Service};
+use magtrack_wire::ipc::{self, IpcNode, Service};
 use magtrack_wire::{JsonMessage, Names, Sample};
 
 /// A unique namespace for a test.
@@ -84,11 +84,10 @@ pub struct Ipc {
 impl Ipc {
     pub fn new(ns: &str) -> Ipc {
         let names = Names::new(ns);
-        let node = services::node(&format!("test-client-{}", std::process::id())).unwrap();
-        let client = services::control(&node, &names.acquisition_control()).unwrap().client_builder().create().unwrap();
-        let samples = services::samples(&node, &names.samples()).unwrap().subscriber_builder().create().unwrap();
-        let status =
-            services::status(&node, &names.acquisition_status()).unwrap().subscriber_builder().create().unwrap();
+        let node = ipc::node(&format!("test-client-{}", std::process::id())).unwrap();
+        let client = ipc::control(&node, &names.acquisition_control()).unwrap().client_builder().create().unwrap();
+        let samples = ipc::samples(&node, &names.samples()).unwrap().subscriber_builder().create().unwrap();
+        let status = ipc::status(&node, &names.acquisition_status()).unwrap().subscriber_builder().create().unwrap();
         Ipc { names, node, client, samples, status }
     }
 
@@ -96,7 +95,7 @@ impl Ipc {
     pub fn call(&self, request: &AcquisitionRequest) -> Reply {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
-            match services::call(&self.node, &self.client, request, Duration::from_secs(3)) {
+            match ipc::call(&self.node, &self.client, request, Duration::from_secs(3)) {
                 Ok(r) => return r,
                 Err(e) if Instant::now() < deadline => {
                     let _ = e;

@@ -7,7 +7,7 @@ use axum::extract::rejection::BytesRejection;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, header};
 use axum::response::{IntoResponse, Response};
-use magtrack_wire::control::{AcquisitionRequest, RecordingState};
+use magtrack_wire::control::{AcquisitionRequest, RecordingState, check_recording_name};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -45,21 +45,8 @@ pub struct RecordingList {
     pub state: Option<RecordingState>,
 }
 
-/// A recording file name: 1–128 of A–Z a–z 0–9 . _ -, not starting with a dot.
-pub fn valid_name(name: &str) -> bool {
-    (1..=128).contains(&name.len())
-        && !name.starts_with('.')
-        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
-}
-
 fn check_name(name: &str) -> Result<(), ApiError> {
-    if valid_name(name) {
-        return Ok(());
-    }
-    Err(ApiError::invalid(
-        "name",
-        format!("{name:?}: allowed 1–128 characters of A–Z a–z 0–9 . _ - (not starting with a dot)"),
-    ))
+    check_recording_name(name).map_err(ApiError::from)
 }
 
 /// Start recording (body optional).
@@ -90,7 +77,7 @@ pub async fn recordings(State(s): State<AppState>) -> Result<Json<RecordingList>
         while let Ok(Some(e)) = entries.next_entry().await {
             if let (Ok(meta), Some(name)) = (e.metadata().await, e.file_name().to_str())
                 && meta.is_file()
-                && valid_name(name)
+                && check_recording_name(name).is_ok()
             {
                 list.push(RecordingFile { name: name.to_owned(), bytes: meta.len() });
             }

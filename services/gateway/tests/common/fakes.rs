@@ -14,7 +14,7 @@ use magtrack_wire::control::{
     TrackMode, TrackerRequest, TrackerStatus,
 };
 use magtrack_wire::payload::{POSE_GAZE, POSE_PRECISION};
-use magtrack_wire::{JsonMessage, Names, Pose, Sample, services};
+use magtrack_wire::{JsonMessage, Names, Pose, Sample, ipc};
 use serde_json::{Value, json};
 
 /// Which fakes to run.
@@ -131,9 +131,9 @@ fn acquisition(
     options: &Options,
     ready: std::sync::mpsc::Sender<()>,
 ) {
-    let node = services::node("fake-acquisition").unwrap();
-    let server = services::control(&node, &names.acquisition_control()).unwrap().server_builder().create().unwrap();
-    let status = services::status(&node, &names.acquisition_status()).unwrap().publisher_builder().create().unwrap();
+    let node = ipc::node("fake-acquisition").unwrap();
+    let server = ipc::control(&node, &names.acquisition_control()).unwrap().server_builder().create().unwrap();
+    let status = ipc::status(&node, &names.acquisition_status()).unwrap().publisher_builder().create().unwrap();
     ready.send(()).unwrap();
     let (mut recording, mut calibrating, mut calibration): (Option<(String, u64)>, bool, Option<Value>) =
         (None, false, None);
@@ -254,7 +254,7 @@ fn acquisition(
                 },
             };
             drop(config);
-            let _ = services::reply(&request, &reply);
+            let _ = ipc::reply(&request, &reply);
         }
         if Instant::now() >= next_status {
             next_status += Duration::from_millis(200);
@@ -266,12 +266,7 @@ fn acquisition(
                 device_info: None,
                 config: *shared.config.lock().unwrap(),
                 measured_rate_hz: 200.0,
-                frames: 0,
-                crc_errors: 0,
-                corrupt_frames: 0,
-                sequence_gaps: 0,
-                lost_samples: 0,
-                reconnects: 0,
+                counters: Default::default(),
                 recording: RecordingState {
                     active: recording.is_some(),
                     file: recording.as_ref().map(|r| r.0.clone()),
@@ -289,12 +284,12 @@ fn acquisition(
 }
 
 fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options, ready: std::sync::mpsc::Sender<()>) {
-    let node = services::node("fake-tracker").unwrap();
-    let server = services::control(&node, &names.tracker_control()).unwrap().server_builder().create().unwrap();
-    let status = services::status(&node, &names.tracker_status()).unwrap().publisher_builder().create().unwrap();
+    let node = ipc::node("fake-tracker").unwrap();
+    let server = ipc::control(&node, &names.tracker_control()).unwrap().server_builder().create().unwrap();
+    let status = ipc::status(&node, &names.tracker_status()).unwrap().publisher_builder().create().unwrap();
     ready.send(()).unwrap();
     let (mut mode, mut structure, mut gaze) = (TrackMode::Auto, None::<Value>, false);
-    let mut pending: Vec<(Instant, services::ActiveControlRequest, Reply)> = Vec::new();
+    let mut pending: Vec<(Instant, ipc::ActiveControlRequest, Reply)> = Vec::new();
     let mut next_status = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         while let Some(request) = server.receive().unwrap() {
@@ -354,12 +349,12 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                     TrackerRequest::ResetLock => Reply::Done { value: Value::Null },
                 },
             };
-            let _ = services::reply(&request, &reply);
+            let _ = ipc::reply(&request, &reply);
         }
         let now = Instant::now();
         pending.retain(|(due, request, reply)| {
             if now >= *due {
-                let _ = services::reply(request, reply);
+                let _ = ipc::reply(request, reply);
                 false
             } else {
                 true
@@ -370,7 +365,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
             let doc = TrackerStatus {
                 time_monotonic_ns: monotonic_ns(),
                 pid: std::process::id(),
-                state: "tracking".into(),
+                state: magtrack_wire::control::TrackerState::Tracking,
                 mode,
                 fitting: 15,
                 fit_rate_hz: 200.0,
@@ -424,10 +419,10 @@ pub fn pose_at(seq: u64, t: f64) -> Pose {
 }
 
 fn pose_publisher(names: &Names, stop: &AtomicBool, shared: &Shared, hz: f64, ready: std::sync::mpsc::Sender<()>) {
-    let node = services::node("fake-poses").unwrap();
-    let publisher = services::StreamPublisher::new(
-        &services::poses(&node, &names.poses()).unwrap(),
-        &services::wake(&node, &names.poses_wake()).unwrap(),
+    let node = ipc::node("fake-poses").unwrap();
+    let publisher = ipc::StreamPublisher::new(
+        &ipc::poses(&node, &names.poses()).unwrap(),
+        &ipc::wake(&node, &names.poses_wake()).unwrap(),
     )
     .unwrap();
     ready.send(()).unwrap();
@@ -453,10 +448,10 @@ fn pose_publisher(names: &Names, stop: &AtomicBool, shared: &Shared, hz: f64, re
 }
 
 fn sample_publisher(names: &Names, stop: &AtomicBool, hz: f64, ready: std::sync::mpsc::Sender<()>) {
-    let node = services::node("fake-samples").unwrap();
-    let publisher = services::StreamPublisher::new(
-        &services::samples(&node, &names.samples()).unwrap(),
-        &services::wake(&node, &names.samples_wake()).unwrap(),
+    let node = ipc::node("fake-samples").unwrap();
+    let publisher = ipc::StreamPublisher::new(
+        &ipc::samples(&node, &names.samples()).unwrap(),
+        &ipc::wake(&node, &names.samples_wake()).unwrap(),
     )
     .unwrap();
     ready.send(()).unwrap();
