@@ -50,7 +50,13 @@ pub fn node(name: &str) -> Result<IpcNode, WireError> {
     // iceoryx2 warns on every start that it found no config file; its defaults are ours.
     set_log_level_from_env_or(LogLevel::Error);
     let node_name = NodeName::new(name).map_err(WireError::ipc)?;
-    let node = NodeBuilder::new().name(&node_name).create::<Service>().map_err(WireError::ipc)?;
+    // The process owns SIGINT/SIGTERM (`magtrack_process::Shutdown`): iceoryx2's own handlers,
+    // installed by default when a node is created, would replace ours and swallow the request.
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Service>()
+        .map_err(WireError::ipc)?;
     let _ = node.try_cleanup_dead_nodes();
     Ok(node)
 }
