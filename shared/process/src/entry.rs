@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use crate::Shutdown;
 
 /// Logs to stderr, filtered by RUST_LOG (default `info`); a second call does nothing.
-pub fn init_logging() {
+fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let _ = tracing_subscriber::fmt().with_writer(std::io::stderr).with_env_filter(filter).try_init();

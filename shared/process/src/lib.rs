@@ -7,5 +7,5 @@ pub mod entry;
 /// The shutdown handle.
 pub mod shutdown;
 
-pub use entry::{init_logging, service_main};
+pub use entry::service_main;
 pub use shutdown::Shutdown;

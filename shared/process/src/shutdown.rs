@@ -3,7 +3,6 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
 /// A cloneable request to stop; every clone sees the same request.
 #[derive(Debug, Clone, Default)]
@@ -36,13 +35,6 @@ impl Shutdown {
         self.flag.load(Ordering::Relaxed)
     }
 
-    /// Blocks until a stop is asked for, looking every `poll` (for a thread with nothing else to do).
-    pub fn wait(&self, poll: Duration) {
-        while !self.is_requested() {
-            std::thread::sleep(poll);
-        }
-    }
-
     /// The flag itself, for code that takes an `AtomicBool` (a thread's stop flag).
     pub fn flag(&self) -> &AtomicBool {
         &self.flag
@@ -60,7 +52,6 @@ mod tests {
         assert!(!b.is_requested());
         a.request();
         assert!(b.is_requested());
-        b.wait(Duration::from_millis(1));
     }
 
     #[test]
