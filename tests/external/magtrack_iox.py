@@ -17,6 +17,7 @@ class Sample(ctypes.Structure):
         ("host_monotonic_ns", ctypes.c_uint64),
         ("host_utc_ns", ctypes.c_uint64),
         ("published_monotonic_ns", ctypes.c_uint64),
+        ("stream_index", ctypes.c_uint64),
         ("field_ut", Vec3 * MAX_SENSORS),
         ("raw_counts", (ctypes.c_int16 * 3) * MAX_SENSORS),
         ("sensor_status", ctypes.c_uint8 * MAX_SENSORS),
@@ -40,6 +41,7 @@ class Pose(ctypes.Structure):
         ("sample_host_monotonic_ns", ctypes.c_uint64),
         ("sample_published_monotonic_ns", ctypes.c_uint64),
         ("fit_done_monotonic_ns", ctypes.c_uint64),
+        ("sample_stream_index", ctypes.c_uint64),
         ("skipped", ctypes.c_uint64),
         ("r_mm", Vec3),
         ("r2_mm", Vec3),
@@ -68,5 +70,5 @@ class Pose(ctypes.Structure):
         return "magtrack::Pose"
 
 
-assert ctypes.sizeof(Sample) == 304, ctypes.sizeof(Sample)
-assert ctypes.sizeof(Pose) == 464, ctypes.sizeof(Pose)
+assert ctypes.sizeof(Sample) == 312, ctypes.sizeof(Sample)
+assert ctypes.sizeof(Pose) == 472, ctypes.sizeof(Pose)

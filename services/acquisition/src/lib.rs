@@ -18,6 +18,8 @@ pub mod cli;
 pub mod config;
 /// Control requests.
 pub mod control;
+/// The board link's health: ok, degraded or down, and why.
+pub mod link_health;
 /// A recording read back as the samples the live stream published.
 pub mod offline;
 /// Every frame's path: counters, recording, calibration session, conversion, publication.

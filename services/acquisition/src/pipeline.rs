@@ -31,6 +31,11 @@ impl Stats {
         }
         self.window.len() as f64
     }
+
+    /// The last frame's receive time, CLOCK_MONOTONIC ns.
+    pub fn last_frame_ns(&self) -> Option<u64> {
+        self.window.back().copied()
+    }
 }
 
 /// The wire form of board settings.

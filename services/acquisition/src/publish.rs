@@ -13,6 +13,8 @@ use tracing::warn;
 pub struct Ports {
     _node: IpcNode,
     samples: ipc::StreamPublisher<Sample>,
+    /// Samples published so far: the next `stream_index`.
+    published: std::cell::Cell<u64>,
     status: Publisher<Service, JsonMessage, ()>,
     control: Server<Service, JsonMessage, (), JsonMessage, ()>,
 }
@@ -33,15 +35,23 @@ impl Ports {
         )?;
         let status = ipc::status(&node, &names.acquisition_status())?.publisher_builder().create().map_err(ipc)?;
         let control = ipc::control(&node, &names.acquisition_control())?.server_builder().create().map_err(ipc)?;
-        Ok(Ports { _node: node, samples, status, control })
+        Ok(Ports { _node: node, samples, published: std::cell::Cell::new(0), status, control })
     }
 
-    /// Publishes a sample, stamping `published_monotonic_ns` just before the send.
+    /// Publishes a sample, stamping its `stream_index` and, just before the send,
+    /// `published_monotonic_ns`.
     pub fn publish_sample(&self, mut sample: Sample) {
+        sample.stream_index = self.published.get();
         sample.published_monotonic_ns = magtrack_wire::clock::monotonic_ns();
-        if let Err(e) = self.samples.send(sample) {
-            warn!("sample not published: {e}");
+        match self.samples.send(sample) {
+            Ok(()) => self.published.set(sample.stream_index + 1),
+            Err(e) => warn!("sample not published: {e}"),
         }
+    }
+
+    /// Samples published since the process started.
+    pub fn samples_published(&self) -> u64 {
+        self.published.get()
     }
 
     /// Publishes a status document.

@@ -70,6 +70,7 @@ impl SampleSettings {
             host_monotonic_ns,
             host_utc_ns,
             published_monotonic_ns: 0,
+            stream_index: 0,
             field_ut,
             raw_counts: frame.counts,
             sensor_status: frame.status.map(|s| s.bits()),

@@ -11,13 +11,14 @@ use std::time::{Duration, Instant};
 use magtrack_board::{BoardConfig, BoardInfo};
 use magtrack_process::Shutdown;
 use magtrack_wire::clock::monotonic_ns;
-use magtrack_wire::control::AcquisitionStatus;
+use magtrack_wire::control::{AcquisitionStatus, LinkState};
 use serde_json::{Value, json};
 use tracing::{debug, info, warn};
 
 use crate::board_client::{BoardClient, BoardError};
 use crate::calibration::Calibration;
 use crate::config::{Config, SourceConfig};
+use crate::link_health::{LinkMonitor, LinkView};
 use crate::pipeline::{Pipeline, acquisition_config};
 use crate::publish::Ports;
 use crate::recording::REPLAY_SOURCE_PREFIX;
@@ -68,6 +69,7 @@ pub struct Acquisition {
     pub replay: Option<Replay>,
     pub pipe: Pipeline,
     last_status: Instant,
+    link_monitor: LinkMonitor,
 }
 
 impl Acquisition {
@@ -102,6 +104,7 @@ impl Acquisition {
             replay,
             pipe,
             last_status: now - STATUS_INTERVAL,
+            link_monitor: LinkMonitor::default(),
         })
     }
 
@@ -134,7 +137,7 @@ impl Acquisition {
             }
             if self.last_status.elapsed() >= STATUS_INTERVAL {
                 self.last_status = Instant::now();
-                ports.publish_status(&self.status());
+                ports.publish_status(&self.status(ports.samples_published()));
             }
         }
     }
@@ -255,7 +258,7 @@ impl Acquisition {
         }
     }
 
-    fn status(&mut self) -> AcquisitionStatus {
+    fn status(&mut self, samples_published: u64) -> AcquisitionStatus {
         let now = monotonic_ns();
         let connected = match &self.config.source {
             SourceConfig::Device(_) => self.link.is_some(),
@@ -263,6 +266,22 @@ impl Acquisition {
                 self.replay.as_ref().is_some_and(|r| r.thread.as_ref().is_some_and(|t| !t.is_finished()))
             }
         };
+        let config = self.pipe.settings.config;
+        let view = LinkView {
+            now_ns: now,
+            connected,
+            streaming: config.streaming,
+            rate_hz: config.rate_hz,
+            epoch: self.pipe.settings.epoch,
+            last_frame_ns: self.pipe.stats.last_frame_ns(),
+        };
+        let (link, changed) = self.link_monitor.judge(view, &self.pipe.stats.counters);
+        if changed {
+            match link.state {
+                LinkState::Ok => info!("link ok {}", link.reason),
+                _ => warn!(state = ?link.state, "link {}", link.reason),
+            }
+        }
         AcquisitionStatus {
             time_monotonic_ns: now,
             pid: std::process::id(),
@@ -271,6 +290,8 @@ impl Acquisition {
             device_info: self.device_info(),
             config: self.pipe.settings.config,
             measured_rate_hz: self.pipe.stats.rate(now),
+            link,
+            samples_published,
             counters: self.pipe.stats.counters,
             recording: self.pipe.recording_state(),
             calibration: self.pipe.settings.calibration.as_ref().map(|c| c.doc.summary()),

@@ -15,7 +15,8 @@ use iceoryx2::prelude::ZeroCopySend;
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{AcquisitionStatus, Reply, TrackerStatus};
 use magtrack_wire::ipc::{IpcNode, StreamService};
-use magtrack_wire::{JsonMessage, Names, WireError, ipc};
+use magtrack_wire::payload::stream_gap;
+use magtrack_wire::{JsonMessage, Names, Pose, Sample, WireError, ipc};
 use serde::de::DeserializeOwned;
 use serde_json::Value;
 use tokio::sync::{oneshot, watch};
@@ -131,13 +132,15 @@ impl Bridge {
         {
             let (names, stop, hub, ready) = (names.clone(), stop.clone(), poses.clone(), ready_tx.clone());
             threads.push(spawn("gateway-poses", move || {
-                stream_thread(ipc::poses, pose_json, &names.poses(), &names.poses_wake(), &hub, &stop, ready)
+                let stream = Stream { open: ipc::poses, encode: pose_json, index: |p: &Pose| p.sample_stream_index };
+                stream_thread(stream, &names.poses(), &names.poses_wake(), &hub, &stop, ready)
             })?);
         }
         {
             let (names, stop, hub, ready) = (names.clone(), stop.clone(), samples.clone(), ready_tx.clone());
             threads.push(spawn("gateway-samples", move || {
-                stream_thread(ipc::samples, sample_json, &names.samples(), &names.samples_wake(), &hub, &stop, ready)
+                let stream = Stream { open: ipc::samples, encode: sample_json, index: |s: &Sample| s.stream_index };
+                stream_thread(stream, &names.samples(), &names.samples_wake(), &hub, &stop, ready)
             })?);
         }
         {
@@ -260,10 +263,18 @@ fn announce<T>(opened: anyhow::Result<T>, ready: &Ready) -> anyhow::Result<T> {
 /// Where a thread reports whether its ports opened.
 type Ready = std::sync::mpsc::Sender<anyhow::Result<()>>;
 
-/// The stream of `T` opened by `open`: every message goes to `hub` as `encode` writes it.
-fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
+/// How a stream of `T` is opened, written as JSON, and placed in the published sample stream.
+struct Stream<T: std::fmt::Debug + ZeroCopySend + 'static> {
     open: fn(&IpcNode, &str) -> Result<StreamService<T>, WireError>,
     encode: fn(&T) -> String,
+    /// The `stream_index` of the sample a message stands for.
+    index: fn(&T) -> u64,
+}
+
+/// The stream of `T` named `stream`: every message goes to `hub` as `encode` writes it, with
+/// the published samples lost before it (`stream_gap` of the indices).
+fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    Stream { open, encode, index }: Stream<T>,
     stream: &str,
     wake: &str,
     hub: &Hub,
@@ -285,11 +296,15 @@ fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
         Ok((node, listener, subscriber))
     })();
     let (_node, listener, subscriber) = announce(opened, &ready)?;
+    let mut last_index = None;
     while !stop.load(Ordering::Relaxed) {
         let mut any = false;
         while let Some(m) = subscriber.receive().map_err(|e| anyhow::anyhow!("{stream}: {e:?}"))? {
             any = true;
-            hub.publish(Arc::from(encode(m.payload())));
+            let i = index(m.payload());
+            let lost_before = last_index.map_or(0, |last| stream_gap(last, i));
+            last_index = Some(i);
+            hub.publish(Arc::from(encode(m.payload())), lost_before);
         }
         if !any {
             ipc::wait_for_wake(&listener, POLL)?;

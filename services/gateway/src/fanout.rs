@@ -1,6 +1,7 @@
 //! The fan-out of a stream to its WebSocket clients: one bounded latest-wins queue per
 //! client (`ClientQueue`), fed by the stream's `Hub`, so a slow client loses its oldest
-//! messages and never slows the stream or the other clients.
+//! messages and never slows the stream or the other clients. Every message carries the
+//! published samples lost before it, wherever they were lost, so each client's `missed` adds up.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -21,40 +22,50 @@ pub struct ClientQueue {
 
 #[derive(Debug)]
 struct QueueState {
-    items: VecDeque<Arc<str>>,
-    missed: u64,
+    /// Messages and the published samples lost just before each (for this client).
+    items: VecDeque<(Arc<str>, u64)>,
+    /// Losses not yet attributed to a queued message.
+    carry: u64,
     full_since: Option<Instant>,
     seen: u64,
 }
 
 impl ClientQueue {
-    fn push(&self, item: &Arc<str>, dropped: &AtomicU64) {
+    fn push(&self, item: &Arc<str>, lost_before: u64, dropped: &AtomicU64) {
         {
             let mut s = self.state.lock().unwrap();
             s.seen += 1;
+            // What was lost before a client's first message is not this client's loss.
+            let lost = if s.seen == 1 { 0 } else { lost_before };
             if !(s.seen - 1).is_multiple_of(self.decimate) {
+                // Left out on purpose; what was lost before it still counts.
+                s.carry += lost;
                 return;
             }
-            if s.items.len() >= self.capacity {
-                s.items.pop_front();
-                s.missed += 1;
+            if s.items.len() >= self.capacity
+                && let Some((_, oldest_lost)) = s.items.pop_front()
+            {
+                match s.items.front_mut() {
+                    Some((_, next_lost)) => *next_lost += 1 + oldest_lost,
+                    None => s.carry += 1 + oldest_lost,
+                }
                 dropped.fetch_add(1, Ordering::Relaxed);
                 if s.full_since.is_none() {
                     s.full_since = Some(Instant::now());
                 }
             }
-            s.items.push_back(Arc::clone(item));
+            let lost = lost + std::mem::take(&mut s.carry);
+            s.items.push_back((Arc::clone(item), lost));
         }
         self.notify.notify_one();
     }
 
-    /// The oldest message and the messages dropped before it since the last one.
+    /// The oldest message and the published samples this client lost just before it.
     pub fn pop(&self) -> Option<(Arc<str>, u64)> {
         let mut s = self.state.lock().unwrap();
         let item = s.items.pop_front()?;
-        let missed = std::mem::take(&mut s.missed);
         s.full_since = None;
-        Some((item, missed))
+        Some(item)
     }
 
     /// The queue has been full, dropping messages, for longer than `limit`.
@@ -69,6 +80,9 @@ pub struct Hub {
     clients: Mutex<Vec<Weak<ClientQueue>>>,
     /// Messages received from iceoryx2.
     pub received: AtomicU64,
+    /// Published samples whose message never reached the gateway (gaps in `stream_index`:
+    /// the tracker's skips, full buffers).
+    pub lost_upstream: AtomicU64,
     /// Messages dropped from client queues (all clients).
     pub dropped: AtomicU64,
 }
@@ -77,7 +91,7 @@ impl Hub {
     /// A new client queue; it leaves the hub when dropped.
     pub fn subscribe(&self, capacity: usize, decimate: u64) -> Arc<ClientQueue> {
         let q = Arc::new(ClientQueue {
-            state: Mutex::new(QueueState { items: VecDeque::new(), missed: 0, full_since: None, seen: 0 }),
+            state: Mutex::new(QueueState { items: VecDeque::new(), carry: 0, full_since: None, seen: 0 }),
             notify: Notify::new(),
             capacity: capacity.max(1),
             decimate: decimate.max(1),
@@ -86,16 +100,59 @@ impl Hub {
         q
     }
 
-    /// Sends `item` to every client.
-    pub fn publish(&self, item: Arc<str>) {
+    /// Sends `item` to every client; `lost_before`: published samples lost upstream since the
+    /// previous item.
+    pub fn publish(&self, item: Arc<str>, lost_before: u64) {
         self.received.fetch_add(1, Ordering::Relaxed);
+        self.lost_upstream.fetch_add(lost_before, Ordering::Relaxed);
         let mut clients = self.clients.lock().unwrap();
         clients.retain(|w| match w.upgrade() {
             Some(q) => {
-                q.push(&item, &self.dropped);
+                q.push(&item, lost_before, &self.dropped);
                 true
             }
             None => false,
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Publishes `n` messages, message k standing for `losses[k]` lost samples before it.
+    fn feed(hub: &Hub, losses: &[u64]) {
+        for (k, lost) in losses.iter().enumerate() {
+            hub.publish(Arc::from(format!("{{\"k\":{k}}}")), *lost);
+        }
+    }
+
+    fn drain(q: &ClientQueue) -> (u64, u64) {
+        std::iter::from_fn(|| q.pop()).fold((0, 0), |(n, missed), (_, m)| (n + 1, missed + m))
+    }
+
+    #[test]
+    fn messages_plus_missed_is_every_published_sample_after_the_first() {
+        let hub = Hub::default();
+        let q = hub.subscribe(4, 1);
+        // 3 lost before the first message: not this client's; then 2 and 5 lost upstream.
+        let losses = [3, 0, 2, 0, 0, 5, 0, 0, 0, 0];
+        feed(&hub, &losses);
+        let (n, missed) = drain(&q);
+        // The queue held 4: the 6 oldest messages were dropped, each with its losses.
+        assert_eq!(n, 4);
+        assert_eq!(n + missed, losses.len() as u64 + 2 + 5);
+        assert_eq!(hub.dropped.load(Ordering::Relaxed), 6);
+        assert_eq!(hub.lost_upstream.load(Ordering::Relaxed), 10);
+    }
+
+    #[test]
+    fn decimation_leaves_messages_out_but_keeps_their_losses() {
+        let hub = Hub::default();
+        let q = hub.subscribe(100, 3);
+        feed(&hub, &[0, 0, 4, 0, 0, 0, 1]);
+        // Messages 0, 3, 6 are sent; the 4 and the 1 lost upstream are reported.
+        let got: Vec<u64> = std::iter::from_fn(|| q.pop()).map(|(_, m)| m).collect();
+        assert_eq!(got, vec![0, 4, 1]);
     }
 }

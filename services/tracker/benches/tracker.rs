@@ -79,6 +79,7 @@ fn main() {
                 host_monotonic_ns: now,
                 host_utc_ns: 0,
                 published_monotonic_ns: magtrack_wire::clock::monotonic_ns(),
+                stream_index: seq,
                 field_ut: field,
                 raw_counts: [[0; 3]; 8],
                 sensor_status: [0; 8],

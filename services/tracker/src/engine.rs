@@ -130,6 +130,7 @@ impl Engine {
     }
 
     /// Tracks one sample: the pose to publish and the requests that completed with it.
+    /// `skipped`: the published samples before this one that get no pose (see `Pose::skipped`).
     pub fn process(
         &mut self,
         sample: &Sample,
@@ -236,6 +237,7 @@ impl Engine {
             device_time_us: sample.device_time_us,
             sample_host_monotonic_ns: sample.host_monotonic_ns,
             sample_published_monotonic_ns: sample.published_monotonic_ns,
+            sample_stream_index: sample.stream_index,
             skipped,
             ..fitted
         }

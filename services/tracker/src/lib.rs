@@ -1,7 +1,9 @@
-//! magtrack-tracker: subscribes to `magtrack/samples` as the paper's lossy queue (when behind,
-//! it fits the newest sample and counts the skipped ones), publishes `magtrack/poses`, serves
-//! `magtrack/tracker/control` and publishes `magtrack/tracker/status`.
+//! magtrack-tracker: subscribes to `magtrack/samples`, fits every sample in order (beyond a
+//! latency bound it skips the oldest, and each pose counts what it lacks), publishes
+//! `magtrack/poses`, serves `magtrack/tracker/control` and publishes `magtrack/tracker/status`.
 
+/// The queue of received samples and the latency bound.
+pub mod backlog;
 /// The command line and the process set-up.
 pub mod cli;
 /// One sample in, one pose out, and the control requests (free of IPC).
@@ -19,6 +21,7 @@ use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerStatus};
 use magtrack_wire::{JsonMessage, Names, ipc};
 
+use crate::backlog::Backlog;
 use crate::engine::{Engine, Outcome};
 
 /// The tracker's configuration.
@@ -40,6 +43,10 @@ pub struct Config {
     /// control replies and of samples from publishers that do not notify.
     #[arg(long, default_value_t = 5000)]
     pub poll_us: u64,
+    /// The latency bound, ms of samples: the tracker fits every sample in order while at most
+    /// this much waits, and skips the oldest beyond it (0: fit only the newest).
+    #[arg(long, default_value_t = backlog::DEFAULT_MAX_BACKLOG_MS, value_parser = clap::value_parser!(u64).range(0..=10_000))]
+    pub max_backlog_ms: u64,
     /// Status publications per second.
     #[arg(long, default_value_t = 2.0)]
     pub status_hz: f64,
@@ -100,22 +107,20 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
     tracing::info!(services = %names.poses(), "tracker running");
 
     let mut pending = Vec::new();
-    let (mut skipped, mut poses) = (0u64, 0u64);
+    let mut poses = 0u64;
+    let mut backlog = Backlog::new(config.max_backlog_ms);
     let status_period = Duration::from_secs_f64(1.0 / config.status_hz.clamp(0.1, 10.0));
     let mut next_status = Instant::now();
     let mut window = RateWindow::default();
     while !shutdown.is_requested() {
-        let mut busy = false;
-        // The lossy queue: take everything waiting, fit only the newest.
-        let mut newest = None;
-        let mut waiting = 0u64;
+        // Everything waiting leaves the subscriber's buffer at once (it overwrites its oldest
+        // when full); one fit per turn keeps control and status responsive under a backlog.
         while let Some(sample) = subscriber.receive().map_err(|e| anyhow::anyhow!("receive: {e:?}"))? {
-            newest = Some(*sample.payload());
-            waiting += 1;
+            backlog.push(*sample.payload());
         }
-        if let Some(sample) = newest {
+        let mut busy = false;
+        if let Some((sample, skipped)) = backlog.next() {
             busy = true;
-            skipped += waiting - 1;
             let (pose, completions) = engine.process(&sample, skipped, monotonic_ns);
             publisher.send(pose)?;
             poses += 1;
@@ -152,7 +157,8 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 mode: engine.mode(),
                 fitting: engine.fitting(),
                 fit_rate_hz: rate,
-                skipped,
+                skipped: backlog.skipped_total(),
+                max_backlog_samples: backlog.max_samples() as u64,
                 lock_losses: engine.lock_losses(),
                 mean_iterations: iterations,
                 structure_known: engine.structure_known(),
@@ -172,7 +178,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             let _ = ipc::wait_for_wake(&wake, until_status.min(Duration::from_micros(config.poll_us)));
         }
     }
-    tracing::info!(poses, skipped, "tracker stopped");
+    tracing::info!(poses, skipped = backlog.skipped_total(), "tracker stopped");
     Ok(())
 }
 

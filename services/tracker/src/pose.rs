@@ -20,6 +20,7 @@ pub fn unfitted_pose(mode: u8) -> Pose {
         sample_host_monotonic_ns: 0,
         sample_published_monotonic_ns: 0,
         fit_done_monotonic_ns: 0,
+        sample_stream_index: 0,
         skipped: 0,
         r_mm: nan3,
         r2_mm: nan3,

@@ -76,6 +76,7 @@ impl Run {
             host_monotonic_ns: 0,
             host_utc_ns: 0,
             published_monotonic_ns: 0,
+            stream_index: self.seq,
             field_ut: field,
             raw_counts: [[0; 3]; 8],
             sensor_status: [0; 8],

@@ -57,6 +57,7 @@ impl Source {
             host_monotonic_ns: now,
             host_utc_ns: magtrack_wire::clock::utc_ns(),
             published_monotonic_ns: now,
+            stream_index: self.seq,
             field_ut: field,
             raw_counts: [[0; 3]; 8],
             sensor_status: [0; 8],

@@ -364,6 +364,47 @@ pub struct FrameCounters {
     pub reconnects: u64,
 }
 
+/// The board link's health (JSON: the lower-case name).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum LinkState {
+    /// Samples arrive at the configured rate, corruption within bounds (or streaming is off).
+    #[default]
+    Ok,
+    /// Connected, but over the last seconds the rate fell below `LINK_MIN_RATE_FRACTION` of
+    /// the configured one, or more than `LINK_MAX_CORRUPT_FRACTION` of the frames were corrupt.
+    Degraded,
+    /// No device, or no frame for `LINK_SILENT_S` while streaming.
+    Down,
+}
+
+/// A link is degraded below this fraction of the configured rate.
+pub const LINK_MIN_RATE_FRACTION: f64 = 0.9;
+/// A link is degraded above this fraction of corrupt frames (CRC or framing).
+pub const LINK_MAX_CORRUPT_FRACTION: f64 = 0.01;
+/// The window the link's rate and corruption are judged over, s.
+pub const LINK_WINDOW_S: f64 = 3.0;
+/// A streaming link silent this long is down, s.
+pub const LINK_SILENT_S: f64 = 1.0;
+
+/// The link's state and why.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct LinkHealth {
+    /// ok, degraded or down.
+    pub state: LinkState,
+    /// Why (measured figures against the limits); empty when ok and streaming.
+    #[serde(default)]
+    pub reason: String,
+    /// Frames per second over the window.
+    #[serde(default)]
+    pub rate_hz: f64,
+    /// Fraction of the window's frames that were corrupt (CRC or framing).
+    #[serde(default)]
+    pub corrupt_fraction: f64,
+}
+
 /// Acquisition status, on `magtrack/acquisition/status` (1–10 Hz).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -383,6 +424,13 @@ pub struct AcquisitionStatus {
     pub config: AcquisitionConfig,
     /// Measured sample rate over the last second, Sa/s.
     pub measured_rate_hz: f64,
+    /// The link's health over the last seconds.
+    #[serde(default)]
+    pub link: LinkHealth,
+    /// Samples published on `magtrack/samples` since this process started (the next
+    /// `stream_index`).
+    #[serde(default)]
+    pub samples_published: u64,
     /// What arrived and what was lost (flattened: the fields stand in the status itself).
     #[serde(flatten)]
     pub counters: FrameCounters,
@@ -428,8 +476,12 @@ pub struct TrackerStatus {
     pub fitting: u8,
     /// Fits per second over the last second.
     pub fit_rate_hz: f64,
-    /// Samples skipped (lossy queue) since start.
+    /// Published samples that got no pose, since start (the sum of the poses' `skipped`).
     pub skipped: u64,
+    /// The tracker fits every sample in order while its backlog is at most this many samples
+    /// (the latency bound); beyond it, it skips the oldest.
+    #[serde(default)]
+    pub max_backlog_samples: u64,
     /// Lock losses since start.
     pub lock_losses: u64,
     /// Mean solver iterations over the last second.

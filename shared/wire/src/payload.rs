@@ -34,6 +34,10 @@ pub struct Sample {
     pub host_utc_ns: u64,
     /// When acquisition published it, CLOCK_MONOTONIC ns (for end-to-end latency).
     pub published_monotonic_ns: u64,
+    /// This sample's place in acquisition's published stream: 0, 1, 2, … without gaps (it
+    /// starts again at 0 when acquisition restarts). Unlike `seq`, whose gaps are the board
+    /// link's losses, a jump here means a consumer did not receive samples that were published.
+    pub stream_index: u64,
     /// Calibrated field per sensor in the array frame, µT.
     pub field_ut: [[f64; 3]; MAX_SENSORS],
     /// Raw ADC counts per sensor as the board sent them.
@@ -72,6 +76,13 @@ impl Sample {
     }
 }
 
+/// Published samples a consumer did not receive between two it did, from their
+/// `stream_index`: the jump minus one, or after an acquisition restart (the index starts again
+/// at 0) the new index itself. The one rule for every consumer's loss count.
+pub fn stream_gap(last_index: u64, index: u64) -> u64 {
+    if index > last_index { index - last_index - 1 } else { index }
+}
+
 /// Pose status: a fit in lock.
 pub const POSE_LOCKED: u8 = 0;
 /// Pose status: no acceptable solution at this sample.
@@ -102,7 +113,11 @@ pub struct Pose {
     pub sample_published_monotonic_ns: u64,
     /// When the fit finished (just before publication), CLOCK_MONOTONIC ns.
     pub fit_done_monotonic_ns: u64,
-    /// Samples the tracker skipped since it started (it fits the newest when behind).
+    /// The sample's `stream_index`.
+    pub sample_stream_index: u64,
+    /// Published samples that got no pose between the previous pose and this one, whatever the
+    /// cause (the tracker's latency bound, a full subscriber buffer): the jump of
+    /// `sample_stream_index` minus one (after an acquisition restart, the new `sample_stream_index`).
     pub skipped: u64,
     /// Position of m1, mm.
     pub r_mm: [f64; 3],
@@ -199,12 +214,12 @@ mod tests {
     #[test]
     fn layouts_have_no_implicit_padding() {
         // The sum of the fields' sizes equals the struct's size: other languages can mirror it.
-        assert_eq!(size_of::<Sample>(), 5 * 8 + 24 * 8 + 24 * 2 + 8 + 4 + 4 + 4 * 2);
-        assert_eq!(offset_of!(Sample, field_ut), 40);
-        assert_eq!(offset_of!(Sample, raw_counts), 232);
-        assert_eq!(offset_of!(Sample, rate_hz), 296);
-        assert_eq!(size_of::<Pose>(), 464);
-        assert_eq!(offset_of!(Pose, iterations), 456);
+        assert_eq!(size_of::<Sample>(), 6 * 8 + 24 * 8 + 24 * 2 + 8 + 4 + 4 + 4 * 2);
+        assert_eq!(offset_of!(Sample, field_ut), 48);
+        assert_eq!(offset_of!(Sample, raw_counts), 240);
+        assert_eq!(offset_of!(Sample, rate_hz), 304);
+        assert_eq!(size_of::<Pose>(), 472);
+        assert_eq!(offset_of!(Pose, iterations), 464);
         assert_eq!(size_of::<JsonMessage>(), 8 + JSON_CAPACITY);
     }
 

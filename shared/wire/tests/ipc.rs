@@ -13,6 +13,7 @@ fn sample(seq: u64) -> Sample {
         host_monotonic_ns: magtrack_wire::clock::monotonic_ns(),
         host_utc_ns: magtrack_wire::clock::utc_ns(),
         published_monotonic_ns: 0,
+        stream_index: seq,
         field_ut: [[seq as f64, 1.0, 2.0]; 8],
         raw_counts: [[1, 2, 3]; 8],
         sensor_status: [0; 8],

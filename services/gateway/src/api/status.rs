@@ -55,6 +55,11 @@ pub struct GatewayCounters {
     pub poses_received: u64,
     /// Samples received from magtrack/samples.
     pub samples_received: u64,
+    /// Published samples whose pose never reached the gateway (the tracker's latency bound,
+    /// a full buffer, a tracker restart), from the gaps in `sample_stream_index`.
+    pub poses_lost_upstream: u64,
+    /// Published samples that never reached the gateway (gaps in `stream_index`).
+    pub samples_lost_upstream: u64,
 }
 
 /// Every service.
@@ -84,6 +89,8 @@ pub async fn status(State(s): State<AppState>) -> Json<StatusDoc> {
             ws_closed_stuck: c.ws_closed_stuck.load(Ordering::Relaxed),
             poses_received: s.bridge.poses.received.load(Ordering::Relaxed),
             samples_received: s.bridge.samples.received.load(Ordering::Relaxed),
+            poses_lost_upstream: s.bridge.poses.lost_upstream.load(Ordering::Relaxed),
+            samples_lost_upstream: s.bridge.samples.lost_upstream.load(Ordering::Relaxed),
         },
         acquisition: ServiceState::of(s.bridge.acquisition_status.borrow().clone()),
         tracker: ServiceState::of(s.bridge.tracker_status.borrow().clone()),
