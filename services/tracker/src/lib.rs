@@ -43,8 +43,8 @@ pub struct Config {
     /// control replies and of samples from publishers that do not notify.
     #[arg(long, default_value_t = 5000)]
     pub poll_us: u64,
-    /// The latency bound, ms of samples: the tracker fits every sample in order while at most
-    /// this much waits, and skips the oldest beyond it (0: fit only the newest).
+    /// The latency bound, ms: the tracker fits every sample in order, and skips (oldest first)
+    /// those that waited longer than this since their publication (0: fit only the newest).
     #[arg(long, default_value_t = backlog::DEFAULT_MAX_BACKLOG_MS, value_parser = clap::value_parser!(u64).range(0..=10_000))]
     pub max_backlog_ms: u64,
     /// Status publications per second.
@@ -119,7 +119,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             backlog.push(*sample.payload());
         }
         let mut busy = false;
-        if let Some((sample, skipped)) = backlog.next() {
+        if let Some((sample, skipped)) = backlog.next(monotonic_ns()) {
             busy = true;
             let (pose, completions) = engine.process(&sample, skipped, monotonic_ns);
             publisher.send(pose)?;
@@ -158,7 +158,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 fitting: engine.fitting(),
                 fit_rate_hz: rate,
                 skipped: backlog.skipped_total(),
-                max_backlog_samples: backlog.max_samples() as u64,
+                max_backlog_ms: config.max_backlog_ms,
                 lock_losses: engine.lock_losses(),
                 mean_iterations: iterations,
                 structure_known: engine.structure_known(),

@@ -478,10 +478,10 @@ pub struct TrackerStatus {
     pub fit_rate_hz: f64,
     /// Published samples that got no pose, since start (the sum of the poses' `skipped`).
     pub skipped: u64,
-    /// The tracker fits every sample in order while its backlog is at most this many samples
-    /// (the latency bound); beyond it, it skips the oldest.
+    /// The latency bound, ms: the tracker fits every sample in order and skips (oldest first)
+    /// those that waited longer than this since their publication.
     #[serde(default)]
-    pub max_backlog_samples: u64,
+    pub max_backlog_ms: u64,
     /// Lock losses since start.
     pub lock_losses: u64,
     /// Mean solver iterations over the last second.
