@@ -1,11 +1,15 @@
 //! The WebSocket streams `/api/v1/stream/poses` and `/api/v1/stream/samples`: JSON text
 //! messages (API.md), one bounded latest-wins queue per client, stuck clients closed (1008),
 //! every client closed with 1001 at shutdown.
+//!
+//! A client that stops reading is found by its pongs, not by its socket: the kernel buffers
+//! megabytes (ours and the client's) before a write blocks, which took 15–25 s. A ping goes out
+//! every `PING_INTERVAL`; one unanswered for the stall limit closes the client.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
-use std::time::Duration;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
 use axum::extract::{Query, State};
@@ -20,6 +24,9 @@ use serde::Serialize;
 use crate::AppState;
 use crate::error::ApiError;
 use crate::fanout::{ClientQueue, Hub};
+
+/// Interval of the pings that tell a reading client from a stalled one.
+pub const PING_INTERVAL: Duration = Duration::from_millis(500);
 
 fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
@@ -253,27 +260,64 @@ async fn serve_client(state: AppState, queue: Arc<ClientQueue>, socket: WebSocke
     let stall = state.config.stall();
     let mut shutdown = state.shutdown.clone();
     let mut tick = tokio::time::interval(Duration::from_millis(250));
-    // Reads (and discards) what the client sends; ends when it closes or goes away.
-    let reader = tokio::spawn(async move {
-        while let Some(Ok(m)) = incoming.next().await {
-            if matches!(m, Message::Close(_)) {
-                break;
+    let mut ping_tick = tokio::time::interval(PING_INTERVAL);
+    // Pings sent (number, when) and the highest number the client answered.
+    let mut pings: VecDeque<(u64, Instant)> = VecDeque::new();
+    let answered = Arc::new(AtomicU64::new(0));
+    let mut next_ping = 1u64;
+    // Reads what the client sends, noting its pongs; ends when it closes or goes away.
+    let reader = {
+        let answered = answered.clone();
+        tokio::spawn(async move {
+            while let Some(Ok(m)) = incoming.next().await {
+                match m {
+                    Message::Close(_) => break,
+                    Message::Pong(payload) => {
+                        if let Ok(bytes) = <[u8; 8]>::try_from(payload.as_ref()) {
+                            answered.fetch_max(u64::from_le_bytes(bytes), Ordering::Relaxed);
+                        }
+                    }
+                    _ => {}
+                }
             }
-        }
-    });
+        })
+    };
     let mut reader = reader;
     let close = |code, reason: &'static str| Message::Close(Some(CloseFrame { code, reason: reason.into() }));
     let outcome: Option<Message> = 'serve: loop {
+        let mut ping_due = false;
         tokio::select! {
             biased;
             _ = shutdown.wait_for(|s| *s) => break 'serve Some(close(close_code::AWAY, "gateway shutting down")),
             _ = &mut reader => break 'serve None,
+            _ = ping_tick.tick() => ping_due = true,
             _ = queue.notify.notified() => {}
             _ = tick.tick() => {}
+        }
+        let done = answered.load(Ordering::Relaxed);
+        while pings.front().is_some_and(|(n, _)| *n <= done) {
+            pings.pop_front();
+        }
+        if pings.front().is_some_and(|(_, sent)| sent.elapsed() > stall) {
+            counters.ws_closed_stuck.fetch_add(1, Ordering::Relaxed);
+            break 'serve Some(close(close_code::POLICY, "client not reading: a ping unanswered for 5 s"));
         }
         if queue.stuck(stall) {
             counters.ws_closed_stuck.fetch_add(1, Ordering::Relaxed);
             break 'serve Some(close(close_code::POLICY, "client too slow: queue full for 5 s"));
+        }
+        if ping_due {
+            pings.push_back((next_ping, Instant::now()));
+            let ping = Message::Ping(next_ping.to_le_bytes().to_vec().into());
+            next_ping += 1;
+            match tokio::time::timeout(stall, sink.send(ping)).await {
+                Ok(Ok(())) => {}
+                Ok(Err(_)) => break 'serve None,
+                Err(_) => {
+                    counters.ws_closed_stuck.fetch_add(1, Ordering::Relaxed);
+                    break 'serve Some(close(close_code::POLICY, "client too slow: send blocked for 5 s"));
+                }
+            }
         }
         while let Some((body, missed)) = queue.pop() {
             let mut text = String::with_capacity(body.len() + 16);
@@ -296,8 +340,9 @@ async fn serve_client(state: AppState, queue: Arc<ClientQueue>, socket: WebSocke
         }
     };
     if let Some(frame) = outcome {
-        let _ = tokio::time::timeout(Duration::from_secs(1), sink.send(frame)).await;
-        let _ = tokio::time::timeout(Duration::from_secs(1), sink.close()).await;
+        // Briefly: a stalled client's buffers are full, and its socket must go now.
+        let _ = tokio::time::timeout(Duration::from_millis(250), sink.send(frame)).await;
+        let _ = tokio::time::timeout(Duration::from_millis(250), sink.close()).await;
     }
     reader.abort();
 }

@@ -130,18 +130,17 @@ pub async fn scenario() -> Report {
     phase.store(1, Ordering::Relaxed);
     tokio::time::sleep(Duration::from_secs(5)).await;
 
-    // The stalled client: a small receive buffer, the handshake, then never a read.
+    // The stalled client: default (kernel-tuned, megabytes) buffers, the handshake, then never
+    // a read.
     phase.store(2, Ordering::Relaxed);
-    let socket = tokio::net::TcpSocket::new_v4().unwrap();
-    socket.set_recv_buffer_size(4096).unwrap();
-    let stream = socket.connect(addr.parse().unwrap()).await.unwrap();
+    let stream = tokio::net::TcpStream::connect(&addr).await.unwrap();
     let (stalled, _) =
         tokio_tungstenite::client_async(format!("ws://{addr}/api/v1/stream/poses"), stream).await.unwrap();
     let stall_start = Instant::now();
     let mut rss_max = rss_start;
     let mut closed_after = None;
     while stall_start.elapsed() < Duration::from_secs(30) {
-        tokio::time::sleep(Duration::from_millis(500)).await;
+        tokio::time::sleep(Duration::from_millis(100)).await;
         rss_max = rss_max.max(rss_kib(pid));
         let status = http_get(&addr, "/api/v1/status").await;
         if status["gateway"]["ws_closed_stuck"].as_u64().unwrap_or(0) >= 1 {
