@@ -25,7 +25,7 @@ with sync_playwright() as p:
     text = lambda sel: page.text_content(sel) or ""
     wait("the stream", lambda: text("#status-ws") == "open")
     wait("100 poses", lambda: int(text("#pose-count") or 0) > 100)
-    wait("acquisition status", lambda: "connected" in text("#status-acq"))
+    wait("acquisition status", lambda: "link ok" in text("#status-acq"))
     page.fill("#rate", "50")
     page.click("#apply-config")
     wait("the new rate", lambda: text("#config-now").startswith("50 Sa/s"))
