@@ -28,7 +28,14 @@ fn quantiles(v: &mut [f64]) -> String {
     }
     v.sort_by(f64::total_cmp);
     let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
-    format!("n {}, p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs", v.len(), q(0.5), q(0.99), q(0.999), q(1.0))
+    format!(
+        "n {}, p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs",
+        v.len(),
+        q(0.5),
+        q(0.99),
+        q(0.999),
+        q(1.0)
+    )
 }
 
 /// A WebSocket client on its own thread: records receipt − publication for every pose while
@@ -119,7 +126,13 @@ fn main() {
         if t >= total_s {
             break;
         }
-        let p = if t < warmup_s { 0 } else if t < warmup_s + PHASE_S { 1 } else { 2 };
+        let p = if t < warmup_s {
+            0
+        } else if t < warmup_s + PHASE_S {
+            1
+        } else {
+            2
+        };
         if p == 2 && phase.load(Ordering::Relaxed) == 1 {
             // 49 more clients join for the second phase.
             for _ in 0..49 {

@@ -99,7 +99,12 @@ fn under_load_every_published_sample_gets_a_pose_or_is_counted() {
 
     // A direct iceoryx2 consumer of the poses, counting with the poses' own `skipped`.
     let node = ipc::node("e2e-losses").unwrap();
-    let poses = ipc::poses(&node, &names.poses()).unwrap().subscriber_builder().buffer_size(ipc::STREAM_BUFFER).create().unwrap();
+    let poses = ipc::poses(&node, &names.poses())
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(ipc::STREAM_BUFFER)
+        .create()
+        .unwrap();
     assert!(
         wait_for(Duration::from_secs(20), || poses.receive().unwrap().map(|_| ())).is_some(),
         "poses flow before the load starts"

@@ -54,7 +54,11 @@ impl LinkMonitor {
             self.snapshots.clear();
             self.since_ns = view.now_ns;
         }
-        let now = Snapshot { at_ns: view.now_ns, frames: counters.frames, corrupt: counters.crc_errors + counters.corrupt_frames };
+        let now = Snapshot {
+            at_ns: view.now_ns,
+            frames: counters.frames,
+            corrupt: counters.crc_errors + counters.corrupt_frames,
+        };
         self.snapshots.push_back(now);
         let window_ns = (LINK_WINDOW_S * 1e9) as u64;
         while self.snapshots.len() > 2 && self.snapshots[1].at_ns + window_ns <= view.now_ns {
