@@ -27,6 +27,10 @@ struct Cli {
     /// Folder of the recordings.
     #[arg(long, default_value = "recordings")]
     recordings: PathBuf,
+    /// Free space (MB) the recordings folder needs for a recording to start; a running
+    /// recording stops cleanly below half of it (0: only a full disk stops it).
+    #[arg(long, default_value_t = crate::config::DEFAULT_MIN_FREE_MB)]
+    min_free_mb: u64,
     /// A calibration document applied from the start.
     #[arg(long)]
     calibration: Option<PathBuf>,
@@ -62,6 +66,7 @@ fn config_from(cli: Cli) -> anyhow::Result<Config> {
         names: cli.namespace.as_deref().map(Names::new).unwrap_or_else(Names::from_env),
         recordings: cli.recordings,
         calibration: cli.calibration,
+        min_free_bytes: cli.min_free_mb.saturating_mul(crate::recorder::BYTES_PER_MB),
         board,
     })
 }

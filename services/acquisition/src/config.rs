@@ -31,6 +31,9 @@ pub struct Config {
     pub recordings: PathBuf,
     /// A calibration document applied from the start.
     pub calibration: Option<PathBuf>,
+    /// Free space the recordings folder must have for a recording to start, bytes; a running
+    /// recording stops below half of it.
+    pub min_free_bytes: u64,
     /// Board settings applied at every (re)connection; streaming = start streaming.
     pub board: BoardConfig,
 }
@@ -43,10 +46,14 @@ impl Config {
             names: Names::from_env(),
             recordings: PathBuf::from("recordings"),
             calibration: None,
+            min_free_bytes: DEFAULT_MIN_FREE_MB * crate::recorder::BYTES_PER_MB,
             board: default_board(),
         }
     }
 }
+
+/// Default of `--min-free-mb`.
+pub const DEFAULT_MIN_FREE_MB: u64 = 100;
 
 /// 200 Sa/s, ±500 µT, averaging 1, streaming.
 pub fn default_board() -> BoardConfig {

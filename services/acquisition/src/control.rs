@@ -4,7 +4,10 @@
 //! changes nothing.
 
 use magtrack_board::RawConfig;
-use magtrack_wire::control::{self, AcquisitionRequest, ControlError, ErrorKind, Reply, check_recording_name};
+use magtrack_wire::control::{
+    self, AcquisitionRequest, ControlError, ErrorKind, Reply, check_new_recording_name, check_recording_name,
+    segment_of,
+};
 use serde_json::{Value, json};
 use tracing::info;
 
@@ -13,7 +16,7 @@ use crate::board_client::BoardError;
 use crate::calibration::{Calibration, Collector};
 use crate::pipeline::acquisition_config;
 use crate::publish::Ports;
-use crate::recording;
+use crate::recorder::{self, Ended, Recorder};
 use crate::service::Acquisition;
 
 fn not_connected(what: &str) -> Reply {
@@ -169,19 +172,7 @@ impl Acquisition {
                 Reply::Done { value: Value::Null }
             }
             AcquisitionRequest::RecordingStart { name } => self.recording_start(name),
-            AcquisitionRequest::RecordingStop => match self.pipe.recorder.take() {
-                None => conflict("not recording"),
-                Some(w) => {
-                    let file = w.path().display().to_string();
-                    let duration_s = w.elapsed().as_secs_f64();
-                    match w.finish() {
-                        Ok((frames, bytes)) => Reply::done(
-                            json!({"file": file, "frames": frames, "bytes": bytes, "duration_s": duration_s}),
-                        ),
-                        Err(e) => Reply::Error(ControlError::new(ErrorKind::Internal, format!("{file}: {e}"))),
-                    }
-                }
-            },
+            AcquisitionRequest::RecordingStop => self.recording_stop(),
             AcquisitionRequest::RecordingStatus => Reply::done(self.pipe.recording_state()),
             AcquisitionRequest::RecordingList => {
                 let dir = &self.config.recordings;
@@ -190,8 +181,12 @@ impl Acquisition {
                     for e in entries.flatten() {
                         if let (Ok(meta), Some(name)) = (e.metadata(), e.file_name().to_str())
                             && meta.is_file()
+                            && check_recording_name(name).is_ok()
                         {
-                            list.push(json!({"name": name, "bytes": meta.len()}));
+                            let (recording, segment) = segment_of(name);
+                            let entry =
+                                json!({"name": name, "bytes": meta.len(), "recording": recording, "segment": segment});
+                            list.push(entry);
                         }
                     }
                 }
@@ -209,27 +204,52 @@ impl Acquisition {
             let stamp = crate::calibration::rfc3339(magtrack_wire::clock::utc_ns()).replace([':', '-'], "");
             format!("rec-{}.mtrec", stamp.replace('.', "_"))
         });
-        if let Err(e) = check_recording_name(&name) {
+        if let Err(e) = check_new_recording_name(&name) {
             return Reply::Error(e);
         }
-        if let Err(e) = std::fs::create_dir_all(&self.config.recordings) {
-            return Reply::Error(ControlError::new(
-                ErrorKind::Internal,
-                format!("{}: {e}", self.config.recordings.display()),
-            ));
-        }
-        let path = self.config.recordings.join(&name);
-        if path.exists() {
+        if !recorder::segments_in(&self.config.recordings, &name).is_empty() {
             return conflict(&format!("{name} exists; choose another name"));
         }
         let header = self.pipe.recording_header(self.source_name(), self.device_info());
-        match recording::Writer::create(&path, &header) {
-            Ok(w) => {
-                info!(file = %path.display(), "recording");
-                self.pipe.recorder = Some(w);
+        match Recorder::start(&self.config.recordings, &name, 1, header, self.config.min_free_bytes) {
+            Ok(r) => {
+                self.pipe.recorder = Some(r);
+                self.pipe.failed = None;
                 Reply::done(self.pipe.recording_state())
             }
-            Err(e) => Reply::Error(ControlError::new(ErrorKind::Internal, format!("{e:#}"))),
+            Err(e) => Reply::Error(e),
+        }
+    }
+
+    /// Stop: the summary; after the recording stopped on its own, that error (507 for a full
+    /// disk, else 409) with what it kept.
+    fn recording_stop(&mut self) -> Reply {
+        let ended = match self.pipe.recorder.take() {
+            Some(r) => self.pipe.end_recording(r.stop()),
+            None => match &self.pipe.failed {
+                Some((state, error)) => Ended::Failed(state.clone(), error.clone()),
+                None => return conflict("not recording"),
+            },
+        };
+        match ended {
+            Ended::Stopped(summary) => Reply::Done { value: summary },
+            Ended::Failed(state, error) => {
+                let kind = match error.kind {
+                    ErrorKind::InsufficientStorage => ErrorKind::InsufficientStorage,
+                    _ => ErrorKind::Conflict,
+                };
+                Reply::Error(ControlError::new(
+                    kind,
+                    format!(
+                        "not recording: {} stopped on its own ({}); kept {} segment(s), the last {} with {} frames",
+                        state.name.unwrap_or_default(),
+                        error.detail,
+                        state.segments,
+                        state.file.unwrap_or_default(),
+                        state.frames
+                    ),
+                ))
+            }
         }
     }
 }

@@ -26,6 +26,8 @@ pub mod offline;
 pub mod pipeline;
 /// The iceoryx2 ports.
 pub mod publish;
+/// The recording in progress: segments, the active-recording marker, free space, write errors.
+pub mod recorder;
 /// The recording file format: writer and reader.
 pub mod recording;
 /// The one frame → `Sample` conversion.

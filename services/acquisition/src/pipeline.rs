@@ -6,11 +6,12 @@ use std::collections::VecDeque;
 use magtrack_board::{BoardConfig, CorruptReason, DataFrame, Packet, RawConfig};
 use magtrack_wire::Sample;
 use magtrack_wire::clock::{monotonic_ns, utc_ns};
-use magtrack_wire::control::{AcquisitionConfig, FrameCounters, RecordingState};
+use magtrack_wire::control::{AcquisitionConfig, ControlError, FrameCounters, RecordingState};
 use serde_json::{Value, json};
 use tracing::{debug, info, warn};
 
 use crate::calibration::{Calibration, Collector, rfc3339};
+use crate::recorder::{Ended, Recorder};
 use crate::recording::{self, Header, KIND_CALIBRATION, KIND_CONFIG, Record};
 use crate::sample::SampleSettings;
 use crate::sequence::SeqTracker;
@@ -57,7 +58,10 @@ pub struct Pipeline {
     /// A `--calibration` given for a replay overrides the recording's own.
     pub calibration_fixed: bool,
     pub collector: Option<Collector>,
-    pub recorder: Option<recording::Writer>,
+    pub recorder: Option<Recorder>,
+    /// The state of the recording that stopped on a write error, and that error (until the
+    /// next start).
+    pub failed: Option<(RecordingState, ControlError)>,
     /// The widening of the board's sequence (its state starts every recording).
     pub seq: SeqTracker,
 }
@@ -71,6 +75,7 @@ impl Pipeline {
             calibration_fixed: false,
             collector: None,
             recorder: None,
+            failed: None,
             seq: SeqTracker::default(),
         }
     }
@@ -79,9 +84,33 @@ impl Pipeline {
         if let (Some(w), Some(obj)) = (self.recorder.as_mut(), value.as_object_mut()) {
             obj.insert("host_monotonic_ns".into(), json!(monotonic_ns()));
             obj.insert("host_utc_ns".into(), json!(utc_ns()));
-            if let Err(e) = w.write_json(kind, &value) {
-                warn!("recording write failed: {e}");
+            if let Err(e) = w.writer.write_json(kind, &value) {
+                self.fail_recording(&e);
             }
+        }
+    }
+
+    /// Ends the recording on write error `e` (logged once, there); the stream goes on.
+    pub fn fail_recording(&mut self, e: &std::io::Error) {
+        if let Some(r) = self.recorder.take() {
+            self.end_recording(r.fail(e));
+        }
+    }
+
+    /// Keeps what a failed recording leaves for the status; `Ended::Stopped` passes through.
+    pub fn end_recording(&mut self, ended: Ended) -> Ended {
+        if let Ended::Failed(state, error) = &ended {
+            self.failed = Some((state.clone(), error.clone()));
+        }
+        ended
+    }
+
+    /// Flushes and syncs the recording on schedule and checks the free space.
+    pub fn tick_recording(&mut self) {
+        if let Some(r) = self.recorder.as_mut()
+            && let Err(e) = r.tick()
+        {
+            self.fail_recording(&e);
         }
     }
 
@@ -177,10 +206,10 @@ impl Pipeline {
         }
         // Recorded before it is published: a consumer never sees a frame the file lacks
         // for longer than one flush interval.
-        if let Some(w) = self.recorder.as_mut()
-            && let Err(e) = w.write_data(host_monotonic_ns, host_utc_ns, frame)
+        if let Some(r) = self.recorder.as_mut()
+            && let Err(e) = r.writer.write_data(host_monotonic_ns, host_utc_ns, frame)
         {
-            warn!("recording write failed: {e}");
+            self.fail_recording(&e);
         }
         let sample = self.settings.sample(frame, seq, host_monotonic_ns, host_utc_ns);
         if let Some(c) = self.collector.as_mut() {
@@ -206,19 +235,17 @@ impl Pipeline {
             calibration: self.settings.calibration.as_ref().map(Calibration::to_value),
             config_epoch: self.settings.epoch,
             sequence: Some(self.seq),
+            recording: None,
+            segment: None,
         }
     }
 
-    /// The recording in progress, if any.
+    /// The recording in progress, else the one that stopped on an error, else nothing.
     pub fn recording_state(&self) -> RecordingState {
-        match &self.recorder {
-            Some(w) => RecordingState {
-                active: true,
-                file: Some(w.path().display().to_string()),
-                frames: w.frames(),
-                bytes: w.bytes(),
-            },
-            None => RecordingState::default(),
+        match (&self.recorder, &self.failed) {
+            (Some(r), _) => r.state(),
+            (None, Some((state, _))) => state.clone(),
+            (None, None) => RecordingState::default(),
         }
     }
 }

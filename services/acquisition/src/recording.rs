@@ -16,10 +16,13 @@
 //! The CRC is CRC-32/ISO-HDLC (the board protocol's). The header JSON holds `format`
 //! ("magtrack-recording"), `version`, `created_utc`, `created_utc_ns`, `source`, `device_info`,
 //! `geometry` (magtrack-physics defaults: `sensors_mm`, `noise_ut`), `config`, `calibration`,
-//! `config_epoch`, `sequence` (the widening state). The writer flushes to the OS at least every `FLUSH_INTERVAL` (a killed
-//! process loses at most that much) and `sync_data`s every `SYNC_INTERVAL`. A reader stops at
-//! the first record that is incomplete or fails its CRC (a torn tail) and reports the bytes
-//! it ignored.
+//! `config_epoch`, `sequence` (the widening state), and for a segment of a recording that
+//! outlived its acquisition process `recording` (the first segment's file name) and `segment`
+//! (every segment is written by `recorder::Recorder`). The writer flushes to the OS at least
+//! every `FLUSH_INTERVAL` (a killed process loses at most that much) and `sync_data`s every
+//! `SYNC_INTERVAL`; after a write error it cuts the file back to its last complete record
+//! (`abandon`). A reader stops at the first record that is incomplete or fails its CRC (a torn
+//! tail) and reports the bytes it ignored.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufReader, BufWriter, Read, Write};
@@ -85,6 +88,13 @@ pub struct Header {
     /// recordings made before it was written: the reader then starts afresh).
     #[serde(default)]
     pub sequence: Option<SeqTracker>,
+    /// The recording this file is a segment of (its first segment's file name; absent in
+    /// recordings made before segments).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<String>,
+    /// This file's segment number, 1-based (absent: 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub segment: Option<u32>,
 }
 
 /// One record read back.
@@ -137,19 +147,50 @@ pub struct Writer {
     out: BufWriter<File>,
     frames: u64,
     bytes: u64,
+    /// (end offset, DATA records up to it) of the records handed to `out` since it last
+    /// flushed, after the last flushed one: where the file may be cut back to a record boundary.
+    boundaries: Vec<(u64, u64)>,
     last_flush: Instant,
     last_sync: Instant,
     started: Instant,
 }
 
+/// The name a segment is written under until its header is on disk: hidden from the lists
+/// (it starts with a dot), removed again if the header cannot be written.
+pub fn partial_path(path: &Path) -> PathBuf {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!(".{name}.partial"))
+}
+
 impl Writer {
-    /// Creates `path` (never overwrites) and writes the header.
-    pub fn create(path: &Path, header: &Header) -> anyhow::Result<Writer> {
-        let file = OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(path)
-            .with_context(|| format!("cannot create {}", path.display()))?;
+    /// Creates `path` (never overwrites) and writes the header: under [`partial_path`] first,
+    /// renamed to `path` once the header is synced, so a failed creation leaves no file.
+    pub fn create(path: &Path, header: &Header) -> std::io::Result<Writer> {
+        let named = |e: std::io::Error| std::io::Error::new(e.kind(), format!("{}: {e}", path.display()));
+        if path.exists() {
+            return Err(named(std::io::ErrorKind::AlreadyExists.into()));
+        }
+        let partial = partial_path(path);
+        let _ = std::fs::remove_file(&partial);
+        let created = Self::create_at(&partial, header).and_then(|w| {
+            std::fs::rename(&partial, path)?;
+            sync_dir(path);
+            Ok(w)
+        });
+        match created {
+            Ok(mut w) => {
+                w.path = path.to_path_buf();
+                Ok(w)
+            }
+            Err(e) => {
+                let _ = std::fs::remove_file(&partial);
+                Err(named(e))
+            }
+        }
+    }
+
+    fn create_at(path: &Path, header: &Header) -> std::io::Result<Writer> {
+        let file = OpenOptions::new().write(true).create_new(true).open(path)?;
         let json = serde_json::to_vec(header)?;
         let mut out = BufWriter::with_capacity(64 * 1024, file);
         let mut head = Vec::with_capacity(json.len() + 22);
@@ -167,6 +208,7 @@ impl Writer {
             out,
             frames: 0,
             bytes: head.len() as u64,
+            boundaries: vec![(head.len() as u64, 0)],
             last_flush: now,
             last_sync: now,
             started: now,
@@ -181,6 +223,7 @@ impl Writer {
         if kind == KIND_DATA {
             self.frames += 1;
         }
+        self.boundaries.push((self.bytes, self.frames));
         Ok(())
     }
 
@@ -198,7 +241,7 @@ impl Writer {
     /// Flushes to the OS when `FLUSH_INTERVAL` has passed, syncs when `SYNC_INTERVAL` has.
     pub fn tick(&mut self) -> std::io::Result<()> {
         if self.last_flush.elapsed() >= FLUSH_INTERVAL {
-            self.out.flush()?;
+            self.flush()?;
             self.last_flush = Instant::now();
             if self.last_sync.elapsed() >= SYNC_INTERVAL {
                 self.out.get_ref().sync_data()?;
@@ -209,10 +252,32 @@ impl Writer {
     }
 
     /// Flushes and syncs; the file is complete.
-    pub fn finish(mut self) -> std::io::Result<(u64, u64)> {
-        self.out.flush()?;
+    pub fn finish(&mut self) -> std::io::Result<(u64, u64)> {
+        self.flush()?;
         self.out.get_ref().sync_data()?;
         Ok((self.frames, self.bytes))
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()?;
+        let last = self.boundaries.last().copied().unwrap_or((self.bytes, self.frames));
+        self.boundaries.clear();
+        self.boundaries.push(last);
+        Ok(())
+    }
+
+    /// Gives the file up after a write error: what is still buffered is dropped, the file is
+    /// cut back to the last record that reached it whole, and synced. Returns the (DATA
+    /// records, bytes) it keeps.
+    pub fn abandon(self) -> std::io::Result<(u64, u64)> {
+        // `into_parts` drops the buffer without writing it (a `BufWriter` dropped would try).
+        let (file, _unwritten) = self.out.into_parts();
+        let on_disk = file.metadata()?.len();
+        let (end, frames) =
+            self.boundaries.iter().rev().find(|(end, _)| *end <= on_disk).copied().unwrap_or((on_disk, 0));
+        file.set_len(end)?;
+        file.sync_all()?;
+        Ok((frames, end))
     }
 
     /// The file.
@@ -230,6 +295,15 @@ impl Writer {
     /// Time since creation.
     pub fn elapsed(&self) -> Duration {
         self.started.elapsed()
+    }
+}
+
+/// Syncs the directory of `path`, so a rename in it survives a power cut (best effort).
+pub fn sync_dir(path: &Path) {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
+        && let Ok(d) = File::open(dir)
+    {
+        let _ = d.sync_all();
     }
 }
 
@@ -369,6 +443,8 @@ mod tests {
             calibration: None,
             config_epoch: 0,
             sequence: None,
+            recording: None,
+            segment: None,
         }
     }
 

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use magtrack_board::{BoardConfig, BoardInfo};
 use magtrack_process::Shutdown;
 use magtrack_wire::clock::monotonic_ns;
-use magtrack_wire::control::{AcquisitionStatus, LinkState};
+use magtrack_wire::control::{AcquisitionStatus, LinkState, RecordingState};
 use serde_json::{Value, json};
 use tracing::{debug, info, warn};
 
@@ -21,6 +21,7 @@ use crate::config::{Config, SourceConfig};
 use crate::link_health::{LinkMonitor, LinkView};
 use crate::pipeline::{Pipeline, acquisition_config};
 use crate::publish::Ports;
+use crate::recorder::{self, Recorder};
 use crate::recording::REPLAY_SOURCE_PREFIX;
 use crate::source::{self, DeviceLink, Event};
 
@@ -89,7 +90,7 @@ impl Acquisition {
             replay = Some(Replay { stop, thread: Some(thread) });
         }
         let now = Instant::now();
-        Ok(Acquisition {
+        let mut acq = Acquisition {
             wanted: config.board,
             config,
             tx,
@@ -105,7 +106,48 @@ impl Acquisition {
             pipe,
             last_status: now - STATUS_INTERVAL,
             link_monitor: LinkMonitor::default(),
-        })
+        };
+        acq.continue_recording();
+        Ok(acq)
+    }
+
+    /// A recording the previous process left active (it died without a clean shutdown)
+    /// continues in its next segment; the frames come once the device is connected, after
+    /// the configuration record that connection writes.
+    fn continue_recording(&mut self) {
+        let folder = self.config.recordings.clone();
+        // Segments whose creation a kill interrupted: never renamed, never listed.
+        if let Ok(entries) = std::fs::read_dir(&folder) {
+            for e in entries.flatten() {
+                if e.file_name().to_str().is_some_and(|n| n.starts_with('.') && n.ends_with(".partial")) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        let Some(marker) = recorder::read_marker(&folder) else { return };
+        let segment =
+            recorder::segments_in(&folder, &marker.name).last().map_or(1, |(_, k)| k + 1).max(marker.segment + 1);
+        let header = self.pipe.recording_header(self.source_name(), None);
+        match Recorder::start(&folder, &marker.name, segment, header, self.config.min_free_bytes) {
+            Ok(r) => {
+                info!(recording = marker.name, segment, "the active recording continues");
+                self.pipe.recorder = Some(r);
+            }
+            Err(error) => {
+                warn!(recording = marker.name, segment, "the active recording cannot continue: {}", error.detail);
+                recorder::remove_marker(&folder);
+                let state = RecordingState {
+                    active: false,
+                    file: None,
+                    frames: 0,
+                    bytes: 0,
+                    name: Some(marker.name),
+                    segments: segment - 1,
+                    error: Some(error.detail.clone()),
+                };
+                self.pipe.failed = Some((state, error));
+            }
+        }
     }
 
     fn run(&mut self, ports: &Ports, shutdown: &AtomicBool) {
@@ -130,11 +172,7 @@ impl Acquisition {
             {
                 self.try_connect(ports);
             }
-            if let Some(w) = self.pipe.recorder.as_mut()
-                && let Err(e) = w.tick()
-            {
-                warn!("recording flush failed: {e}");
-            }
+            self.pipe.tick_recording();
             if self.last_status.elapsed() >= STATUS_INTERVAL {
                 self.last_status = Instant::now();
                 ports.publish_status(&self.status(ports.samples_published()));
@@ -143,8 +181,11 @@ impl Acquisition {
     }
 
     fn shutdown(&mut self, ports: &Ports) {
-        if let Some(w) = self.pipe.recorder.take() {
-            let _ = w.finish();
+        // A clean shutdown (SIGTERM, SIGINT: `magtrack up` stopped with Ctrl-C) ends the
+        // recording; only a process that dies without this (a crash, SIGKILL) leaves its
+        // marker for the next one to continue.
+        if let Some(r) = self.pipe.recorder.take() {
+            self.pipe.end_recording(r.stop());
         }
         if let Some(mut r) = self.replay.take() {
             r.stop.store(true, Ordering::Relaxed);

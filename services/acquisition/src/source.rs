@@ -137,7 +137,7 @@ fn send_or_stop(events: &SyncSender<Event>, mut event: Event, stop: &AtomicBool)
     }
 }
 
-/// Replays `path` on a thread: every record in order, DATA records paced by their recorded
+/// Replays `path` (every segment of its recording) on a thread: every record in order, DATA records paced by their recorded
 /// host monotonic times unless `fast`. Ends with `ReplayEnd`.
 pub fn spawn_replay(
     path: PathBuf,
@@ -146,37 +146,42 @@ pub fn spawn_replay(
     stop: Arc<AtomicBool>,
 ) -> std::io::Result<JoinHandle<()>> {
     std::thread::Builder::new().name("acq-replay".into()).spawn(move || {
-        let mut reader = match Reader::open(&path) {
-            Ok(r) => r,
-            Err(e) => {
-                let _ = events.send(Event::ReplayEnd { ignored: 0, error: Some(format!("{e:#}")) });
-                return;
-            }
-        };
-        if !send_or_stop(&events, Event::ReplayHeader { header: Box::new(reader.header.clone()) }, &stop) {
-            return;
-        }
         let start = monotonic_ns();
         let mut first: Option<u64> = None;
-        for record in reader.by_ref() {
-            if stop.load(Ordering::Relaxed) {
+        let mut ignored = 0;
+        // Every segment in order, each announced by its header.
+        for (file, _) in crate::recorder::segment_files(&path) {
+            let mut reader = match Reader::open(&file) {
+                Ok(r) => r,
+                Err(e) => {
+                    let _ = events.send(Event::ReplayEnd { ignored, error: Some(format!("{e:#}")) });
+                    return;
+                }
+            };
+            if !send_or_stop(&events, Event::ReplayHeader { header: Box::new(reader.header.clone()) }, &stop) {
                 return;
             }
-            if let (false, Record::Data { host_monotonic_ns, .. }) = (fast, &record) {
-                let t0 = *first.get_or_insert(*host_monotonic_ns);
-                let due = start + host_monotonic_ns.saturating_sub(t0);
-                loop {
-                    let now = monotonic_ns();
-                    if now >= due || stop.load(Ordering::Relaxed) {
-                        break;
+            for record in reader.by_ref() {
+                if stop.load(Ordering::Relaxed) {
+                    return;
+                }
+                if let (false, Record::Data { host_monotonic_ns, .. }) = (fast, &record) {
+                    let t0 = *first.get_or_insert(*host_monotonic_ns);
+                    let due = start + host_monotonic_ns.saturating_sub(t0);
+                    loop {
+                        let now = monotonic_ns();
+                        if now >= due || stop.load(Ordering::Relaxed) {
+                            break;
+                        }
+                        std::thread::sleep(Duration::from_nanos((due - now).min(50_000_000)));
                     }
-                    std::thread::sleep(Duration::from_nanos((due - now).min(50_000_000)));
+                }
+                if !send_or_stop(&events, Event::Replay { record }, &stop) {
+                    return;
                 }
             }
-            if !send_or_stop(&events, Event::Replay { record }, &stop) {
-                return;
-            }
+            ignored += reader.ignored_bytes();
         }
-        let _ = events.send(Event::ReplayEnd { ignored: reader.ignored_bytes(), error: None });
+        let _ = events.send(Event::ReplayEnd { ignored, error: None });
     })
 }

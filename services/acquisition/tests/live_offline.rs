@@ -6,7 +6,7 @@
 use magtrack_acquisition::calibration::Calibration;
 use magtrack_acquisition::pipeline::{Pipeline, acquisition_config};
 use magtrack_acquisition::recorded_samples;
-use magtrack_acquisition::recording::Writer;
+use magtrack_acquisition::recorder::{Ended, Recorder};
 use magtrack_board::{BoardConfig, DataFrame, Range, SensorStatus};
 use magtrack_wire::Sample;
 use magtrack_wire::control::AcquisitionConfig;
@@ -70,7 +70,11 @@ fn live_and_offline_samples_are_bit_identical() {
         feed(&mut pipe, &mut live, seq, &|_| {});
     }
     live.clear();
-    pipe.recorder = Some(Writer::create(&path, &pipe.recording_header("test".into(), None)).unwrap());
+    let start = |pipe: &mut Pipeline, segment| {
+        let header = pipe.recording_header("test".into(), None);
+        pipe.recorder = Some(Recorder::start(dir.path(), "session.mtrec", segment, header, 0).unwrap());
+    };
+    start(&mut pipe, 1);
     let no_edit: &dyn Fn(&mut DataFrame) = &|_| {};
     let saturate: &dyn Fn(&mut DataFrame) = &|f| {
         f.counts[3] = [i16::MAX, 10, -20];
@@ -92,6 +96,11 @@ fn live_and_offline_samples_are_bit_identical() {
                 pipe.set_config(c);
             }
             120 => pipe.set_calibration(Some(calibration(0.97))),
+            // The process dies (its file as a kill leaves it) and the next opens segment 2.
+            140 => {
+                drop(pipe.recorder.take());
+                start(&mut pipe, 2);
+            }
             160 => pipe.set_calibration(None),
             200 => seq = 3, // the board restarted
             _ => {}
@@ -108,10 +117,11 @@ fn live_and_offline_samples_are_bit_identical() {
         }
         seq = seq.wrapping_add(if step % 23 == 0 { 3 } else { 1 }); // gaps
     }
-    pipe.recorder.take().unwrap().finish().unwrap();
+    assert!(matches!(pipe.recorder.take().unwrap().stop(), Ended::Stopped(_)));
 
     let offline = recorded_samples(&path).unwrap();
     assert_eq!(offline.ignored_bytes, 0);
+    assert_eq!(offline.segments, [path.clone(), dir.path().join("session.seg002.mtrec")]);
     assert_eq!(offline.samples.len(), live.len());
     assert_eq!(live.len(), 240);
     for (i, (a, b)) in live.iter().zip(&offline.samples).enumerate() {

@@ -14,7 +14,7 @@ use utoipa::ToSchema;
 pub struct ErrorBody {
     /// A stable code: invalid_value, unauthorized, forbidden, not_found, method_not_allowed,
     /// conflict, payload_too_large, unsupported_media_type, service_unavailable, overloaded,
-    /// timeout, internal.
+    /// timeout, insufficient_storage, internal.
     pub error: String,
     /// What was wrong and, for bad input, the field and what is allowed.
     pub detail: String,
@@ -78,6 +78,7 @@ impl From<ControlError> for ApiError {
             ErrorKind::Conflict => (StatusCode::CONFLICT, "conflict"),
             ErrorKind::NotFound => (StatusCode::NOT_FOUND, "not_found"),
             ErrorKind::NotConnected => (StatusCode::SERVICE_UNAVAILABLE, "not_connected"),
+            ErrorKind::InsufficientStorage => (StatusCode::INSUFFICIENT_STORAGE, "insufficient_storage"),
             ErrorKind::Internal => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
         };
         Self::new(status, code, detail)
@@ -125,7 +126,23 @@ pub fn code_for(status: StatusCode) -> &'static str {
         StatusCode::UNSUPPORTED_MEDIA_TYPE => "unsupported_media_type",
         StatusCode::REQUEST_TIMEOUT | StatusCode::GATEWAY_TIMEOUT => "timeout",
         StatusCode::SERVICE_UNAVAILABLE => "service_unavailable",
+        StatusCode::INSUFFICIENT_STORAGE => "insufficient_storage",
         s if s.is_client_error() => "invalid_value",
         _ => "internal",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_is_507() {
+        let e = ApiError::from(ControlError::new(ErrorKind::InsufficientStorage, "disk full: no space"));
+        assert_eq!(
+            (e.status.as_u16(), e.code, e.detail.as_str()),
+            (507, "insufficient_storage", "disk full: no space")
+        );
+        assert_eq!(code_for(StatusCode::INSUFFICIENT_STORAGE), "insufficient_storage");
     }
 }

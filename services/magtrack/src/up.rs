@@ -64,6 +64,7 @@ pub struct BoardSection {
 pub struct AcquisitionSection {
     pub recordings: PathBuf,
     pub calibration: String,
+    pub min_free_mb: u64,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -110,7 +111,11 @@ impl Default for BoardSection {
 
 impl Default for AcquisitionSection {
     fn default() -> Self {
-        Self { recordings: PathBuf::from("recordings"), calibration: String::new() }
+        Self {
+            recordings: PathBuf::from("recordings"),
+            calibration: String::new(),
+            min_free_mb: magtrack_acquisition::config::DEFAULT_MIN_FREE_MB,
+        }
     }
 }
 
@@ -210,6 +215,8 @@ impl UpConfig {
             self.device().display().to_string(),
             "--recordings".into(),
             self.acquisition.recordings.display().to_string(),
+            "--min-free-mb".into(),
+            self.acquisition.min_free_mb.to_string(),
         ];
         if !self.acquisition.calibration.is_empty() {
             args.extend(["--calibration".into(), self.acquisition.calibration.clone()]);

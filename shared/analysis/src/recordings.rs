@@ -13,7 +13,8 @@ use crate::samples::{SampleRow, write_atomically};
 /// Arguments of `magtrack export`.
 #[derive(Debug, clap::Args)]
 pub struct ExportArgs {
-    /// A recording (`*.rec`) of the acquisition service.
+    /// A recording (`*.rec`) of the acquisition service; any segment of a segmented recording
+    /// (all are read, in order).
     pub recording: PathBuf,
     /// The samples CSV to write (written whole or not at all).
     #[arg(long)]
@@ -40,6 +41,9 @@ pub fn is_recording(path: &Path) -> bool {
 /// The recording's samples as rows, the samples with an invalid sensor left out; (rows, left out).
 pub fn rows(path: &Path) -> anyhow::Result<(Vec<SampleRow>, usize)> {
     let recorded = recorded_samples(path)?;
+    if recorded.segments.len() > 1 {
+        eprintln!("magtrack: {}: a recording of {} segments, read in order", path.display(), recorded.segments.len());
+    }
     if recorded.ignored_bytes > 0 {
         eprintln!("magtrack: {}: {} bytes of a torn last record ignored", path.display(), recorded.ignored_bytes);
     }

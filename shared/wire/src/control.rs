@@ -239,6 +239,61 @@ pub fn check_recording_name(name: &str) -> Result<(), ControlError> {
     }
 }
 
+/// The infix of a recording's later segments: segment k ≥ 2 of `NAME.ext` is `NAME.segKKK.ext`
+/// (`NAME.segKKK` when the name has no extension), three digits at least.
+pub const SEGMENT_INFIX: &str = ".seg";
+
+/// The file name of segment `segment` (1-based) of the recording `name`: the name itself for
+/// the first, `NAME.seg002.ext`, `NAME.seg003.ext`, … after it.
+pub fn segment_name(name: &str, segment: u32) -> String {
+    if segment <= 1 {
+        return name.to_owned();
+    }
+    match name.rfind('.').filter(|&i| i > 0) {
+        Some(i) => format!("{}{SEGMENT_INFIX}{segment:03}{}", &name[..i], &name[i..]),
+        None => format!("{name}{SEGMENT_INFIX}{segment:03}"),
+    }
+}
+
+/// The recording a file belongs to and its segment number: `("NAME.ext", k)` for
+/// `NAME.segKKK.ext` (k ≥ 2), the file itself and 1 for any other name.
+pub fn segment_of(file: &str) -> (String, u32) {
+    let parsed = file.rfind(SEGMENT_INFIX).filter(|&i| i > 0).and_then(|i| {
+        let rest = &file[i + SEGMENT_INFIX.len()..];
+        let digits_end = rest.find('.').unwrap_or(rest.len());
+        let segment: u32 = rest[..digits_end].parse().ok()?;
+        let name = format!("{}{}", &file[..i], &rest[digits_end..]);
+        // Only the exact spelling `segment_name` makes is a segment.
+        (segment >= 2 && segment_name(&name, segment) == file).then_some((name, segment))
+    });
+    parsed.unwrap_or_else(|| (file.to_owned(), 1))
+}
+
+/// Checks the name of a recording to start: [`check_recording_name`], not itself the name of a
+/// later segment, and short enough that its segments' names pass too.
+pub fn check_new_recording_name(name: &str) -> Result<(), ControlError> {
+    check_recording_name(name)?;
+    if segment_of(name).1 > 1 {
+        return Err(ControlError::invalid(
+            "name",
+            format!(
+                "{name:?}: names of the form NAME{SEGMENT_INFIX}NNN.ext are the segments of NAME.ext; choose another"
+            ),
+        ));
+    }
+    let longest = segment_name(name, 999);
+    if longest.len() > RECORDING_NAME_MAX {
+        return Err(ControlError::invalid(
+            "name",
+            format!(
+                "{name:?}: at most {} characters allowed, so that its segments ({longest:?}) fit in {RECORDING_NAME_MAX}",
+                RECORDING_NAME_MAX - (longest.len() - name.len())
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// What kind of failure a control request met; the gateway maps it to an HTTP status.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -251,6 +306,8 @@ pub enum ErrorKind {
     NotConnected,
     /// Something asked for does not exist (404).
     NotFound,
+    /// The recordings folder is full or below the free space a recording needs (507).
+    InsufficientStorage,
     /// The service failed (500).
     Internal,
 }
@@ -344,6 +401,18 @@ pub struct RecordingState {
     pub frames: u64,
     /// Bytes written to it.
     pub bytes: u64,
+    /// The recording's name (its first segment's file name), while it is active or after it
+    /// stopped on an error.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Segments of the recording so far (1 + the acquisition restarts it survived; `file` is
+    /// the last); `frames` and `bytes` count that last segment.
+    #[serde(default)]
+    pub segments: u32,
+    /// Why the recording stopped on its own (a write error, e.g. "disk full: …"); cleared by
+    /// the next start.
+    #[serde(default)]
+    pub error: Option<String>,
 }
 
 /// The acquisition's counters of frames and losses, counted where they happen.
@@ -500,6 +569,25 @@ pub struct TrackerStatus {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn segment_names_round_trip() {
+        assert_eq!(segment_name("run.mtrec", 1), "run.mtrec");
+        assert_eq!(segment_name("run.mtrec", 2), "run.seg002.mtrec");
+        assert_eq!(segment_name("run", 12), "run.seg012");
+        assert_eq!(segment_name("a.b.mtrec", 1000), "a.b.seg1000.mtrec");
+        for (name, k) in [("run.mtrec", 2), ("run", 7), ("a.b.mtrec", 1000), ("x-1_y.rec", 999)] {
+            assert_eq!(segment_of(&segment_name(name, k)), (name.to_owned(), k));
+        }
+        for own in ["run.mtrec", "run.seg2.mtrec", "run.seg001.mtrec", ".seg002.mtrec", "run.seg+02.mtrec"] {
+            assert_eq!(segment_of(own), (own.to_owned(), 1), "{own}");
+        }
+        assert!(check_new_recording_name("run.mtrec").is_ok());
+        let e = check_new_recording_name("run.seg002.mtrec").unwrap_err();
+        assert!(e.detail.contains("segments of NAME.ext"), "{}", e.detail);
+        let e = check_new_recording_name(&"a".repeat(RECORDING_NAME_MAX)).unwrap_err();
+        assert!(e.detail.contains("at most 121 characters"), "{}", e.detail);
+    }
 
     #[test]
     fn recording_names_are_restricted() {

@@ -188,6 +188,7 @@ impl utoipa::IntoResponses for Errors {
             ("500", "A service failed"),
             ("503", "A magtrack service is not running, the device is not connected, or the gateway is overloaded"),
             ("504", "The service did not reply in time"),
+            ("507", "The recordings folder is full or has less free space than a recording needs"),
         ]
         .into_iter()
         .map(|(code, text)| {

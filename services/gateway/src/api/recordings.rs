@@ -7,7 +7,9 @@ use axum::extract::rejection::BytesRejection;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, header};
 use axum::response::{IntoResponse, Response};
-use magtrack_wire::control::{AcquisitionRequest, RecordingState, check_recording_name};
+use magtrack_wire::control::{
+    AcquisitionRequest, RecordingState, check_new_recording_name, check_recording_name, segment_of,
+};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -32,6 +34,11 @@ pub struct RecordingFile {
     pub name: String,
     /// Size, bytes.
     pub bytes: u64,
+    /// The recording it is a segment of (its first segment's name; the file's own name for
+    /// a first segment or an unsegmented recording).
+    pub recording: String,
+    /// Its segment number, 1-based (`NAME.segKKK.ext` is segment KKK of `NAME.ext`).
+    pub segment: u32,
 }
 
 /// The recordings folder.
@@ -39,7 +46,8 @@ pub struct RecordingFile {
 pub struct RecordingList {
     /// The folder the gateway serves.
     pub folder: String,
-    /// Its files, by name.
+    /// Its files, by name: every segment a file of its own (a recording's segments sort
+    /// together after its first).
     pub recordings: Vec<RecordingFile>,
     /// The acquisition's recording state (null if it is not running).
     pub state: Option<RecordingState>,
@@ -56,14 +64,15 @@ fn check_name(name: &str) -> Result<(), ApiError> {
 pub async fn recording_start(State(s): State<AppState>, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let body: RecordingStart = optional_body(body)?;
     if let Some(name) = &body.name {
-        check_name(name)?;
+        check_new_recording_name(name).map_err(ApiError::from)?;
     }
     acq(&s, AcquisitionRequest::RecordingStart { name: body.name }).await
 }
 
-/// Stop recording; replies with the finished recording's summary.
+/// Stop recording; replies with the finished recording's summary (a recording that stopped on a
+/// write error: 507 for a full disk, else 409, naming the error and what it kept).
 #[utoipa::path(post, path = "/api/v1/recordings/stop", tag = "recordings", security(("bearer" = [])),
-    responses((status = 200, body = Value, description = "`{file, frames, bytes, duration_s}`"), Errors))]
+    responses((status = 200, body = Value, description = "`{file, frames, bytes, duration_s, name, segments}`; 507 or 409 if it had stopped on a write error"), Errors))]
 pub async fn recording_stop(State(s): State<AppState>) -> ApiResult {
     acq(&s, AcquisitionRequest::RecordingStop).await
 }
@@ -79,11 +88,12 @@ pub async fn recordings(State(s): State<AppState>) -> Result<Json<RecordingList>
                 && meta.is_file()
                 && check_recording_name(name).is_ok()
             {
-                list.push(RecordingFile { name: name.to_owned(), bytes: meta.len() });
+                let (recording, segment) = segment_of(name);
+                list.push(RecordingFile { name: name.to_owned(), bytes: meta.len(), recording, segment });
             }
         }
     }
-    list.sort_by(|a, b| a.name.cmp(&b.name));
+    list.sort_by(|a, b| (&a.recording, a.segment).cmp(&(&b.recording, b.segment)));
     let state = s.bridge.acquisition().map(|a| a.recording);
     Ok(Json(RecordingList { folder: dir.display().to_string(), recordings: list, state }))
 }

@@ -233,6 +233,7 @@ fn acquisition(
                                 file: Some(path.display().to_string()),
                                 frames: 0,
                                 bytes: 24,
+                                ..RecordingState::default()
                             })
                         }
                     }
@@ -247,6 +248,7 @@ fn acquisition(
                         file: recording.as_ref().map(|r| r.0.clone()),
                         frames: 0,
                         bytes: 0,
+                        ..RecordingState::default()
                     }),
                     AcquisitionRequest::RecordingList => {
                         Reply::done(json!({"folder": options.recordings, "recordings": []}))
@@ -274,6 +276,7 @@ fn acquisition(
                     file: recording.as_ref().map(|r| r.0.clone()),
                     frames: 0,
                     bytes: 0,
+                    ..RecordingState::default()
                 },
                 calibration: calibration.clone(),
                 calibrating,
