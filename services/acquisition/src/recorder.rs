@@ -299,24 +299,10 @@ mod tests {
     use std::io::Write;
 
     use super::*;
-    use crate::recording::{FORMAT, Reader};
+    use crate::recording::Reader;
 
     fn header() -> Header {
-        Header {
-            format: FORMAT.into(),
-            version: 1,
-            created_utc: "x".into(),
-            created_utc_ns: 1,
-            source: "test".into(),
-            device_info: None,
-            geometry: Value::Null,
-            config: Value::Null,
-            calibration: None,
-            config_epoch: 0,
-            sequence: None,
-            recording: None,
-            segment: None,
-        }
+        crate::recording::test_header()
     }
 
     fn files(dir: &Path) -> Vec<String> {

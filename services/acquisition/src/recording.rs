@@ -424,6 +424,26 @@ impl Iterator for Reader {
     }
 }
 
+/// A minimal header for the tests of this crate.
+#[cfg(test)]
+pub(crate) fn test_header() -> Header {
+    Header {
+        format: FORMAT.into(),
+        version: 1,
+        created_utc: "x".into(),
+        created_utc_ns: 1,
+        source: "test".into(),
+        device_info: None,
+        geometry: Value::Null,
+        config: Value::Null,
+        calibration: None,
+        config_epoch: 0,
+        sequence: None,
+        recording: None,
+        segment: None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use magtrack_board::SensorStatus;
@@ -431,21 +451,7 @@ mod tests {
     use super::*;
 
     fn header() -> Header {
-        Header {
-            format: FORMAT.into(),
-            version: 1,
-            created_utc: "x".into(),
-            created_utc_ns: 1,
-            source: "test".into(),
-            device_info: None,
-            geometry: Value::Null,
-            config: Value::Null,
-            calibration: None,
-            config_epoch: 0,
-            sequence: None,
-            recording: None,
-            segment: None,
-        }
+        test_header()
     }
 
     fn frame(seq: u32) -> DataFrame {

@@ -4,12 +4,10 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::fakes;
-use common::streams::{http_get, rss_kib};
+use common::streams::{http_get, rss_kib, start_gateway};
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message;
 
@@ -51,20 +49,8 @@ async fn client(url: String, seconds: f64) -> (u64, u64, u64) {
 async fn two_hundred_clients_then_a_thousand_connects() {
     let ns = format!("gw-crowd-{}", std::process::id());
     let _fakes = fakes::start(&ns, fakes::Options { pose_hz: 200.0, ..Default::default() });
-    let mut child = Command::new(env!("CARGO_BIN_EXE_magtrack-gateway"))
-        .args(["--listen", "127.0.0.1:0", "--namespace", &ns, "--token", "tok"])
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let pid = child.id();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let addr = loop {
-        let line = lines.next().expect("gateway exited").unwrap();
-        if let Some(a) = line.strip_prefix("listening http://") {
-            break a.to_owned();
-        }
-    };
+    let (mut child, addr) = start_gateway(&ns);
+    let pid = child.0.id();
     let url = format!("ws://{addr}/api/v1/stream/poses");
     tokio::time::sleep(Duration::from_millis(500)).await;
     let rss_start = rss_kib(pid);
@@ -123,8 +109,8 @@ async fn two_hundred_clients_then_a_thousand_connects() {
     };
     let rss_end = rss_kib(pid);
     let (n, span, missed) = client(url.clone(), 1.0).await;
-    let _ = child.kill();
-    let _ = child.wait();
+    let _ = child.0.kill();
+    let _ = child.0.wait();
     eprintln!(
         "crowd: {CLIENTS} clients for 5 s ({crowd_s:.1} s): {delivered} messages of {spanned} poses spanned \
          ({:.3} %), the least served got {least}; messages + missed = spanned for every client; \

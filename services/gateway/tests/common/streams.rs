@@ -30,12 +30,34 @@ pub fn percentile(v: &mut [u64], p: f64) -> f64 {
     v[((v.len() - 1) as f64 * p).round() as usize] as f64 / 1e6
 }
 
-struct Child(std::process::Child);
+/// The gateway binary, killed when dropped.
+pub struct Child(pub std::process::Child);
 impl Drop for Child {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
+}
+
+/// Starts the gateway binary in namespace `ns` on an ephemeral port (token "tok"): the child and
+/// its address.
+pub fn start_gateway(ns: &str) -> (Child, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_magtrack-gateway"))
+        .args(["--listen", "127.0.0.1:0", "--namespace", ns, "--token", "tok"])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let addr = loop {
+        let line = lines.next().expect("gateway exited").unwrap();
+        if let Some(a) = line.strip_prefix("listening http://") {
+            break a.to_owned();
+        }
+    };
+    // The rest of stdout is drained, so the gateway never blocks on a full pipe.
+    std::thread::spawn(move || lines.for_each(drop));
+    (Child(child), addr)
 }
 
 pub async fn http_get(addr: &str, path: &str) -> serde_json::Value {
@@ -70,21 +92,8 @@ pub struct Report {
 pub async fn scenario() -> Report {
     let ns = format!("gw-streams-{}", std::process::id());
     let _fakes = fakes::start(&ns, fakes::Options { pose_hz: 200.0, ..Default::default() });
-    let mut child = Command::new(env!("CARGO_BIN_EXE_magtrack-gateway"))
-        .args(["--listen", "127.0.0.1:0", "--namespace", &ns, "--token", "tok"])
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let pid = child.id();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let _child = Child(child);
-    let addr = loop {
-        let line = lines.next().expect("gateway exited").unwrap();
-        if let Some(a) = line.strip_prefix("listening http://") {
-            break a.to_owned();
-        }
-    };
+    let (child, addr) = start_gateway(&ns);
+    let pid = child.0.id();
 
     // phase 0: warm-up (not measured), 1: 50 clients, 2: plus a stalled client.
     let phase = Arc::new(AtomicU8::new(0));
