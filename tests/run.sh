@@ -26,8 +26,42 @@ for tool in fmt clippy; do
     cargo clippy --workspace --all-targets --locked -- -D warnings
   fi
 done
-echo "== cargo test --workspace"
-cargo test --workspace --locked
+# The reliability suite (issue 14) runs on its own with its output shown; each case prints one
+# figure line, and they are all repeated at the end of this script.
+reliability=(
+  "magtrack-system-tests:losses:under_load_every_published_sample_gets_a_pose_or_is_counted"
+  "magtrack-system-tests:kills:every_child_killed_ten_times_with_a_recording_active"
+  "magtrack-system-tests:recording:a_full_disk_stops_the_recording_cleanly_and_the_stream_goes_on"
+  "magtrack-acquisition:sigkill:a_recording_survives_sigkills_in_segments"
+  "magtrack-gateway:streams:fifty_clients_keep_up_and_a_stalled_one_is_closed"
+  "magtrack-gateway:crowd:two_hundred_clients_then_a_thousand_connects"
+)
+skips=()
+for case in "${reliability[@]}"; do skips+=(--skip "${case##*:}"); done
+echo "== cargo test --workspace (the reliability suite after it)"
+cargo test --workspace --locked -- "${skips[@]}"
+
+mkdir -p target
+figures=target/reliability-figures.txt
+: > "$figures"
+print_figures() {
+  if [ -s "$figures" ]; then
+    echo "== reliability figures"
+    cat "$figures"
+  fi
+}
+trap print_figures EXIT
+echo "== the reliability suite"
+for case in "${reliability[@]}"; do
+  IFS=: read -r package test name <<<"$case"
+  log="target/reliability-$test.log"
+  cargo test --locked -p "$package" --test "$test" -- --exact "$name" --nocapture >"$log" 2>&1 || {
+    cat "$log"
+    echo "reliability case $test FAILED (log above)" >&2
+    exit 1
+  }
+  grep -E '^(losses|kills|disk full|reliability|crowd|50 clients)' "$log" | sed "s/^/[$test] /" >>"$figures" || true
+done
 
 if [ "${MAGTRACK_SKIP_EXTERNAL:-}" = 1 ] && [ -z "${CI:-}" ]; then
   echo "SKIPPED: the external-client suite (MAGTRACK_SKIP_EXTERNAL=1); run tests/external/run.sh"
