@@ -92,8 +92,11 @@ fn main() {
     let phase = Arc::new(AtomicUsize::new(0));
     let done = Arc::new(AtomicBool::new(false));
     let iox: Phases = Arc::default();
+    // Of the same poses: publication → the fit done (the tracker's share).
+    let fitted: Phases = Arc::default();
     let consumer = {
-        let (names, phase, done, iox) = (names.clone(), phase.clone(), done.clone(), iox.clone());
+        let (names, phase, done, iox, fitted) =
+            (names.clone(), phase.clone(), done.clone(), iox.clone(), fitted.clone());
         std::thread::spawn(move || {
             let node = ipc::node("latency-consumer").unwrap();
             let poses = ipc::poses(&node, &names.poses()).unwrap().subscriber_builder().create().unwrap();
@@ -106,6 +109,8 @@ fn main() {
                     if p.status == magtrack_wire::payload::POSE_LOCKED {
                         let i = phase.load(Ordering::Relaxed);
                         iox.lock().unwrap()[i].push(now.saturating_sub(p.sample_published_monotonic_ns) as f64 / 1e3);
+                        fitted.lock().unwrap()[i]
+                            .push(p.fit_done_monotonic_ns.saturating_sub(p.sample_published_monotonic_ns) as f64 / 1e3);
                     }
                 }
             }
@@ -176,8 +181,9 @@ fn main() {
     for child in [&mut gateway, &mut tracker] {
         stop(child);
     }
-    let (mut iox, mut ws) = (iox.lock().unwrap(), ws.lock().unwrap());
+    let (mut iox, mut ws, mut fitted) = (iox.lock().unwrap(), ws.lock().unwrap(), fitted.lock().unwrap());
     println!("latency at {RATE_HZ} Sa/s, sample publication → pose receipt ({PHASE_S} s a phase, locked poses):");
+    println!("  (publication → the tracker's fit done, 1 client:  {})", quantiles(&mut fitted[1]));
     println!("  iceoryx2 subscriber, 1 WebSocket client beside: {}", quantiles(&mut iox[1]));
     println!("  1 WebSocket client:                             {}", quantiles(&mut ws[1]));
     println!("  iceoryx2 subscriber, 50 WebSocket clients beside: {}", quantiles(&mut iox[2]));
