@@ -32,6 +32,7 @@ reliability=(
   "magtrack-system-tests:losses:under_load_every_published_sample_gets_a_pose_or_is_counted"
   "magtrack-system-tests:kills:every_child_killed_ten_times_with_a_recording_active"
   "magtrack-system-tests:recording:a_full_disk_stops_the_recording_cleanly_and_the_stream_goes_on"
+  "magtrack-system-tests:link:board_faults_show_in_the_link_state"
   "magtrack-acquisition:sigkill:a_recording_survives_sigkills_in_segments"
   "magtrack-gateway:streams:fifty_clients_keep_up_and_a_stalled_one_is_closed"
   "magtrack-gateway:crowd:two_hundred_clients_then_a_thousand_connects"
@@ -60,7 +61,7 @@ for case in "${reliability[@]}"; do
     echo "reliability case $test FAILED (log above)" >&2
     exit 1
   }
-  grep -E '^(losses|kills|disk full|reliability|crowd|50 clients)' "$log" | sed "s/^/[$test] /" >>"$figures" || true
+  grep -E '^(losses|kills|disk full|link|reliability|crowd|50 clients)' "$log" | sed "s/^/[$test] /" >>"$figures" || true
 done
 
 if [ "${MAGTRACK_SKIP_EXTERNAL:-}" = 1 ] && [ -z "${CI:-}" ]; then
