@@ -23,6 +23,25 @@ pub enum Error {
         /// Sensors in the sample.
         got: usize,
     },
+    /// Too few samples, or too few tracked, for a refinement.
+    #[error("not enough data: {0}")]
+    NotEnoughData(String),
+    /// The motion did not excite enough of the corrections a refinement estimates.
+    #[error(
+        "the motion did not excite {unexcited} of the {free} correction directions (e.g. {examples}); \
+         record a session with rotations about several axes and translations over the array (helical plus eye-like motion, ≥ 60 s)"
+    )]
+    NotExcited {
+        /// Directions not excited.
+        unexcited: usize,
+        /// Free directions after the gauge.
+        free: usize,
+        /// What the first few move most.
+        examples: String,
+    },
+    /// A long computation was cancelled by its caller.
+    #[error("cancelled")]
+    Cancelled,
 }
 
 pub(crate) fn invalid(what: &'static str, detail: impl Into<String>) -> Error {

@@ -1,7 +1,8 @@
 //! magtrack-physics: the dual-magnet model of Bevilacqua, Biancalana & Dancheva (point dipoles, or
 //! finite cylinders as dipole + l = 3 + l = 5 terms), its analytic Jacobians, the 15- and
 //! 9-parameter Levenberg–Marquardt fits, the first-point lock, tracking, structure (QR), precision
-//! (SVD), gaze and torsion, uncertainties and statistics, and the exact field of real cylinders.
+//! (SVD), gaze and torsion, uncertainties and statistics, the exact field of real cylinders, and
+//! the self-calibration of the sensors from tracking data.
 //! Pure, no I/O.
 //!
 //! Units at this API are the paper's: positions in mm, fields in µT, moments in mA·m²,
@@ -18,6 +19,7 @@ pub mod gaze;
 pub mod lock;
 pub mod magnet;
 pub mod model;
+pub mod refine;
 pub mod rotation;
 pub mod solver;
 pub mod stats;
@@ -33,6 +35,7 @@ pub use gaze::{GazeReference, GazeResult};
 pub use lock::{LockOptions, LockOutcome, Locker};
 pub use magnet::{MagnetSpec, Magnetisation, RealMagnets};
 pub use model::{DIPOLE_CONSTANT, DualDipole, Geometry, RigidPose};
+pub use refine::{Progress as RefineProgress, RefineOptions, Refinement, SensorRefinement, refine};
 pub use rotation::EulerZxz;
 pub use structure::{Precision, Structure};
 pub use track::{Estimate, FitMode, Status, Tracker, TrackerOptions};

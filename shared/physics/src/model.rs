@@ -192,6 +192,15 @@ impl Geometry {
         Self { field, ..self }
     }
 
+    /// The same array with every sensor moved by `offsets_mm` (a refinement's position corrections).
+    pub fn with_sensors_moved(&self, offsets_mm: &[Vec3]) -> Result<Self, Error> {
+        if offsets_mm.len() != self.len() {
+            return Err(Error::SensorCount { expected: self.len(), got: offsets_mm.len() });
+        }
+        let sensors_mm = self.sensors_mm.iter().zip(offsets_mm).map(|(s, d)| s + d).collect();
+        Ok(Self { sensors_mm: Geometry::new(sensors_mm, self.noise_ut)?.sensors_mm, ..self.clone() })
+    }
+
     /// The field model of every fit on this geometry.
     pub fn field_model(&self) -> &FieldModel {
         &self.field

@@ -1,0 +1,197 @@
+//! The gauge of the joint problem, fixed explicitly, the prior sizes that make its unknowns
+//! comparable, and the conditioned solve: a direction the data do not determine to a fraction
+//! of its prior size is left at zero and named, not fitted to noise.
+//!
+//! Gauge freedoms (exact symmetries of the model, each fixed by linear constraints on the
+//! increments, so every iterate keeps them):
+//! - a common offset is the ambient field: Σ_k o_k = 0 (3);
+//! - a common gain is the moments' scale: Σ_k tr(A_k − I) = 0 (1);
+//! - with positions refined, a common translation, rotation and scale of the sensor positions is
+//!   the magnets' position, the frame's rotation (together with the sensors' axes) and the
+//!   assembly's size: Σ δs_k = 0 (3), Σ s̄_k × δs_k = 0 (3), Σ s̄_k · δs_k = 0 (1), s̄_k the positions
+//!   about their centroid. Without position refinement δs_k = 0 (3K), and a common rotation of the
+//!   sensors' axes is observable against the known positions, so it is estimated, not fixed.
+
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
+
+use super::linearise::{PER_SENSOR, STRUCTURE};
+use crate::rotation::skew;
+use crate::{Mat3, Vec3};
+
+/// Prior sizes: what a good precalibration leaves, the unit each unknown is measured in when
+/// deciding whether the motion excited it.
+pub(crate) const PRIOR_OFFSET_UT: f64 = 0.05;
+pub(crate) const PRIOR_RESPONSE: f64 = 2e-3;
+pub(crate) const PRIOR_POSITION_MM: f64 = 0.05;
+pub(crate) const PRIOR_STRUCTURE_RELATIVE: f64 = 1e-3;
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+const STRUCTURE_NAMES: [&str; STRUCTURE] = ["R11", "R12", "R22", "R13", "R23", "R33"];
+
+/// The constraints, the scaling and the names of the global unknowns.
+#[derive(Debug, Clone)]
+pub(crate) struct Gauge {
+    /// Prior size of every global unknown (z = g / scale is in prior units).
+    scale: DVector<f64>,
+    /// Orthonormal basis (columns, z-space) of the increments that satisfy every constraint.
+    basis: DMatrix<f64>,
+    names: Vec<String>,
+    /// One line per constraint family, for the report.
+    pub(crate) description: Vec<&'static str>,
+}
+
+/// One conditioned solve.
+#[derive(Debug, Clone)]
+pub(crate) struct Solve {
+    /// The increment of the global unknowns.
+    pub(crate) delta: DVector<f64>,
+    /// Names of what each undetermined direction moves most, one entry per direction.
+    pub(crate) unexcited: Vec<String>,
+    /// Free directions (after the gauge).
+    pub(crate) free: usize,
+    /// Covariance of the global unknowns per unit noise variance (excited directions only).
+    pub(crate) covariance: DMatrix<f64>,
+    /// The uncertainty left in the directions not excited: their prior size (absolute units).
+    pub(crate) unexcited_covariance: DMatrix<f64>,
+    /// Largest standard deviation of an excited direction, in prior units per unit noise.
+    pub(crate) worst_excited_sd: f64,
+}
+
+impl Gauge {
+    pub(crate) fn new(sensors_mm: &[Vec3], structure: &Mat3, positions: bool) -> Self {
+        let k_count = sensors_mm.len();
+        let n = PER_SENSOR * k_count + STRUCTURE;
+        let mut scale = DVector::zeros(n);
+        let mut names = Vec::with_capacity(n);
+        for k in 0..k_count {
+            let base = PER_SENSOR * k;
+            for a in 0..3 {
+                scale[base + a] = PRIOR_OFFSET_UT;
+                scale[base + 12 + a] = PRIOR_POSITION_MM;
+            }
+            for e in 3..12 {
+                scale[base + e] = PRIOR_RESPONSE;
+            }
+            names.extend(AXES.map(|a| format!("sensor {k} offset {a}")));
+            for i in AXES {
+                names.extend(AXES.map(|j| format!("sensor {k} response {i}{j}")));
+            }
+            names.extend(AXES.map(|a| format!("sensor {k} position {a}")));
+        }
+        for (e, (_, j)) in crate::structure::R_ENTRIES.iter().enumerate() {
+            scale[PER_SENSOR * k_count + e] = PRIOR_STRUCTURE_RELATIVE * structure.column(*j).norm().max(1e-6);
+            names.push(format!("structure {}", STRUCTURE_NAMES[e]));
+        }
+        let mut rows: Vec<DVector<f64>> = Vec::new();
+        let mut description = vec![
+            "common offset = ambient field: Σ offsets = 0",
+            "common gain = the moments' scale: Σ trace(A − I) = 0",
+        ];
+        for a in 0..3 {
+            let mut row = DVector::zeros(n);
+            for k in 0..k_count {
+                row[PER_SENSOR * k + a] = 1.0;
+            }
+            rows.push(row);
+        }
+        let mut trace = DVector::zeros(n);
+        for k in 0..k_count {
+            for i in 0..3 {
+                trace[PER_SENSOR * k + 3 + 4 * i] = 1.0;
+            }
+        }
+        rows.push(trace);
+        if positions {
+            description.push("common translation, rotation and scale of the positions: Σ δs = 0, Σ s̄×δs = 0, Σ s̄·δs = 0");
+            let centroid = sensors_mm.iter().sum::<Vec3>() / k_count as f64;
+            for a in 0..3 {
+                let mut translation = DVector::zeros(n);
+                let mut rotation = DVector::zeros(n);
+                for (k, s) in sensors_mm.iter().enumerate() {
+                    let about = skew(&(s - centroid));
+                    translation[PER_SENSOR * k + 12 + a] = 1.0;
+                    for c in 0..3 {
+                        rotation[PER_SENSOR * k + 12 + c] = about[(a, c)];
+                    }
+                }
+                rows.push(translation);
+                rows.push(rotation);
+            }
+            let mut size = DVector::zeros(n);
+            for (k, s) in sensors_mm.iter().enumerate() {
+                for c in 0..3 {
+                    size[PER_SENSOR * k + 12 + c] = s[c] - centroid[c];
+                }
+            }
+            rows.push(size);
+        } else {
+            description.push("positions as configured: δs = 0");
+            for k in 0..k_count {
+                for a in 0..3 {
+                    let mut row = DVector::zeros(n);
+                    row[PER_SENSOR * k + 12 + a] = 1.0;
+                    rows.push(row);
+                }
+            }
+        }
+        // In z-space a constraint c·g = 0 reads (c ∘ scale)·z = 0; the free increments are the
+        // eigenvectors of the projector onto the constraints' orthogonal complement.
+        let c = DMatrix::from_fn(rows.len(), n, |i, j| rows[i][j] * scale[j]);
+        let gram = &c * c.transpose();
+        let inverse = gram.pseudo_inverse(1e-12).unwrap_or_else(|_| DMatrix::zeros(rows.len(), rows.len()));
+        let projector = DMatrix::identity(n, n) - c.transpose() * inverse * &c;
+        let eigen = SymmetricEigen::new(projector);
+        let free: Vec<usize> = (0..n).filter(|&i| eigen.eigenvalues[i] > 0.5).collect();
+        let basis = DMatrix::from_fn(n, free.len(), |i, j| eigen.eigenvectors[(i, free[j])]);
+        Gauge { scale, basis, names, description }
+    }
+
+    /// Solves `normal · δ = −gradient` within the gauge, over the directions whose standard
+    /// deviation (noise `noise_ut`) is at most `limit` prior units; the others stay at zero.
+    pub(crate) fn solve(&self, normal: &DMatrix<f64>, gradient: &DVector<f64>, noise_ut: f64, limit: f64) -> Solve {
+        let scaled = DMatrix::from_fn(normal.nrows(), normal.ncols(), |i, j| normal[(i, j)] * self.scale[i] * self.scale[j]);
+        let reduced = self.basis.transpose() * scaled * &self.basis;
+        let reduced = (&reduced + reduced.transpose()) * 0.5;
+        let eigen = SymmetricEigen::new(reduced);
+        let gz = self.basis.transpose() * gradient.component_mul(&self.scale);
+        // sd along an eigenvector = σ/√λ (prior units): excited when λ ≥ (σ/limit)².
+        let floor = (noise_ut / limit).powi(2);
+        let mut step = DVector::zeros(self.basis.ncols());
+        let mut covariance_z = DMatrix::zeros(self.basis.ncols(), self.basis.ncols());
+        let mut unexcited_z = DMatrix::zeros(self.basis.ncols(), self.basis.ncols());
+        let mut unexcited = Vec::new();
+        let mut worst = 0.0f64;
+        for (i, lambda) in eigen.eigenvalues.iter().enumerate() {
+            let v = eigen.eigenvectors.column(i);
+            if *lambda >= floor {
+                step -= v * (v.dot(&gz) / lambda);
+                covariance_z += v * v.transpose() / *lambda;
+                worst = worst.max(1.0 / lambda.sqrt());
+            } else {
+                unexcited_z += v * v.transpose();
+                let sd = noise_ut / lambda.max(0.0).sqrt();
+                unexcited.push(format!("{} (sd {sd:.2} of its prior size)", self.describe(&(&self.basis * v))));
+            }
+        }
+        let delta = (&self.basis * step).component_mul(&self.scale);
+        let covariance = self.to_g_space(&covariance_z);
+        let unexcited_covariance = self.to_g_space(&unexcited_z);
+        Solve { delta, unexcited, free: self.basis.ncols(), covariance, unexcited_covariance, worst_excited_sd: worst }
+    }
+
+    /// A covariance of the free z-space coordinates as one of the global unknowns.
+    fn to_g_space(&self, z: &DMatrix<f64>) -> DMatrix<f64> {
+        let full = &self.basis * z * self.basis.transpose();
+        DMatrix::from_fn(full.nrows(), full.ncols(), |i, j| full[(i, j)] * self.scale[i] * self.scale[j])
+    }
+
+    /// What a z-space direction moves most (components within half of its largest, at most four).
+    fn describe(&self, direction: &DVector<f64>) -> String {
+        let largest = direction.amax();
+        let mut parts: Vec<(usize, f64)> =
+            direction.iter().enumerate().filter(|(_, v)| v.abs() >= 0.5 * largest).map(|(i, v)| (i, v.abs())).collect();
+        parts.sort_by(|a, b| b.1.total_cmp(&a.1));
+        parts.truncate(4);
+        parts.iter().map(|(i, _)| self.names[*i].as_str()).collect::<Vec<_>>().join(" + ")
+    }
+}
