@@ -30,6 +30,8 @@ pub mod publish;
 pub mod recorder;
 /// The recording file format: writer and reader.
 pub mod recording;
+/// The refinement document of a self-calibration: reading, checking, applying, composing.
+pub mod refinement;
 /// The one frame → `Sample` conversion.
 pub mod sample;
 /// The widening of the board's sequence.
@@ -42,4 +44,5 @@ pub mod source;
 pub use calibration::{Calibration, CalibrationDoc, calibrate_recording};
 pub use config::{Config, SourceConfig};
 pub use offline::{RecordedSamples, recorded_samples};
+pub use refinement::RefinementDoc;
 pub use service::{LOOP_WAIT, run};

@@ -6,6 +6,8 @@
 pub mod analyze;
 /// `magtrack export` and `magtrack calibrate`: recordings → samples CSV, calibration document.
 pub mod recordings;
+/// `magtrack calibrate --refine` (self-calibration) and the `--correction` of track and analyze.
+pub mod refine;
 /// The samples CSV reader and files written whole or not at all.
 pub mod samples;
 /// `magtrack track`: samples → poses CSV.

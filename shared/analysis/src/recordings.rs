@@ -25,10 +25,25 @@ pub struct ExportArgs {
 #[derive(Debug, clap::Args)]
 pub struct CalibrateArgs {
     /// A recording of a calibration session (the array turned slowly in a uniform field, no magnet).
-    pub recording: PathBuf,
-    /// Where to write the calibration document (default: standard output).
+    #[arg(required_unless_present = "refine")]
+    pub recording: Option<PathBuf>,
+    /// Self-calibration instead: refine every sensor's offset, response and position from
+    /// recordings or samples CSVs of the tracked assembly moving (each a session of one board;
+    /// ≥ 60 s of helical and eye-like motion). Needs --out.
+    #[arg(long, num_args = 1.., conflicts_with = "recording", requires = "out")]
+    pub refine: Vec<PathBuf>,
+    /// Where to write the document (default for a calibration: standard output).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Configuration TOML (sensor array, assembly) of --refine; the shipped defaults if absent.
+    #[arg(long, requires = "refine")]
+    pub geometry: Option<PathBuf>,
+    /// Structure JSON (magtrack-structure v1) --refine starts from (else identified from the data).
+    #[arg(long, requires = "refine")]
+    pub structure: Option<PathBuf>,
+    /// --refine keeps the sensors at their configured positions.
+    #[arg(long, requires = "refine")]
+    pub fixed_positions: bool,
 }
 
 /// Whether `path` is a recording (by its first bytes).
@@ -84,7 +99,18 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<()> {
 
 /// Runs `magtrack calibrate`.
 pub fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
-    let doc = magtrack_acquisition::calibrate_recording(&args.recording)?;
+    if !args.refine.is_empty() {
+        let out = args.out.clone().context("--refine needs --out FILE")?;
+        return crate::refine::run(&crate::refine::RefineRequest {
+            inputs: args.refine.clone(),
+            out,
+            geometry: args.geometry.clone(),
+            structure: args.structure.clone(),
+            fixed_positions: args.fixed_positions,
+        });
+    }
+    let recording = args.recording.as_ref().context("give a recording, or --refine INPUT…")?;
+    let doc = magtrack_acquisition::calibrate_recording(recording)?;
     let text = serde_json::to_string_pretty(&doc).context("cannot encode the calibration")?;
     match &args.out {
         Some(path) => write_atomically(path, |w| Ok(w.write_all(text.as_bytes())?))?,

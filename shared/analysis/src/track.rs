@@ -63,6 +63,10 @@ pub struct TrackArgs {
     /// Relative tolerance (Frobenius) between the two windows' median ⟨R⟩ in auto mode.
     #[arg(long, default_value_t = 0.01)]
     pub stable_tolerance: f64,
+    /// A refinement document (`magtrack calibrate --refine`): every sample corrected and the
+    /// sensors moved as it says.
+    #[arg(long)]
+    pub correction: Option<PathBuf>,
 }
 
 pub(crate) fn parse_vec3(text: &str) -> Result<Vec3, String> {
@@ -105,6 +109,10 @@ pub fn run(args: &TrackArgs) -> anyhow::Result<()> {
     if rows.is_empty() {
         bail!("{}: no samples after the header", args.input.display());
     }
+    let (geometry, rows) = match &args.correction {
+        Some(path) => crate::refine::apply_correction(path, geometry, rows)?,
+        None => (geometry, rows),
+    };
     let options = TrackerOptions::for_noise(geometry.noise_ut());
     let mut result = match args.mode {
         TrackMode::Full => {

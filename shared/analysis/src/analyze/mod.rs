@@ -3,7 +3,7 @@
 
 mod chunks;
 mod figures;
-mod input;
+pub(crate) mod input;
 mod output;
 mod report;
 mod tables;
@@ -54,6 +54,10 @@ pub struct AnalyzeArgs {
     /// Skip the per-sample standard deviations (the sd_* columns of the poses CSVs stay empty).
     #[arg(long)]
     pub no_uncertainties: bool,
+    /// A refinement document (`magtrack calibrate --refine`): every sample corrected and the
+    /// sensors moved as it says before both passes.
+    #[arg(long)]
+    pub correction: Option<PathBuf>,
 }
 
 /// The gaze reference of each pass and the torsion of every sample.
@@ -96,7 +100,7 @@ pub struct Analysis {
     pub gaze: Option<Gaze>,
 }
 
-fn load_config(path: Option<&PathBuf>) -> anyhow::Result<Config> {
+pub(crate) fn load_config(path: Option<&PathBuf>) -> anyhow::Result<Config> {
     let Some(path) = path else { return Ok(Config::defaults()) };
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     Config::from_toml(&text).with_context(|| format!("in {}", path.display()))
@@ -140,6 +144,10 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     let configured = config.assembly.structure()?;
     let source = input::Source::from_path(&args.input);
     let rows = source.read(geometry.len())?;
+    let (geometry, rows) = match &args.correction {
+        Some(path) => crate::refine::apply_correction(path, geometry, rows)?,
+        None => (geometry, rows),
+    };
     let read_time = started.elapsed();
 
     let threads =

@@ -102,7 +102,8 @@ impl Gauge {
         }
         rows.push(trace);
         if positions {
-            description.push("common translation, rotation and scale of the positions: Σ δs = 0, Σ s̄×δs = 0, Σ s̄·δs = 0");
+            description
+                .push("common translation, rotation and scale of the positions: Σ δs = 0, Σ s̄×δs = 0, Σ s̄·δs = 0");
             let centroid = sensors_mm.iter().sum::<Vec3>() / k_count as f64;
             for a in 0..3 {
                 let mut translation = DVector::zeros(n);
@@ -149,7 +150,8 @@ impl Gauge {
     /// Solves `normal · δ = −gradient` within the gauge, over the directions whose standard
     /// deviation (noise `noise_ut`) is at most `limit` prior units; the others stay at zero.
     pub(crate) fn solve(&self, normal: &DMatrix<f64>, gradient: &DVector<f64>, noise_ut: f64, limit: f64) -> Solve {
-        let scaled = DMatrix::from_fn(normal.nrows(), normal.ncols(), |i, j| normal[(i, j)] * self.scale[i] * self.scale[j]);
+        let scaled =
+            DMatrix::from_fn(normal.nrows(), normal.ncols(), |i, j| normal[(i, j)] * self.scale[i] * self.scale[j]);
         let reduced = self.basis.transpose() * scaled * &self.basis;
         let reduced = (&reduced + reduced.transpose()) * 0.5;
         let eigen = SymmetricEigen::new(reduced);

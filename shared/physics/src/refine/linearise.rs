@@ -145,9 +145,8 @@ impl Model<'_> {
                 let dual = pose.to_dual(&structure);
                 fields[side] = positions.iter().map(|s| self.field.field9(&dual, &axes, s)).collect();
             }
-            for k in 0..k_count {
-                let column = g.responses[k] * (fields[0][k] - fields[1][k]) / (2.0 * h);
-                out.by_structure[k].set_column(e, &column);
+            for (k, block) in out.by_structure.iter_mut().enumerate() {
+                block.set_column(e, &(g.responses[k] * (fields[0][k] - fields[1][k]) / (2.0 * h)));
             }
         }
         out

@@ -210,17 +210,17 @@ fn starting_poses(
                 let mut tracker = Tracker::new(geometry, FitMode::Full15, options);
                 for sample in session.iter() {
                     let e = tracker.update(sample);
+                    // Labelled by strength: a track's labels may have flipped to the twin, and
+                    // a median over both labellings is neither structure.
                     if e.status == Status::Locked
-                        && let Some(d) = crate::structure::qr(&e.pose.moment_matrix())
+                        && let Some(d) = crate::structure::qr(&e.pose.labelled_by_strength().0.moment_matrix())
                     {
                         rs.push(d.r);
                     }
                     tick(&mut done)?;
                 }
             }
-            Structure::median(&rs)
-                .ok_or_else(|| Error::NotEnoughData("no sample could be tracked in lock".into()))?
-                .r
+            Structure::median(&rs).ok_or_else(|| Error::NotEnoughData("no sample could be tracked in lock".into()))?.r
         }
     };
     let mut readings = Vec::with_capacity(total);
@@ -305,11 +305,12 @@ fn reduced(model: &Model<'_>, g: &Globals, poses: &[RigidPose], readings: &[Vec<
     let mut filled = 0;
     let mut b = OMatrix::<f64, U9, Dyn>::zeros(n);
     let mut cost = 0.0;
-    let flush = |wt: &DMatrix<f64>, wr: &DVector<f64>, filled: usize, schur: &mut DMatrix<f64>, rhs: &mut DVector<f64>| {
-        let w = wt.columns(0, 9 * filled);
-        schur.gemm(-1.0, &w, &w.transpose(), 1.0);
-        rhs.gemv(-1.0, &w, &wr.rows(0, 9 * filled), 1.0);
-    };
+    let flush =
+        |wt: &DMatrix<f64>, wr: &DVector<f64>, filled: usize, schur: &mut DMatrix<f64>, rhs: &mut DVector<f64>| {
+            let w = wt.columns(0, 9 * filled);
+            schur.gemm(-1.0, &w, &w.transpose(), 1.0);
+            rhs.gemv(-1.0, &w, &wr.rows(0, 9 * filled), 1.0);
+        };
     for (pose, reading) in poses.iter().zip(readings) {
         let Some((chol, c, sample_cost)) =
             local_system(model, g, pose, reading, lambda, &mut b, Some((&mut u, &mut v)))
@@ -535,6 +536,9 @@ pub mod testing {
         .stepped(delta);
         let model = Model { field: geometry.field_model(), sensors_mm: geometry.sensors_mm() };
         let p = model.predict(&g, &step_pose(pose, step));
-        DVector::from_iterator(3 * reading.len(), p.iter().zip(reading).flat_map(|(p, b)| (p - b).iter().copied().collect::<Vec<_>>()))
+        DVector::from_iterator(
+            3 * reading.len(),
+            p.iter().zip(reading).flat_map(|(p, b)| (p - b).iter().copied().collect::<Vec<_>>()),
+        )
     }
 }

@@ -1,6 +1,8 @@
 //! Shared helpers of the physics tests: seeded random poses and noisy samples.
 #![allow(dead_code)]
 
+pub mod refine_data;
+
 use magtrack_physics::{Config, DualDipole, Geometry, RigidPose, Vec3};
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
