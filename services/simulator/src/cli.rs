@@ -15,7 +15,8 @@ use magtrack_process::Shutdown;
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Cli {
-    /// Built-in scenario (static, circular, helical, eye, calibration) or a scenario TOML file.
+    /// Built-in scenario (static, circular, helical, eye, calibration, refine, refine-eye) or a
+    /// scenario TOML file.
     #[arg(long, default_value = "static")]
     scenario: String,
     /// Configuration TOML (sensor array, assembly, reference pose); the shipped defaults if absent.
@@ -24,6 +25,11 @@ struct Cli {
     /// Seed of every random choice (imperfections, noise, eye schedule, faults).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Seed of the board alone (imperfections, residuals, serial number; overrides the
+    /// scenario's `board_seed`): another --seed with the same --board-seed is another session of
+    /// the same board.
+    #[arg(long)]
+    board_seed: Option<u64>,
     /// Device time per real time (e.g. 10 = ten times faster than real time).
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
@@ -67,6 +73,9 @@ fn config_from(cli: &Cli) -> anyhow::Result<SimConfig> {
     let mut scenario = Scenario::load(&cli.scenario)?;
     if let Some(n) = cli.noise_ut {
         scenario.sensors.noise_ut = Some(n);
+    }
+    if let Some(b) = cli.board_seed {
+        scenario.sensors.board_seed = Some(b);
     }
     if let Some(p) = cli.drop_rate {
         scenario.faults.drop_rate = p;

@@ -16,7 +16,7 @@ pub mod offline;
 pub mod sampler;
 /// Scenario files and presets.
 pub mod scenario;
-/// The sensor model: offsets, gains, misalignment, noise, quantisation.
+/// The sensor model: offsets, gains, misalignment, residuals, position errors, noise, quantisation.
 pub mod sensor;
 /// Ground truth as JSON lines.
 pub mod truth;
@@ -34,7 +34,7 @@ pub use emulated_board::{BoardOptions, RunSummary, SimEvent, run_board};
 pub use offline::write_samples_csv;
 pub use sampler::{Measurement, Sampler};
 pub use scenario::{FaultSpec, MagnetFieldSpec, MotionSpec, Scenario, TrueField, Window};
-pub use sensor::{SensorError, SensorModel};
+pub use sensor::{ResidualError, SensorError, SensorModel};
 pub use truth::{TruthFrame, TruthHeader, TruthLine, TruthWriter, read_truth, truth_frames};
 
 /// Everything a simulator run needs.
@@ -65,13 +65,14 @@ impl SimConfig {
         }
     }
 
-    /// The INFO the simulated board reports; the serial number derives from the seed.
+    /// The INFO the simulated board reports; the serial number derives from the board's seed.
     pub fn board_info(&self) -> BoardInfo {
         BoardInfo {
             protocol_version: PROTOCOL_VERSION,
             firmware: FirmwareVersion { major: 0, minor: 1, patch: 0 },
             sensor_count: SENSORS as u8,
-            serial_number: 0x5349_4d00_0000_0000 | (self.seed & 0xFFFF_FFFF),
+            serial_number: 0x5349_4d00_0000_0000
+                | (self.scenario.sensors.board_seed.unwrap_or(self.seed) & 0xFFFF_FFFF),
         }
     }
 }

@@ -1,5 +1,6 @@
 //! The offline mode: N samples of a scenario written as the samples CSV `magtrack track` reads
-//! (calibrated field = true field + Gaussian noise, no offsets or gains), plus the truth file.
+//! (factory-calibrated field: no factory offsets or gains, only the scenario's residuals,
+//! R·B_true + o_res + Gaussian noise), plus the truth file.
 
 use std::io::Write;
 use std::path::Path;

@@ -1,7 +1,7 @@
 //! One sample from (sequence, device time): the motion gives the world, the magnets the true
-//! field per sensor (exact cylinders, or point dipoles), the sensor model the reading; averaging N
-//! takes N conversions spread evenly over the sample period, each with its own noise, and reports
-//! their mean.
+//! field at each sensor's true position (exact cylinders, or point dipoles), the sensor model the
+//! reading; averaging N takes N conversions spread evenly over the sample period, each with its
+//! own noise, and reports their mean.
 
 use magtrack_physics::rotation::quaternion;
 use magtrack_physics::{Config, DualDipole, Geometry, Mat3, RealMagnets, Vec3};
@@ -16,10 +16,12 @@ use crate::truth::{TRUTH_FORMAT, TruthFrame, TruthHeader, TruthPose, TruthSensor
 #[derive(Clone, Debug)]
 pub struct Sampler {
     motion: Motion,
+    /// The configured array (what the simulator reports; the truth's `position_mm`).
     geometry: Geometry,
     /// The real magnets, or `None` for point dipoles.
     real_magnets: Option<RealMagnets>,
-    /// Point dipoles on the same sensors.
+    /// Point dipoles on the TRUE sensor positions (configured + position errors): the field is
+    /// always computed where the sensors really are.
     dipoles: Geometry,
     structure: Mat3,
     magnets: bool,
@@ -37,21 +39,23 @@ pub struct Measurement {
     /// The world at the trigger time.
     pub state: WorldState,
     pub dual: DualDipole,
-    /// True field per sensor, µT: the mean over the conversions.
+    /// True field per sensor at its true position, µT: the mean over the conversions.
     pub true_field_ut: Vec<Vec3>,
-    /// The reading per sensor, µT: raw (A·B + o + noise) or, calibrated, B + noise; averaged.
+    /// The reading per sensor, µT, averaged: raw (A·(R·B + o_res) + o + noise) or, calibrated,
+    /// R·B + o_res + noise.
     pub reading_ut: Vec<Vec3>,
 }
 
 impl Sampler {
-    /// `calibrated`: perfect sensors (the offline CSV mode), else imperfections from the seed.
+    /// `calibrated`: factory-calibrated sensors (the offline CSV mode: only the residuals), else
+    /// factory imperfections and residuals from the seed. The residuals are the same either way.
     pub fn new(scenario: &Scenario, physics: &Config, seed: u64, calibrated: bool) -> anyhow::Result<Sampler> {
         let geometry = physics.geometry()?;
         let structure = physics.assembly.structure()?;
         let reference = physics.reference_rigid_pose();
         let noise_ut = scenario.sensors.noise_ut.unwrap_or(geometry.noise_ut());
         let model = if calibrated {
-            SensorModel::ideal(geometry.len(), noise_ut, seed)
+            SensorModel::calibrated(&scenario.sensors, geometry.len(), noise_ut, seed)
         } else {
             SensorModel::draw(&scenario.sensors, geometry.len(), noise_ut, seed)
         };
@@ -60,7 +64,8 @@ impl Sampler {
             TrueField::Exact => physics.assembly.real_magnets()?,
             TrueField::Dipole => None,
         };
-        let dipoles = Geometry::new(geometry.sensors_mm().to_vec(), geometry.noise_ut())?;
+        let dipoles = Geometry::new(geometry.sensors_mm().to_vec(), geometry.noise_ut())?
+            .with_sensors_moved(&model.position_errors_mm())?;
         Ok(Sampler {
             motion,
             real_magnets,
@@ -75,8 +80,14 @@ impl Sampler {
         })
     }
 
+    /// The configured array.
     pub fn geometry(&self) -> &Geometry {
         &self.geometry
+    }
+
+    /// Where the sensors really are (configured + position errors), mm.
+    pub fn true_sensors_mm(&self) -> &[Vec3] {
+        self.dipoles.sensors_mm()
     }
 
     /// "exact" (cylinders) or "dipole": what the true field is made of.
@@ -99,13 +110,13 @@ impl Sampler {
             let dual = state.dual(&self.structure);
             let field = match &self.real_magnets {
                 Some(magnets) => {
-                    self.geometry.sensors_mm().iter().map(|s| magnets.field_ut(&dual, &state.rotation, s)).collect()
+                    self.true_sensors_mm().iter().map(|s| magnets.field_ut(&dual, &state.rotation, s)).collect()
                 }
                 None => self.dipoles.predict(&dual),
             };
             for (s, b) in field.iter().enumerate() {
                 true_sum[s] += b;
-                reading_sum[s] += self.model.errors[s].raw_ut(b) + self.model.noise(&mut rng);
+                reading_sum[s] += self.model.reading_ut(s, b) + self.model.noise(&mut rng);
             }
             first.get_or_insert((state, dual));
         }
@@ -129,16 +140,19 @@ impl Sampler {
             seed: self.seed,
             calibrated: self.calibrated,
             noise_ut: self.model.noise_ut,
-            model: "raw_ut = matrix · field_ut + offset_ut + noise (σ = noise_ut per conversion, mean of \
-                    `averaging` conversions); counts = round(raw_ut · 8192 / range_ut) clamped to −8192..=8191"
+            model: "field_ut = the true field at the true position (position_mm + position_error_mm); \
+                    b_res = residual_matrix · field_ut + residual_offset_ut (what the factory calibration \
+                    leaves); raw_ut = matrix · b_res + offset_ut + noise (live; calibrated: b_res + noise; \
+                    σ = noise_ut per conversion, mean of `averaging` conversions); counts = round(raw_ut · \
+                    8192 / range_ut) clamped to −8192..=8191"
                 .to_owned(),
             sensors: self
                 .geometry
                 .sensors_mm()
                 .iter()
-                .zip(&self.model.errors)
+                .zip(self.model.errors.iter().zip(&self.model.residuals))
                 .enumerate()
-                .map(|(i, (p, e))| TruthSensor::new(i, p, e))
+                .map(|(i, (p, (e, r)))| TruthSensor::new(i, p, e, r))
                 .collect(),
             structure: rows(&self.structure),
             magnets: self.magnets,

@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 
 /// Names of the built-in presets, in `--scenario` order.
-pub const PRESETS: [&str; 5] = ["static", "circular", "helical", "eye", "calibration"];
+pub const PRESETS: [&str; 7] = ["static", "circular", "helical", "eye", "calibration", "refine", "refine-eye"];
 
 /// The TOML text of a built-in preset.
 pub fn preset_toml(name: &str) -> Option<&'static str> {
@@ -17,6 +17,8 @@ pub fn preset_toml(name: &str) -> Option<&'static str> {
         "helical" => include_str!("../scenarios/helical.toml"),
         "eye" => include_str!("../scenarios/eye.toml"),
         "calibration" => include_str!("../scenarios/calibration.toml"),
+        "refine" => include_str!("../scenarios/refine.toml"),
+        "refine-eye" => include_str!("../scenarios/refine-eye.toml"),
         _ => return None,
     })
 }
@@ -101,6 +103,10 @@ impl Scenario {
         ensure_range("sensors.gain_max", s.gain_max, 0.0, 0.5)?;
         ensure_range("sensors.misalignment_max_deg", s.misalignment_max_deg, 0.0, 20.0)?;
         ensure_range("sensors.drift_ut_per_min", s.drift_ut_per_min, 0.0, 100.0)?;
+        ensure_range("sensors.residual_gain_sd", s.residual_gain_sd, 0.0, 0.1)?;
+        ensure_range("sensors.residual_offset_sd_ut", s.residual_offset_sd_ut, 0.0, 100.0)?;
+        ensure_range("sensors.residual_misalignment_sd_deg", s.residual_misalignment_sd_deg, 0.0, 10.0)?;
+        ensure_range("sensors.position_sd_mm", s.position_sd_mm, 0.0, 5.0)?;
         let f = &self.faults;
         ensure_range("faults.drop_rate", f.drop_rate, 0.0, 1.0)?;
         ensure_range("faults.corrupt_byte_rate", f.corrupt_byte_rate, 0.0, 1.0)?;
@@ -263,7 +269,8 @@ impl Default for TumbleSpec {
     }
 }
 
-/// `[sensors]`: noise, per-sensor imperfections (drawn from the seed) and ambient drift.
+/// `[sensors]`: noise, per-sensor imperfections (drawn from the seed), the residuals the factory
+/// calibration does not know (Gaussian, their own random stream) and ambient drift.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensorSpec {
@@ -277,6 +284,17 @@ pub struct SensorSpec {
     pub misalignment_max_deg: f64,
     /// Largest rate of change of the ambient drift, µT/min.
     pub drift_ut_per_min: f64,
+    /// Residual gain error σ per axis, relative (0.002 = 0.2 %): diagonal of R = 1 + N(0, σ).
+    pub residual_gain_sd: f64,
+    /// Residual offset σ per axis, µT.
+    pub residual_offset_sd_ut: f64,
+    /// Residual misalignment σ, degrees: each off-diagonal entry of R is N(0, σ in radians).
+    pub residual_misalignment_sd_deg: f64,
+    /// σ per axis of each sensor's true position minus its configured position, mm.
+    pub position_sd_mm: f64,
+    /// The seed of the board (its imperfections, residuals and serial number); `--seed` if
+    /// absent. Two sessions of one board are two runs with this equal and `--seed` different.
+    pub board_seed: Option<u64>,
 }
 
 impl Default for SensorSpec {
@@ -287,6 +305,11 @@ impl Default for SensorSpec {
             gain_max: 0.03,
             misalignment_max_deg: 1.0,
             drift_ut_per_min: 0.1,
+            residual_gain_sd: 0.0,
+            residual_offset_sd_ut: 0.0,
+            residual_misalignment_sd_deg: 0.0,
+            position_sd_mm: 0.0,
+            board_seed: None,
         }
     }
 }
@@ -340,11 +363,49 @@ mod tests {
 
     #[test]
     fn every_preset_parses() {
-        for name in PRESETS {
+        // The refine presets are a board (the [sensors] residuals) on an existing motion kind.
+        let kinds = [
+            ("static", "static"),
+            ("circular", "circular"),
+            ("helical", "helical"),
+            ("eye", "eye"),
+            ("calibration", "calibration"),
+            ("refine", "helical"),
+            ("refine-eye", "eye"),
+        ];
+        assert_eq!(kinds.map(|(name, _)| name), PRESETS);
+        for (name, kind) in kinds {
             let s = Scenario::preset(name).unwrap();
-            assert_eq!(s.motion.kind(), name);
+            assert_eq!(s.motion.kind(), kind, "{name}");
             assert_eq!(s.name, name);
         }
+    }
+
+    #[test]
+    fn residuals_default_to_zero_and_are_checked() {
+        for name in ["static", "circular", "helical", "eye", "calibration"] {
+            let s = Scenario::preset(name).unwrap().sensors;
+            let sds = [s.residual_gain_sd, s.residual_offset_sd_ut, s.residual_misalignment_sd_deg, s.position_sd_mm];
+            assert_eq!(sds, [0.0; 4], "{name}");
+        }
+        let refine = Scenario::preset("refine").unwrap().sensors;
+        assert_eq!(refine, Scenario::preset("refine-eye").unwrap().sensors, "one board in both presets");
+        assert_eq!(refine.residual_gain_sd, 0.002);
+        assert_eq!(refine.residual_offset_sd_ut, 0.05);
+        assert_eq!(refine.residual_misalignment_sd_deg, 0.2);
+        assert_eq!(refine.position_sd_mm, 0.0);
+        for (key, bad) in [
+            ("residual_gain_sd", "0.2"),
+            ("residual_offset_sd_ut", "-1"),
+            ("residual_misalignment_sd_deg", "11"),
+            ("position_sd_mm", "6"),
+        ] {
+            let err =
+                Scenario::from_toml(&format!("[motion]\nkind = \"static\"\n[sensors]\n{key} = {bad}\n")).unwrap_err();
+            assert!(format!("{err:#}").contains(key), "{err:#}");
+        }
+        let ok = Scenario::from_toml("[motion]\nkind = \"static\"\n[sensors]\nposition_sd_mm = 0.1\n").unwrap();
+        assert_eq!(ok.sensors.position_sd_mm, 0.1);
     }
 
     #[test]

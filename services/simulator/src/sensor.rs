@@ -1,6 +1,6 @@
-//! The sensor model: per-sensor offset and gain/misalignment matrix drawn from the seed
-//! (raw = A·B_true + o), Gaussian noise per conversion from a per-sample random stream, and
-//! 14-bit quantisation over the selected range with the saturation flag.
+//! The sensor model: per-sensor residuals the factory calibration does not know (B_res = R·B_true
+//! + o_res, position errors) and factory imperfections (raw = A·B_res + o) drawn from the seed,
+//! Gaussian noise per conversion from a per-sample random stream, and 14-bit quantisation.
 
 use magtrack_board::{AXES, DataFrame, Range, SENSORS, SensorStatus, ut_to_counts};
 use magtrack_physics::{Mat3, Vec3};
@@ -13,6 +13,9 @@ use crate::scenario::SensorSpec;
 
 const IMPERFECTION_STREAM: u64 = 0x696d_7065_7266_6563;
 const NOISE_STREAM: u64 = 0x6e6f_6973_6500_0002;
+/// The residuals' own stream, so that adding them leaves every existing seed's factory
+/// imperfections (and noise) exactly as they were.
+const RESIDUAL_STREAM: u64 = 0x7265_7369_6475_0003;
 
 /// One sensor's systematic errors: raw_µT = matrix · B_true_µT + offset_µT (+ noise).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -41,20 +44,81 @@ impl SensorError {
     }
 }
 
+/// What a sensor does wrong beyond its factory calibration (the part a self-calibration has to
+/// find): B_res_µT = matrix · B_true_µT + offset_µT, with B_true taken at the true position,
+/// configured position + `position_error_mm`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ResidualError {
+    pub offset_ut: Vec3,
+    /// diag(1 + g) plus the off-diagonal coupling (additive, not a product: the entries are small).
+    pub matrix: Mat3,
+    /// True position − configured position, mm.
+    pub position_error_mm: Vec3,
+}
+
+impl ResidualError {
+    /// No residual: the factory calibration is exact and the sensor is where it is configured.
+    pub const NONE: ResidualError = ResidualError {
+        offset_ut: Vec3::new(0.0, 0.0, 0.0),
+        matrix: Mat3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+        position_error_mm: Vec3::new(0.0, 0.0, 0.0),
+    };
+
+    /// The field the factory calibration gives back for the true field `b_true_ut`.
+    pub fn response_ut(&self, b_true_ut: &Vec3) -> Vec3 {
+        self.matrix * b_true_ut + self.offset_ut
+    }
+
+    /// Draws `sensors` residuals from `seed` with the σ of `spec`. Every sensor takes the same
+    /// fixed number of standard normals whatever the σ (a σ of 0 just scales them away), so
+    /// sensor k's residuals depend only on (seed, k) and the σ values: not on the motion, the
+    /// sensor count or whether another kind of residual is switched on.
+    pub fn draw(spec: &SensorSpec, sensors: usize, seed: u64) -> Vec<ResidualError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ RESIDUAL_STREAM);
+        let mut gauss = |sd: f64| {
+            let z: f64 = rng.sample(StandardNormal);
+            // Exact zeros (not −0.0) when off, so a zero σ reproduces the old readings bit for bit.
+            if sd > 0.0 { sd * z } else { 0.0 }
+        };
+        let coupling_sd = spec.residual_misalignment_sd_deg.to_radians();
+        (0..sensors)
+            .map(|_| {
+                let gains = Vec3::from_fn(|_, _| 1.0 + gauss(spec.residual_gain_sd));
+                let offset_ut = Vec3::from_fn(|_, _| gauss(spec.residual_offset_sd_ut));
+                let mut matrix = Mat3::from_diagonal(&gains);
+                for i in 0..3 {
+                    for j in 0..3 {
+                        if i != j {
+                            matrix[(i, j)] = gauss(coupling_sd);
+                        }
+                    }
+                }
+                let position_error_mm = Vec3::from_fn(|_, _| gauss(spec.position_sd_mm));
+                ResidualError { offset_ut, matrix, position_error_mm }
+            })
+            .collect()
+    }
+}
+
 /// The imperfections of every sensor and the noise level; noise is drawn from a random
 /// stream keyed by (seed, sample number), so a sample's noise does not depend on timing.
 #[derive(Clone, Debug)]
 pub struct SensorModel {
+    /// Factory imperfections (inverted by the factory calibration).
     pub errors: Vec<SensorError>,
+    /// Residuals left after the factory calibration, position errors included.
+    pub residuals: Vec<ResidualError>,
     /// Per-axis σ of one conversion, µT.
     pub noise_ut: f64,
     seed: u64,
 }
 
 impl SensorModel {
-    /// Draws `sensors` imperfections from `seed` within the bounds of `spec`.
+    /// Draws `sensors` factory imperfections from `seed` within the bounds of `spec`, and their
+    /// residuals with the σ of `spec` (a live board).
     pub fn draw(spec: &SensorSpec, sensors: usize, noise_ut: f64, seed: u64) -> SensorModel {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ IMPERFECTION_STREAM);
+        let board = spec.board_seed.unwrap_or(seed);
+        let mut rng = ChaCha8Rng::seed_from_u64(board ^ IMPERFECTION_STREAM);
         let mut sym = |max: f64| if max > 0.0 { rng.random_range(-max..=max) } else { 0.0 };
         let coupling = spec.misalignment_max_deg.to_radians().sin();
         let errors = (0..sensors)
@@ -72,12 +136,36 @@ impl SensorModel {
                 SensorError { offset_ut, matrix: Mat3::from_diagonal(&gains) * e }
             })
             .collect();
-        SensorModel { errors, noise_ut, seed }
+        let residuals = ResidualError::draw(spec, sensors, board);
+        SensorModel { errors, residuals, noise_ut, seed }
+    }
+
+    /// Factory-calibrated sensors (the offline CSV mode): no factory imperfections, only the
+    /// residuals of `spec` (the same as `draw` gives for this seed).
+    pub fn calibrated(spec: &SensorSpec, sensors: usize, noise_ut: f64, seed: u64) -> SensorModel {
+        let residuals = ResidualError::draw(spec, sensors, spec.board_seed.unwrap_or(seed));
+        SensorModel { errors: vec![SensorError::IDEAL; sensors], residuals, noise_ut, seed }
     }
 
     /// Perfect sensors with noise `noise_ut`.
     pub fn ideal(sensors: usize, noise_ut: f64, seed: u64) -> SensorModel {
-        SensorModel { errors: vec![SensorError::IDEAL; sensors], noise_ut, seed }
+        SensorModel {
+            errors: vec![SensorError::IDEAL; sensors],
+            residuals: vec![ResidualError::NONE; sensors],
+            noise_ut,
+            seed,
+        }
+    }
+
+    /// Sensor `k`'s reading before noise for the true field at its true position:
+    /// A·(R·B_true + o_res) + o.
+    pub fn reading_ut(&self, k: usize, b_true_ut: &Vec3) -> Vec3 {
+        self.errors[k].raw_ut(&self.residuals[k].response_ut(b_true_ut))
+    }
+
+    /// Every sensor's position error (true − configured), mm.
+    pub fn position_errors_mm(&self) -> Vec<Vec3> {
+        self.residuals.iter().map(|r| r.position_error_mm).collect()
     }
 
     /// The random stream of sample `seq`'s noise.
@@ -129,6 +217,100 @@ mod tests {
             }
             let b = Vec3::new(10.0, -20.0, 30.0);
             assert!((e.calibrate_ut(&e.raw_ut(&b)) - b).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn existing_seeds_keep_their_factory_imperfections() {
+        // Sensor 0 of seed 1 with the default bounds, as drawn before the residuals existed:
+        // the residuals' own stream must not move it, whatever their σ.
+        let want_offset = [-1.6918947703635938, 0.19549827132237851, -0.9790845933914678];
+        let want_matrix = [
+            [1.007032948482402, 0.01620109118372043, 0.004924578111890313],
+            [0.008120098652710355, 1.0183626246811162, 0.013510783423984615],
+            [0.013247607623774232, 0.011352930291073364, 1.0186480589507536],
+        ];
+        let with_residuals = SensorSpec {
+            residual_gain_sd: 0.002,
+            residual_offset_sd_ut: 0.05,
+            residual_misalignment_sd_deg: 0.2,
+            position_sd_mm: 0.3,
+            ..SensorSpec::default()
+        };
+        for spec in [SensorSpec::default(), with_residuals] {
+            let e = SensorModel::draw(&spec, 8, 0.025, 1).errors[0];
+            assert!((e.offset_ut - Vec3::from(want_offset)).amax() < 1e-12, "{:?}", e.offset_ut);
+            assert!((e.matrix - crate::truth::from_rows(&want_matrix)).amax() < 1e-12, "{}", e.matrix);
+        }
+    }
+
+    #[test]
+    fn zero_sd_means_no_residual() {
+        let m = SensorModel::draw(&SensorSpec::default(), 8, 0.025, 4);
+        assert!(m.residuals.iter().all(|r| *r == ResidualError::NONE));
+        let b = Vec3::new(10.0, -20.0, 30.0);
+        assert_eq!(m.reading_ut(3, &b), m.errors[3].raw_ut(&b));
+    }
+
+    /// Sample mean and standard deviation.
+    fn mean_sd(values: &[f64]) -> (f64, f64) {
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        (mean, var.sqrt())
+    }
+
+    #[test]
+    fn residuals_are_seeded_gaussian_with_the_configured_sd() {
+        let spec = SensorSpec {
+            residual_gain_sd: 0.002,
+            residual_offset_sd_ut: 0.05,
+            residual_misalignment_sd_deg: 0.2,
+            position_sd_mm: 0.3,
+            ..SensorSpec::default()
+        };
+        let sensors = 4000;
+        let a = ResidualError::draw(&spec, sensors, 1);
+        assert_eq!(a, ResidualError::draw(&spec, sensors, 1));
+        assert_ne!(a, ResidualError::draw(&spec, sensors, 2));
+        // Sensor k's residuals do not depend on how many sensors are drawn.
+        assert_eq!(a[..8], ResidualError::draw(&spec, 8, 1)[..]);
+        // Nor on the factory bounds: the live board and the calibrated one share them.
+        let factory_free = SensorSpec { offset_max_ut: 0.0, gain_max: 0.0, misalignment_max_deg: 0.0, ..spec.clone() };
+        assert_eq!(
+            SensorModel::draw(&spec, 8, 0.0, 1).residuals,
+            SensorModel::calibrated(&factory_free, 8, 0.0, 1).residuals
+        );
+        let (mut gains, mut offsets, mut couplings, mut positions) = (vec![], vec![], vec![], vec![]);
+        for r in &a {
+            for i in 0..3 {
+                gains.push(r.matrix[(i, i)] - 1.0);
+                offsets.push(r.offset_ut[i]);
+                positions.push(r.position_error_mm[i]);
+                for j in 0..3 {
+                    if i != j {
+                        couplings.push(r.matrix[(i, j)]);
+                    }
+                }
+            }
+        }
+        let sd_rad = 0.2f64.to_radians();
+        for (what, values, sd) in [
+            ("gain", &gains, 0.002),
+            ("offset", &offsets, 0.05),
+            ("coupling", &couplings, sd_rad),
+            ("position", &positions, 0.3),
+        ] {
+            // 12 000–24 000 values: the sample sd is within ≈ 1 % of σ, the mean within ≈ 1 % σ.
+            let (mean, got) = mean_sd(values);
+            assert!((got / sd - 1.0).abs() < 0.05, "{what}: sample sd {got}, configured {sd}");
+            assert!(mean.abs() < 0.05 * sd, "{what}: mean {mean}, σ {sd}");
+        }
+        // One kind switched off leaves the others as they were (the draws are always taken).
+        let no_position = ResidualError::draw(&SensorSpec { position_sd_mm: 0.0, ..spec.clone() }, 8, 1);
+        for (x, y) in no_position.iter().zip(&a) {
+            assert_eq!((x.offset_ut, x.matrix), (y.offset_ut, y.matrix));
+            assert_eq!(x.position_error_mm, Vec3::zeros());
         }
     }
 

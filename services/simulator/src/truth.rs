@@ -1,5 +1,6 @@
-//! Ground truth as JSON lines: a first `sensors` line (imperfections, noise, structure), then a
-//! `frame` line per DATA frame sent (pose and true field per sensor) and `event` lines (faults).
+//! Ground truth as JSON lines: a first `sensors` line (imperfections, residuals, position errors,
+//! noise, structure), then a `frame` line per DATA frame sent (pose and true field per sensor at
+//! its true position) and `event` lines (faults).
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Write};
@@ -9,7 +10,7 @@ use anyhow::{Context, bail};
 use magtrack_physics::{Mat3, Vec3};
 use serde::{Deserialize, Serialize};
 
-use crate::sensor::SensorError;
+use crate::sensor::{ResidualError, SensorError};
 
 /// Value of the header's `format` field.
 pub const TRUTH_FORMAT: &str = "magtrack-simulator-truth v1";
@@ -29,11 +30,13 @@ pub struct TruthHeader {
     pub format: String,
     pub scenario: String,
     pub seed: u64,
-    /// True in the offline CSV mode: the data carry no offsets or gains (matrices = I).
+    /// True in the offline CSV mode: the data carry no factory offsets or gains (matrices = I),
+    /// only the residuals.
     pub calibrated: bool,
     /// Per-axis noise σ of one conversion, µT (averaging N divides it by √N).
     pub noise_ut: f64,
-    /// `raw_ut = matrix · field_ut + offset_ut + noise`; counts = round(raw / LSB) clamped.
+    /// The reading chain in words: field_ut at the true position, the residual response, the
+    /// factory imperfection (live), noise; counts = round(raw / LSB) clamped.
     pub model: String,
     pub sensors: Vec<TruthSensor>,
     /// Structure R of the assembly (rows), zero-moment columns absent in calibration.
@@ -44,39 +47,75 @@ pub struct TruthHeader {
     pub magnet_field: String,
 }
 
-/// One sensor's position and imperfections.
+/// One sensor's position and imperfections: the reading after the factory calibration is
+/// `residual_matrix · B_true + residual_offset_ut`, B_true at `position_mm + position_error_mm`;
+/// the raw reading is `matrix` · that + `offset_ut` (live mode).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TruthSensor {
     pub index: usize,
+    /// The configured position (what the geometry says), mm.
     pub position_mm: [f64; 3],
+    /// The factory offset (what the factory calibration removes), µT.
     pub offset_ut: [f64; 3],
-    /// Row-major: `matrix[i]` is row i (output axis i).
+    /// The factory matrix, row-major: `matrix[i]` is row i (output axis i).
     pub matrix: [[f64; 3]; 3],
+    /// The residual offset left after the factory calibration, µT (0 in old files).
+    #[serde(default)]
+    pub residual_offset_ut: [f64; 3],
+    /// The residual response, row-major (identity in old files, which had none).
+    #[serde(default = "identity_rows")]
+    pub residual_matrix: [[f64; 3]; 3],
+    /// True position − configured position, mm (0 in old files).
+    #[serde(default)]
+    pub position_error_mm: [f64; 3],
+}
+
+fn identity_rows() -> [[f64; 3]; 3] {
+    rows(&Mat3::identity())
 }
 
 impl TruthSensor {
-    pub fn new(index: usize, position_mm: &Vec3, error: &SensorError) -> TruthSensor {
+    /// Sensor `index` at its configured position with its factory error and its residual.
+    pub fn new(index: usize, position_mm: &Vec3, error: &SensorError, residual: &ResidualError) -> TruthSensor {
         TruthSensor {
             index,
             position_mm: (*position_mm).into(),
             offset_ut: error.offset_ut.into(),
             matrix: rows(&error.matrix),
+            residual_offset_ut: residual.offset_ut.into(),
+            residual_matrix: rows(&residual.matrix),
+            position_error_mm: residual.position_error_mm.into(),
         }
+    }
+
+    /// The residual as the simulator's type.
+    pub fn residual(&self) -> ResidualError {
+        ResidualError {
+            offset_ut: Vec3::from(self.residual_offset_ut),
+            matrix: from_rows(&self.residual_matrix),
+            position_error_mm: Vec3::from(self.position_error_mm),
+        }
+    }
+
+    /// The true position (configured + error), mm.
+    pub fn true_position_mm(&self) -> Vec3 {
+        Vec3::from(self.position_mm) + Vec3::from(self.position_error_mm)
     }
 
     /// The imperfection as the simulator's type (to calibrate raw data with the truth).
     pub fn error(&self) -> SensorError {
-        let m = &self.matrix;
-        SensorError {
-            offset_ut: Vec3::from(self.offset_ut),
-            matrix: Mat3::new(m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2]),
-        }
+        SensorError { offset_ut: Vec3::from(self.offset_ut), matrix: from_rows(&self.matrix) }
     }
 }
 
 /// Row-major array of a matrix.
 pub fn rows(m: &Mat3) -> [[f64; 3]; 3] {
     [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]])
+}
+
+/// Inverse of [`rows`].
+pub fn from_rows(m: &[[f64; 3]; 3]) -> Mat3 {
+    Mat3::new(m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2])
 }
 
 /// One DATA frame sent (or one CSV row).
@@ -92,7 +131,8 @@ pub struct TruthFrame {
     pub corrupted: bool,
     /// Pose at the sample's trigger time.
     pub pose: TruthPose,
-    /// True field per sensor, µT (the mean over the `averaging` conversions).
+    /// True field per sensor, µT (the mean over the `averaging` conversions), at the sensor's
+    /// TRUE position (the header's `position_mm + position_error_mm`), before any sensor error.
     pub field_ut: Vec<[f64; 3]>,
 }
 
@@ -174,8 +214,9 @@ pub fn truth_frames(lines: &[TruthLine]) -> Vec<&TruthFrame> {
 }
 
 /// The board's factory calibration: the document (`magtrack-calibration` v1, the acquisition's
-/// format) that inverts the true imperfections, B = A⁻¹·(raw − o), as a real board's
-/// precalibration would. `None` if a sensor's matrix is singular.
+/// format) that inverts the factory imperfections, A⁻¹·(raw − o), as a real board's
+/// precalibration would; it knows nothing of the residuals, so calibrated data are
+/// `residual_matrix · B_true + residual_offset_ut`. `None` if a sensor's matrix is singular.
 pub fn factory_calibration(header: &TruthHeader) -> Option<serde_json::Value> {
     let mut sensors = Vec::new();
     for s in &header.sensors {
@@ -189,4 +230,32 @@ pub fn factory_calibration(header: &TruthHeader) -> Option<serde_json::Value> {
         "frame": "array",
         "sensors": sensors,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn old_sensor_lines_parse_with_no_residual() {
+        let old = r#"{"index":2,"position_mm":[1.0,2.0,3.0],"offset_ut":[0.5,0.0,0.0],
+            "matrix":[[1.0,0.0,0.0],[0.0,1.0,0.0],[0.0,0.0,1.0]]}"#;
+        let s: TruthSensor = serde_json::from_str(old).unwrap();
+        assert_eq!(s.residual(), ResidualError::NONE);
+        assert_eq!(s.true_position_mm(), Vec3::new(1.0, 2.0, 3.0));
+    }
+
+    #[test]
+    fn residuals_round_trip() {
+        let residual = ResidualError {
+            offset_ut: Vec3::new(0.01, -0.02, 0.03),
+            matrix: Mat3::new(1.001, 0.002, -0.003, 0.004, 0.999, 0.005, -0.006, 0.007, 1.002),
+            position_error_mm: Vec3::new(0.1, -0.2, 0.3),
+        };
+        let s = TruthSensor::new(0, &Vec3::new(1.0, 2.0, 3.0), &SensorError::IDEAL, &residual);
+        assert_eq!(s.residual_matrix[0][2], -0.003, "row-major");
+        let back: TruthSensor = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+        assert_eq!(back.residual(), residual);
+        assert!((back.true_position_mm() - Vec3::new(1.1, 1.8, 3.3)).norm() < 1e-12);
+    }
 }
