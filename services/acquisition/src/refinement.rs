@@ -101,6 +101,10 @@ pub struct RefinementDoc {
     pub device_info: Option<Value>,
     /// The inputs, in order.
     pub inputs: Vec<String>,
+    /// The board calibration the inputs were recorded with (the refinement corrects what it
+    /// left), when the inputs were recordings; null for samples CSVs.
+    #[serde(default)]
+    pub board_calibration: Option<Value>,
     /// The structure ⟨R⟩ refined with the corrections (rows).
     pub structure: [[f64; 3]; 3],
     /// Per sensor.
@@ -111,7 +115,13 @@ pub struct RefinementDoc {
 
 impl RefinementDoc {
     /// The document of a refinement on `geometry`.
-    pub fn new(refinement: &Refinement, geometry: &Geometry, inputs: Vec<String>, device_info: Option<Value>) -> Self {
+    pub fn new(
+        refinement: &Refinement,
+        geometry: &Geometry,
+        inputs: Vec<String>,
+        device_info: Option<Value>,
+        board_calibration: Option<Value>,
+    ) -> Self {
         let v = |x: &Vec3| [x.x, x.y, x.z];
         RefinementDoc {
             format: REFINEMENT_FORMAT.into(),
@@ -121,6 +131,7 @@ impl RefinementDoc {
             sensors_mm: geometry.sensors_mm().iter().map(v).collect(),
             device_info,
             inputs,
+            board_calibration,
             structure: rows(&refinement.structure.r),
             sensors: refinement
                 .sensors
@@ -224,6 +235,20 @@ impl RefinementDoc {
         sample.iter().zip(corrections).map(|(b, c)| c.apply(b)).collect()
     }
 
+    /// The calibration document that installs this refinement in the acquisition: composed with
+    /// the board calibration the inputs were recorded with, else with `current` (the one in
+    /// effect), else with the nominal conversion.
+    pub fn installable(&self, current: Option<&CalibrationDoc>) -> Result<CalibrationDoc, String> {
+        let recorded = match &self.board_calibration {
+            Some(v) if !v.is_null() => Some(
+                serde_json::from_value::<CalibrationDoc>(v.clone())
+                    .map_err(|e| format!("board_calibration is not a calibration document: {e}"))?,
+            ),
+            _ => None,
+        };
+        self.composed_with(recorded.as_ref().or(current))
+    }
+
     /// The board calibration `board` with this refinement composed on top:
     /// `M_r·(M_b·(raw − o_b) − o_r) = (M_r·M_b)·(raw − (o_b + M_b⁻¹·o_r))`, as one calibration
     /// document the acquisition applies (positions are the tracker's, not in it).
@@ -268,6 +293,7 @@ mod tests {
             sensors_mm: geometry.sensors_mm().iter().map(|s| [s.x, s.y, s.z]).collect(),
             device_info: None,
             inputs: vec![],
+            board_calibration: None,
             structure: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
             sensors: (0..8)
                 .map(|index| RefinedSensor {

@@ -33,6 +33,7 @@ pub struct RefineRequest {
 struct RecordedBoard {
     device_info: Option<Value>,
     sensors_mm: Option<Vec<[f64; 3]>>,
+    calibration: Option<Value>,
 }
 
 /// The board of a recording (None for a samples CSV).
@@ -42,7 +43,7 @@ fn recording_facts(path: &Path) -> anyhow::Result<Option<RecordedBoard>> {
     }
     let header = magtrack_acquisition::recording::Reader::open(path)?.header;
     let sensors_mm = header.geometry.get("sensors_mm").and_then(|v| serde_json::from_value(v.clone()).ok());
-    Ok(Some(RecordedBoard { device_info: header.device_info, sensors_mm }))
+    Ok(Some(RecordedBoard { device_info: header.device_info, sensors_mm, calibration: header.calibration }))
 }
 
 fn serial(info: &Option<Value>) -> Option<String> {
@@ -63,8 +64,10 @@ pub fn run(request: &RefineRequest) -> anyhow::Result<()> {
     };
     let mut sessions = Vec::new();
     let mut board: Option<(PathBuf, Option<Value>)> = None;
+    let mut calibrations: Vec<Option<Value>> = Vec::new();
     for input in &request.inputs {
-        if let Some(RecordedBoard { device_info: info, sensors_mm }) = recording_facts(input)? {
+        if let Some(RecordedBoard { device_info: info, sensors_mm, calibration }) = recording_facts(input)? {
+            calibrations.push(calibration);
             if let Some(positions) = sensors_mm {
                 let configured: Vec<[f64; 3]> = geometry.sensors_mm().iter().map(|s| [s.x, s.y, s.z]).collect();
                 let same = positions.len() == configured.len()
@@ -115,7 +118,16 @@ pub fn run(request: &RefineRequest) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let refinement = refinement.map_err(|e| anyhow::anyhow!("{e}"))?;
     let inputs = request.inputs.iter().map(|p| p.display().to_string()).collect();
-    let doc = RefinementDoc::new(&refinement, &geometry, inputs, board.and_then(|(_, info)| info));
+    // The correction is on top of the board calibration the recordings were made with; recordings
+    // made with different ones cannot share one.
+    let board_calibration = calibrations.first().cloned().flatten();
+    if calibrations
+        .iter()
+        .any(|c| c.as_ref().map(|v| &v["created_utc"]) != board_calibration.as_ref().map(|v| &v["created_utc"]))
+    {
+        bail!("the recordings were made with different board calibrations; refine each calibration's recordings apart");
+    }
+    let doc = RefinementDoc::new(&refinement, &geometry, inputs, board.and_then(|(_, info)| info), board_calibration);
     let text = serde_json::to_string_pretty(&doc).context("cannot encode the refinement")?;
     write_atomically(&request.out, |w| Ok(w.write_all(text.as_bytes())?))?;
     eprint!("{}", summary(&doc));
