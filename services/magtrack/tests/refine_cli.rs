@@ -8,10 +8,18 @@ use std::process::Command;
 
 use magtrack_physics::rotation::log_so3;
 use magtrack_physics::{Config, Vec3};
-use magtrack_simulator::{Scenario, SimConfig, TruthLine, read_truth, run_offline};
+use magtrack_simulator::{Scenario, SimConfig, TrueField, TruthLine, read_truth, run_offline};
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion};
 
 const BOARD_SEED: u64 = 21;
+/// Present in a test's directory: point dipoles (true field and fits), else finite cylinders.
+const DIPOLE_GEOMETRY: &str = "dipole.toml";
+
+/// The `--geometry` arguments of a test directory.
+fn geometry_args(dir: &Path) -> Vec<String> {
+    let path = dir.join(DIPOLE_GEOMETRY);
+    if path.exists() { vec!["--geometry".into(), path.display().to_string()] } else { Vec::new() }
+}
 
 fn magtrack(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_magtrack")).args(args).output().unwrap()
@@ -26,6 +34,9 @@ fn session(dir: &Path, preset: &str, seed: u64, samples: u64) -> (PathBuf, PathB
 /// As [`session`]; `perfect`: the same motion and noise on a board without residuals.
 fn session_of(dir: &Path, preset: &str, seed: u64, samples: u64, perfect: bool) -> (PathBuf, PathBuf) {
     let mut scenario = Scenario::preset(preset).unwrap();
+    if dir.join(DIPOLE_GEOMETRY).exists() {
+        scenario.magnets.field = TrueField::Dipole;
+    }
     scenario.sensors.board_seed = Some(BOARD_SEED);
     if perfect {
         scenario.sensors.residual_gain_sd = 0.0;
@@ -35,7 +46,11 @@ fn session_of(dir: &Path, preset: &str, seed: u64, samples: u64, perfect: bool) 
     let name = if perfect { "perfect" } else { "board" };
     let csv = dir.join(format!("{preset}-{seed}-{name}.csv"));
     let truth = dir.join(format!("{preset}-{seed}-{name}.jsonl"));
-    let config = SimConfig { seed, truth: Some(truth.clone()), ..SimConfig::new(scenario) };
+    let physics = match dir.join(DIPOLE_GEOMETRY).exists() {
+        true => Config::from_toml(&std::fs::read_to_string(dir.join(DIPOLE_GEOMETRY)).unwrap()).unwrap(),
+        false => Config::defaults(),
+    };
+    let config = SimConfig { seed, truth: Some(truth.clone()), physics, ..SimConfig::new(scenario) };
     run_offline(&config, 200, samples, &csv).unwrap();
     (csv, truth)
 }
@@ -89,11 +104,13 @@ fn rms(v: &[f64]) -> f64 {
 /// RMS residual in units of the noise σ).
 fn tracked(dir: &Path, input: &Path, truth: &Path, correction: Option<&Path>) -> (f64, f64, f64) {
     let out = dir.join("poses.csv");
-    let mut args = vec!["track", "--input", input.to_str().unwrap(), "--output", out.to_str().unwrap()];
+    let mut args: Vec<String> =
+        ["track", "--input", input.to_str().unwrap(), "--output", out.to_str().unwrap()].map(String::from).into();
     if let Some(c) = correction {
-        args.extend(["--correction", c.to_str().unwrap()]);
+        args.extend(["--correction".into(), c.display().to_string()]);
     }
-    let run = magtrack(&args);
+    args.extend(geometry_args(dir));
+    let run = Command::new(env!("CARGO_BIN_EXE_magtrack")).args(&args).output().unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let e = errors(&out, truth);
     let torsion: Vec<f64> = e.iter().map(|x| x.1).collect();
@@ -102,19 +119,30 @@ fn tracked(dir: &Path, input: &Path, truth: &Path, correction: Option<&Path>) ->
 }
 
 #[test]
-fn a_refinement_fixes_a_second_session_of_the_same_board() {
+fn a_refinement_fixes_a_second_session_of_the_same_board_finite_magnets() {
+    second_session_fixed(false);
+}
+
+#[test]
+fn a_refinement_fixes_a_second_session_of_the_same_board_point_dipoles() {
+    second_session_fixed(true);
+}
+
+fn second_session_fixed(dipoles: bool) {
     let dir = tempfile::tempdir().unwrap();
+    if dipoles {
+        let text = magtrack_physics::config::DEFAULTS_TOML.replace("model = \"finite\"", "model = \"dipole\"");
+        std::fs::write(dir.path().join(DIPOLE_GEOMETRY), text).unwrap();
+    }
+    let model = if dipoles { "point dipoles" } else { "finite magnets" };
     let (helical, _) = session(dir.path(), "refine", 1, 6000);
     let (eye, _) = session(dir.path(), "refine-eye", 2, 6000);
     let doc = dir.path().join("refinement.json");
-    let run = magtrack(&[
-        "calibrate",
-        "--refine",
-        helical.to_str().unwrap(),
-        eye.to_str().unwrap(),
-        "--out",
-        doc.to_str().unwrap(),
-    ]);
+    let mut args: Vec<String> =
+        ["calibrate", "--refine", helical.to_str().unwrap(), eye.to_str().unwrap()].map(String::from).into();
+    args.extend(["--out".into(), doc.display().to_string()]);
+    args.extend(geometry_args(dir.path()));
+    let run = Command::new(env!("CARGO_BIN_EXE_magtrack")).args(&args).output().unwrap();
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "{stderr}");
     eprintln!("{stderr}");
@@ -134,7 +162,7 @@ fn a_refinement_fixes_a_second_session_of_the_same_board() {
             within += usize::from((got - (truth_offsets[k][a] - mean[a])).abs() <= 3.0 * sd);
         }
     }
-    eprintln!("offsets within 3 sd of the truth: {within} of 24");
+    eprintln!("{model}: offsets within 3 sd of the truth: {within} of 24");
     assert!(within >= 22, "{within} of 24 offsets within 3 sd");
 
     for (preset, seed) in [("refine", 3), ("refine-eye", 4)] {
@@ -144,7 +172,7 @@ fn a_refinement_fixes_a_second_session_of_the_same_board() {
         let (input, truth) = session_of(dir.path(), preset, seed, 2000, true);
         let (floor_deg, floor_torsion, floor_rms) = tracked(dir.path(), &input, &truth, None);
         eprintln!(
-            "{preset}: median orientation error {before_deg:.4}° → {after_deg:.4}° (perfect board {floor_deg:.4}°), \
+            "{model}, {preset}: median orientation error {before_deg:.4}° → {after_deg:.4}° (perfect board {floor_deg:.4}°), \
              torsion rms {before_torsion:.4}° → {after_torsion:.4}° (perfect board {floor_torsion:.4}°), \
              RMS residual {before_rms:.2} σ → {after_rms:.2} σ (perfect board {floor_rms:.2} σ)"
         );
