@@ -36,10 +36,10 @@ fn main() {
         println!(
             "  {n:>6} samples: {seconds:6.2} s ({:.0} µs/sample/iteration, {} iterations), rms {:.1} → {:.1} nT, \
              peak RSS {:.0} MB (was {before:.0} MB before the call; the samples themselves {:.1} MB)",
-            seconds * 1e6 / (n as f64 * result.iterations as f64),
-            result.iterations,
-            result.rms_before_ut * 1e3,
-            result.rms_after_ut * 1e3,
+            seconds * 1e6 / (n as f64 * result.quality.iterations as f64),
+            result.quality.iterations,
+            result.quality.rms_before_ut * 1e3,
+            result.quality.rms_after_ut * 1e3,
             peak_rss_mb(),
             (n * 8 * 24) as f64 / 1e6
         );

@@ -35,7 +35,7 @@ pub use gaze::{GazeReference, GazeResult};
 pub use lock::{LockOptions, LockOutcome, Locker};
 pub use magnet::{MagnetSpec, Magnetisation, RealMagnets};
 pub use model::{DIPOLE_CONSTANT, DualDipole, Geometry, RigidPose};
-pub use refine::{Progress as RefineProgress, RefineOptions, Refinement, SensorRefinement, refine};
+pub use refine::{Progress as RefineProgress, RefineOptions, RefineQuality, Refinement, SensorRefinement, refine};
 pub use rotation::EulerZxz;
 pub use structure::{Precision, Structure};
 pub use track::{Estimate, FitMode, Status, Tracker, TrackerOptions};

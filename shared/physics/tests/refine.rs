@@ -90,16 +90,16 @@ fn corrections_are_recovered_and_fix_a_second_session() {
     let result = refine(&geometry, &[&samples], None, &RefineOptions::default(), &mut |_| true).unwrap();
     eprintln!(
         "refine: {} samples, {} iterations, rms {:.4} → {:.4} µT (σ {}), unexcited {}",
-        result.samples,
-        result.iterations,
-        result.rms_before_ut,
-        result.rms_after_ut,
-        result.noise_ut,
-        result.unexcited.len()
+        result.quality.samples,
+        result.quality.iterations,
+        result.quality.rms_before_ut,
+        result.quality.rms_after_ut,
+        result.quality.noise_ut,
+        result.quality.unexcited.len()
     );
-    assert!(result.unexcited.len() <= result.free_directions / 8, "{:?}", result.unexcited);
-    assert!(result.rms_before_ut > 3.0 * geometry.noise_ut(), "{}", result.rms_before_ut);
-    assert!(result.rms_after_ut < 1.05 * geometry.noise_ut(), "{}", result.rms_after_ut);
+    assert!(result.quality.unexcited.len() <= result.quality.free_directions / 8, "{:?}", result.quality.unexcited);
+    assert!(result.quality.rms_before_ut > 3.0 * geometry.noise_ut(), "{}", result.quality.rms_before_ut);
+    assert!(result.quality.rms_after_ut < 1.05 * geometry.noise_ut(), "{}", result.quality.rms_after_ut);
 
     // A second session with the same board, tracked with and without the correction.
     let second = motion(&config, 2000, 37.0);

@@ -13,6 +13,7 @@ mod gauge;
 mod linearise;
 
 use nalgebra::{DMatrix, DVector, Dyn, OMatrix, SMatrix, SVector, U9};
+use serde::{Deserialize, Serialize};
 
 use crate::calibration::SensorCorrection;
 use crate::error::Error;
@@ -102,19 +103,17 @@ pub struct Refinement {
     pub sensors: Vec<SensorRefinement>,
     /// The structure ⟨R⟩ fitted with the corrections.
     pub structure: Structure,
-    /// Whether positions were refined.
-    pub positions_refined: bool,
-    /// The gauge, one line per constraint family.
-    pub gauge: Vec<&'static str>,
-    /// Directions the motion did not excite (left at zero), named by what they move most.
-    pub unexcited: Vec<String>,
-    /// Free directions after the gauge.
-    pub free_directions: usize,
-    /// Largest standard deviation of an excited direction, in units of its prior size.
-    pub worst_sd_prior_units: f64,
-    /// Samples used (tracked in lock) and samples left out (no lock).
+    /// How it went.
+    pub quality: RefineQuality,
+}
+
+/// How a refinement went: the figures its document carries.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RefineQuality {
+    /// Samples used (tracked in lock).
     pub samples: usize,
-    /// Samples left out.
+    /// Samples left out (no lock; the caller's own exclusions are not counted here).
     pub samples_skipped: usize,
     /// RMS residual of the tracked poses before, µT.
     pub rms_before_ut: f64,
@@ -128,6 +127,16 @@ pub struct Refinement {
     pub iterations: usize,
     /// Ended on the tolerance (not on the iteration cap).
     pub converged: bool,
+    /// Free directions after the gauge.
+    pub free_directions: usize,
+    /// Directions the motion did not excite (left at zero), named by what they move most.
+    pub unexcited: Vec<String>,
+    /// Largest standard deviation of an excited direction, in units of its prior size.
+    pub worst_sd_prior_units: f64,
+    /// The gauge, one line per constraint family.
+    pub gauge: Vec<String>,
+    /// Whether positions were refined.
+    pub positions_refined: bool,
 }
 
 impl Refinement {
@@ -457,19 +466,21 @@ fn solve(
     Ok(Refinement {
         sensors,
         structure: Structure { r: g.structure },
-        positions_refined: options.positions,
-        gauge: gauge.description.clone(),
-        unexcited,
-        free_directions: report.free,
-        worst_sd_prior_units: report.worst_excited_sd * fitted_noise_ut,
-        samples: readings.len(),
-        samples_skipped: total - readings.len(),
-        rms_before_ut,
-        rms_after_ut: (at_solution.cost / components).sqrt(),
-        noise_ut: noise,
-        fitted_noise_ut,
-        iterations,
-        converged,
+        quality: RefineQuality {
+            samples: readings.len(),
+            samples_skipped: total - readings.len(),
+            rms_before_ut,
+            rms_after_ut: (at_solution.cost / components).sqrt(),
+            noise_ut: noise,
+            fitted_noise_ut,
+            iterations,
+            converged,
+            free_directions: report.free,
+            unexcited,
+            worst_sd_prior_units: report.worst_excited_sd * fitted_noise_ut,
+            gauge: gauge.description.iter().map(|d| d.to_string()).collect(),
+            positions_refined: options.positions,
+        },
     })
 }
 
