@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use magtrack_physics::calibration::SensorCorrection;
-use magtrack_physics::{Geometry, Mat3, Refinement, Vec3};
+use magtrack_physics::{Geometry, Mat3, RefineQuality, Refinement, Vec3};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -50,38 +50,6 @@ pub struct RefinedSensor {
     pub rms_ut: f64,
 }
 
-/// How well the refinement went.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RefinementQuality {
-    /// Samples used (tracked in lock).
-    pub samples: usize,
-    /// Samples left out (no lock, or a saturated or unreadable sensor).
-    pub samples_skipped: usize,
-    /// RMS residual of the poses before, µT.
-    pub rms_before_ut: f64,
-    /// RMS residual after, µT.
-    pub rms_after_ut: f64,
-    /// The configured noise σ, µT.
-    pub noise_ut: f64,
-    /// The noise σ the residual implies, µT.
-    pub fitted_noise_ut: f64,
-    /// LM iterations.
-    pub iterations: usize,
-    /// Ended on its tolerance.
-    pub converged: bool,
-    /// Free correction directions after the gauge.
-    pub free_directions: usize,
-    /// Directions the motion did not excite (left at zero), named by what they move.
-    pub unexcited: Vec<String>,
-    /// Largest standard deviation of an excited direction, in units of its prior size.
-    pub worst_sd_prior_units: f64,
-    /// The gauge, one line per constraint family.
-    pub gauge: Vec<String>,
-    /// Whether positions were refined.
-    pub positions_refined: bool,
-}
-
 /// The document (JSON).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -110,7 +78,7 @@ pub struct RefinementDoc {
     /// Per sensor.
     pub sensors: Vec<RefinedSensor>,
     /// Quality figures.
-    pub quality: RefinementQuality,
+    pub quality: RefineQuality,
 }
 
 impl RefinementDoc {
@@ -148,21 +116,7 @@ impl RefinementDoc {
                     rms_ut: s.rms_ut,
                 })
                 .collect(),
-            quality: RefinementQuality {
-                samples: refinement.samples,
-                samples_skipped: refinement.samples_skipped,
-                rms_before_ut: refinement.rms_before_ut,
-                rms_after_ut: refinement.rms_after_ut,
-                noise_ut: refinement.noise_ut,
-                fitted_noise_ut: refinement.fitted_noise_ut,
-                iterations: refinement.iterations,
-                converged: refinement.converged,
-                free_directions: refinement.free_directions,
-                unexcited: refinement.unexcited.clone(),
-                worst_sd_prior_units: refinement.worst_sd_prior_units,
-                gauge: refinement.gauge.iter().map(|s| s.to_string()).collect(),
-                positions_refined: refinement.positions_refined,
-            },
+            quality: refinement.quality.clone(),
         }
     }
 
@@ -307,7 +261,7 @@ mod tests {
                     rms_ut: 0.02,
                 })
                 .collect(),
-            quality: RefinementQuality {
+            quality: RefineQuality {
                 samples: 0,
                 samples_skipped: 0,
                 rms_before_ut: 0.0,
