@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use crate::{Config, SourceConfig};
+use anyhow::Context;
 use clap::Parser;
 use magtrack_board::RawConfig;
 use magtrack_wire::Names;
@@ -34,6 +35,10 @@ struct Cli {
     /// A calibration document applied from the start.
     #[arg(long)]
     calibration: Option<PathBuf>,
+    /// Configuration TOML of the sensor array (the tracker's --geometry); the shipped defaults
+    /// if absent. Recordings carry its sensor positions; self-calibration refines on it.
+    #[arg(long)]
+    geometry: Option<PathBuf>,
     /// Sample rate, Sa/s (1–200).
     #[arg(long, default_value_t = 200)]
     rate: u16,
@@ -61,8 +66,16 @@ fn config_from(cli: Cli) -> anyhow::Result<Config> {
         (None, Some(path)) => SourceConfig::Replay { path, as_fast_as_possible: cli.as_fast_as_possible },
         _ => anyhow::bail!("give exactly one of --device and --replay"),
     };
+    let geometry = match &cli.geometry {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            magtrack_physics::Config::from_toml(&text).with_context(|| format!("in {}", path.display()))?
+        }
+        None => magtrack_physics::Config::defaults(),
+    };
     Ok(Config {
         source,
+        geometry,
         names: cli.namespace.as_deref().map(Names::new).unwrap_or_else(Names::from_env),
         recordings: cli.recordings,
         calibration: cli.calibration,

@@ -36,6 +36,9 @@ pub struct Config {
     pub min_free_bytes: u64,
     /// Board settings applied at every (re)connection; streaming = start streaming.
     pub board: BoardConfig,
+    /// The sensor array (and assembly) the board is: written into every recording's header,
+    /// and the geometry a self-calibration refines on.
+    pub geometry: magtrack_physics::Config,
 }
 
 impl Config {
@@ -48,6 +51,7 @@ impl Config {
             calibration: None,
             min_free_bytes: DEFAULT_MIN_FREE_MB * crate::recorder::BYTES_PER_MB,
             board: default_board(),
+            geometry: magtrack_physics::Config::defaults(),
         }
     }
 }

@@ -64,6 +64,8 @@ pub struct Pipeline {
     pub failed: Option<(RecordingState, ControlError)>,
     /// The widening of the board's sequence (its state starts every recording).
     pub seq: SeqTracker,
+    /// The configured sensor array, whose positions and noise every recording's header holds.
+    pub physics: magtrack_physics::Config,
 }
 
 impl Pipeline {
@@ -77,6 +79,7 @@ impl Pipeline {
             recorder: None,
             failed: None,
             seq: SeqTracker::default(),
+            physics: magtrack_physics::Config::defaults(),
         }
     }
 
@@ -221,7 +224,7 @@ impl Pipeline {
     /// The header of a recording started now from `source`: the settings, calibration, epoch
     /// and sequence widening in effect, so a reader converts its frames as they are published.
     pub fn recording_header(&self, source: String, device_info: Option<Value>) -> Header {
-        let geometry = magtrack_physics::Config::defaults();
+        let array = &self.physics.array;
         let now = utc_ns();
         Header {
             format: recording::FORMAT.into(),
@@ -230,7 +233,7 @@ impl Pipeline {
             created_utc_ns: now,
             source,
             device_info,
-            geometry: json!({"sensors_mm": geometry.array.sensors_mm, "noise_ut": geometry.array.noise_ut}),
+            geometry: json!({"sensors_mm": array.sensors_mm, "noise_ut": array.noise_ut}),
             config: serde_json::to_value(self.settings.config).unwrap_or(Value::Null),
             calibration: self.settings.calibration.as_ref().map(Calibration::to_value),
             config_epoch: self.settings.epoch,
@@ -247,5 +250,25 @@ impl Pipeline {
             (None, Some((state, _))) => state.clone(),
             (None, None) => RecordingState::default(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_header_holds_the_configured_array() {
+        let mut pipe = Pipeline::new(&BoardConfig::default());
+        let mut physics = magtrack_physics::Config::defaults();
+        for (k, s) in physics.array.sensors_mm.iter_mut().enumerate() {
+            s[0] += 0.5 * k as f64;
+        }
+        physics.array.noise_ut = 0.031;
+        pipe.physics = physics.clone();
+        let header = pipe.recording_header("test".into(), None);
+        let recorded: Vec<[f64; 3]> = serde_json::from_value(header.geometry["sensors_mm"].clone()).unwrap();
+        assert_eq!(recorded, physics.array.sensors_mm);
+        assert_eq!(header.geometry["noise_ut"], 0.031);
     }
 }

@@ -77,6 +77,7 @@ impl Acquisition {
     fn new(config: Config) -> anyhow::Result<Acquisition> {
         let (tx, rx) = std::sync::mpsc::sync_channel(CHANNEL_BOUND);
         let mut pipe = Pipeline::new(&config.board);
+        pipe.physics = config.geometry.clone();
         if let Some(path) = &config.calibration {
             pipe.settings.calibration = Some(Calibration::load(path)?);
             pipe.calibration_fixed = true;

@@ -224,6 +224,8 @@ impl UpConfig {
             // The simulated board ships with its factory calibration, as a precalibrated board would.
             args.extend(["--calibration".into(), self.factory_calibration().display().to_string()]);
         }
+        // Its recordings carry the array's positions, and its self-calibration refines on it.
+        geometry(&mut args);
         out.push(("acquisition", args));
         let mut args = vec!["--mode".into(), self.tracker.mode.clone()];
         if !self.tracker.structure.is_empty() {
@@ -422,4 +424,23 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
     }
     eprintln!("magtrack: stopped");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_child_that_knows_the_array_gets_the_geometry() {
+        let config = UpConfig { geometry: "array.toml".into(), ..UpConfig::default() };
+        let children = config.children();
+        let with: Vec<&str> = children
+            .iter()
+            .filter(|(_, args)| args.windows(2).any(|w| w[0] == "--geometry" && w[1] == "array.toml"))
+            .map(|(name, _)| *name)
+            .collect();
+        assert_eq!(with, ["simulator", "acquisition", "tracker"]);
+        let plain = UpConfig::default().children();
+        assert!(plain.iter().all(|(_, args)| !args.contains(&"--geometry".to_owned())));
+    }
 }
