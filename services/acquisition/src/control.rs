@@ -17,6 +17,7 @@ use crate::calibration::{Calibration, Collector};
 use crate::pipeline::acquisition_config;
 use crate::publish::Ports;
 use crate::recorder::{self, Ended, Recorder};
+use crate::refinement::{REFINEMENT_FORMAT, RefinementDoc};
 use crate::service::Acquisition;
 
 fn not_connected(what: &str) -> Reply {
@@ -139,10 +140,7 @@ impl Acquisition {
                             Ok(c) => c,
                             Err(e) => return Reply::Error(ControlError::new(ErrorKind::Internal, e)),
                         };
-                        let value = serde_json::to_value(&cal.doc).unwrap_or(Value::Null);
-                        self.pipe.calibration_fixed = true;
-                        self.pipe.set_calibration(Some(cal));
-                        Reply::Done { value }
+                        Reply::Done { value: self.load_calibration(cal) }
                     }
                     // The session goes on collecting: turn the array some more and finish again.
                     Err(e @ magtrack_physics::calibration::CalibrationError::TooFewSamples { .. }) => {
@@ -155,12 +153,7 @@ impl Acquisition {
                 Reply::done(self.pipe.settings.calibration.as_ref().map(Calibration::to_value))
             }
             AcquisitionRequest::CalibrationLoad { calibration } => match Calibration::from_value(calibration) {
-                Ok(cal) => {
-                    let value = serde_json::to_value(&cal.doc).unwrap_or(Value::Null);
-                    self.pipe.calibration_fixed = true;
-                    self.pipe.set_calibration(Some(cal));
-                    Reply::Done { value }
-                }
+                Ok(cal) => Reply::Done { value: self.load_calibration(cal) },
                 Err(e) => Reply::Error(ControlError::invalid(
                     "calibration",
                     format!("{e}; expected a magtrack-calibration version 1 document with 8 sensors"),
@@ -193,7 +186,65 @@ impl Acquisition {
                 list.sort_by(|a, b| a["name"].as_str().cmp(&b["name"].as_str()));
                 Reply::done(json!({"folder": dir.display().to_string(), "recordings": list}))
             }
+            AcquisitionRequest::RefineStart { recording, fixed_positions } => {
+                let recording_now = self.pipe.recorder.as_ref().and_then(|r| r.state().name);
+                let started = self.refiner.start(
+                    &self.config.recordings,
+                    &recording,
+                    fixed_positions,
+                    &self.geometry,
+                    recording_now.as_deref(),
+                );
+                started.map_or_else(Reply::Error, Reply::done)
+            }
+            AcquisitionRequest::RefineStatus => Reply::done(self.refiner.status()),
+            AcquisitionRequest::RefineCancel => self.refiner.cancel().map_or_else(Reply::Error, Reply::done),
+            AcquisitionRequest::RefineInstall { refinement } => self.refine_install(refinement),
         }
+    }
+
+    /// Puts `cal` in effect (the path of every calibration: loaded, fitted, refined); returns
+    /// its document.
+    fn load_calibration(&mut self, cal: Calibration) -> Value {
+        let value = serde_json::to_value(&cal.doc).unwrap_or(Value::Null);
+        // A replay's own calibration records no longer replace it.
+        self.pipe.calibration_fixed = true;
+        self.pipe.set_calibration(Some(cal));
+        value
+    }
+
+    /// Installs `given` (else the finished job's document): checked against the configured
+    /// array, composed with the board calibration, loaded; the positions are the tracker's.
+    fn refine_install(&mut self, given: Option<Value>) -> Reply {
+        let value = match given {
+            Some(v) => v,
+            None => match self.refiner.finished() {
+                Some(doc) => serde_json::to_value(doc).unwrap_or(Value::Null),
+                None => {
+                    return conflict(
+                        "no finished refinement to install: give a refinement document, or install after \
+                         refine_start's job is done",
+                    );
+                }
+            },
+        };
+        let invalid = |e: String| Reply::Error(ControlError::invalid("refinement", e));
+        let doc = match RefinementDoc::from_value(value) {
+            Ok(doc) => doc,
+            Err(e) => return invalid(format!("{e}; expected a {REFINEMENT_FORMAT} version 1 document")),
+        };
+        if let Err(e) = doc.geometry(&self.geometry) {
+            return invalid(e);
+        }
+        let current = self.pipe.settings.calibration.as_ref().map(|c| &c.doc);
+        let cal = match doc.installable(current).and_then(Calibration::from_doc) {
+            Ok(cal) => cal,
+            Err(e) => return invalid(e),
+        };
+        let calibration = self.load_calibration(cal);
+        let offsets: Vec<[f64; 3]> = doc.sensors.iter().map(|s| s.position_mm).collect();
+        info!(created_utc = doc.created_utc, "refinement installed");
+        Reply::done(json!({"calibration": calibration, "position_offsets_mm": offsets}))
     }
 
     fn recording_start(&mut self, name: Option<String>) -> Reply {

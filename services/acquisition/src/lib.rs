@@ -30,6 +30,8 @@ pub mod publish;
 pub mod recorder;
 /// The recording file format: writer and reader.
 pub mod recording;
+/// The self-calibration job of a recording, on its own thread.
+pub mod refine_job;
 /// The refinement document of a self-calibration: reading, checking, applying, composing.
 pub mod refinement;
 /// The one frame → `Sample` conversion.

@@ -86,7 +86,7 @@ impl Ports {
                     kind: ErrorKind::InvalidValue,
                     field: Some("op".into()),
                     detail: format!(
-                        "not an acquisition request ({e}); allowed ops: get_config, set_config, start, stop, calibration_start, calibration_finish, calibration_get, calibration_load, calibration_clear, recording_start, recording_stop, recording_status, recording_list"
+                        "not an acquisition request ({e}); allowed ops: get_config, set_config, start, stop, calibration_start, calibration_finish, calibration_get, calibration_load, calibration_clear, recording_start, recording_stop, recording_status, recording_list, refine_start, refine_status, refine_cancel, refine_install"
                     ),
                 }),
             };

@@ -23,6 +23,7 @@ use crate::pipeline::{Pipeline, acquisition_config};
 use crate::publish::Ports;
 use crate::recorder::{self, Recorder};
 use crate::recording::REPLAY_SOURCE_PREFIX;
+use crate::refine_job::Refiner;
 use crate::source::{self, DeviceLink, Event};
 
 /// Longest the main loop waits for an event before it looks at control and status.
@@ -69,6 +70,10 @@ pub struct Acquisition {
     pub connected_once: bool,
     pub replay: Option<Replay>,
     pub pipe: Pipeline,
+    /// The configured array (`--geometry`): what a refinement is made and installed for.
+    pub geometry: magtrack_physics::Geometry,
+    /// The self-calibration job.
+    pub refiner: Refiner,
     last_status: Instant,
     link_monitor: LinkMonitor,
 }
@@ -78,6 +83,7 @@ impl Acquisition {
         let (tx, rx) = std::sync::mpsc::sync_channel(CHANNEL_BOUND);
         let mut pipe = Pipeline::new(&config.board);
         pipe.physics = config.geometry.clone();
+        let geometry = config.geometry.geometry()?;
         if let Some(path) = &config.calibration {
             pipe.settings.calibration = Some(Calibration::load(path)?);
             pipe.calibration_fixed = true;
@@ -105,6 +111,8 @@ impl Acquisition {
             connected_once: false,
             replay,
             pipe,
+            geometry,
+            refiner: Refiner::default(),
             last_status: now - STATUS_INTERVAL,
             link_monitor: LinkMonitor::default(),
         };
@@ -188,6 +196,7 @@ impl Acquisition {
         if let Some(r) = self.pipe.recorder.take() {
             self.pipe.end_recording(r.stop());
         }
+        self.refiner.stop();
         if let Some(mut r) = self.replay.take() {
             r.stop.store(true, Ordering::Relaxed);
             while self.rx.try_recv().is_ok() {}

@@ -54,7 +54,12 @@ struct GazeCollect {
 /// The engine.
 #[derive(Debug)]
 pub struct Engine {
+    /// The array as configured.
+    configured_geometry: Geometry,
+    /// The array the fits use: the configured one with `offsets_mm` applied.
     geometry: Geometry,
+    /// The sensor offsets in effect (`put_sensor_offsets`), mm.
+    offsets_mm: Option<Vec<[f64; 3]>>,
     tracker: Tracker,
     requested: TrackMode,
     configured: Structure,
@@ -73,7 +78,9 @@ impl Engine {
     pub fn new(geometry: &Geometry, configured: Structure, mode: TrackMode) -> Self {
         let options = TrackerOptions::for_noise(geometry.noise_ut());
         Self {
+            configured_geometry: geometry.clone(),
             geometry: geometry.clone(),
+            offsets_mm: None,
             tracker: Tracker::new(geometry, FitMode::Full15, options),
             requested: mode,
             configured,
@@ -115,6 +122,48 @@ impl Engine {
     /// A gaze reference is set.
     pub fn gaze_reference(&self) -> bool {
         self.gaze.is_some()
+    }
+
+    /// The sensor offsets in effect, mm (None: as configured).
+    pub fn sensor_offsets_mm(&self) -> Option<&[[f64; 3]]> {
+        self.offsets_mm.as_deref()
+    }
+
+    /// The array the fits use.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// Moves the sensors by `offsets_mm` from their configured positions (None: back to them).
+    /// The tracker starts afresh on the new array; mode, structure and gaze reference stay.
+    fn put_sensor_offsets(&mut self, offsets_mm: Option<Vec<[f64; 3]>>) -> Reply {
+        let moved = match &offsets_mm {
+            None => self.configured_geometry.clone(),
+            Some(offsets) => {
+                if offsets.len() != self.configured_geometry.len() {
+                    return invalid(
+                        "offsets_mm",
+                        format!(
+                            "{} offsets given; allowed one per sensor ({})",
+                            offsets.len(),
+                            self.configured_geometry.len()
+                        ),
+                    );
+                }
+                let vectors: Vec<Vec3> = offsets.iter().map(|o| Vec3::from(*o)).collect();
+                match self.configured_geometry.with_sensors_moved(&vectors) {
+                    Ok(g) => g,
+                    Err(e) => return invalid("offsets_mm", format!("{e}; the moved array is not a valid one")),
+                }
+            }
+        };
+        // The fits' state (lock, predictions) belongs to the old array.
+        self.tracker = Tracker::new(&moved, self.fit_mode(), TrackerOptions::for_noise(moved.noise_ut()));
+        self.geometry = moved;
+        self.offsets_mm = offsets_mm;
+        self.stability.clear();
+        self.state = TrackerState::Acquiring;
+        Reply::done(json!({"sensor_offsets_mm": self.offsets_mm}))
     }
 
     fn fit_mode(&self) -> FitMode {
@@ -299,6 +348,7 @@ impl Engine {
                 self.state = TrackerState::Acquiring;
                 Outcome::Now(Reply::done(serde_json::Value::Null))
             }
+            TrackerRequest::PutSensorOffsets { offsets_mm } => Outcome::Now(self.put_sensor_offsets(offsets_mm)),
         }
     }
 

@@ -368,3 +368,66 @@ fn saturated_samples_are_flagged_not_fitted() {
     let (sample, _, _) = run.next();
     assert_eq!(engine.process(&sample, 0, || 0).0.status, POSE_LOCKED);
 }
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+#[test]
+fn sensor_offsets_move_the_array_the_fits_use() {
+    let mut run = Run::new("helical", 200.0);
+    let configured = run.geometry.clone();
+    // The board's sensors sit a few tenths of a millimetre from where they are configured.
+    let offsets: Vec<[f64; 3]> = (0..8)
+        .map(|k| [0.3 * ((k % 3) as f64 - 1.0), 0.2 * ((k % 2) as f64 - 0.5), 0.25 * (((k + 1) % 3) as f64 - 1.0)])
+        .collect();
+    let moved: Vec<Vec3> = offsets.iter().map(|o| Vec3::from(*o)).collect();
+    run.geometry = configured.with_sensors_moved(&moved).unwrap();
+    let mut engine = Engine::new(&configured, Structure { r: run.structure }, TrackMode::Rigid);
+    let residual_nt = |engine: &mut Engine, run: &mut Run| {
+        let mut rms = Vec::new();
+        for i in 0..400 {
+            let (sample, _, _) = run.next();
+            let (pose, _) = engine.process(&sample, 0, || 0);
+            if i >= 100 && pose.status == POSE_LOCKED {
+                rms.push(pose.rms_nt);
+            }
+        }
+        assert!(rms.len() > 250, "{} locked", rms.len());
+        median(rms)
+    };
+    let before = residual_nt(&mut engine, &mut run);
+    match engine.request(TrackerRequest::PutSensorOffsets { offsets_mm: Some(offsets.clone()) }) {
+        Outcome::Now(Reply::Done { value }) => assert_eq!(value["sensor_offsets_mm"], serde_json::json!(offsets)),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(engine.state(), magtrack_wire::control::TrackerState::Acquiring, "the lock starts afresh");
+    assert_eq!((engine.mode(), engine.fitting()), (TrackMode::Rigid, 9), "the mode is kept");
+    assert_eq!(engine.sensor_offsets_mm(), Some(&offsets[..]));
+    assert_eq!(engine.geometry().sensors_mm(), run.geometry.sensors_mm());
+    let after = residual_nt(&mut engine, &mut run);
+    eprintln!("sensor offsets: median RMS residual {before:.1} nT → {after:.1} nT");
+    assert!(after < 35.0 && before > 3.0 * after, "{before} → {after}");
+
+    let mut seven = offsets.clone();
+    seven.pop();
+    let mut far = offsets.clone();
+    far[2] = [0.0, 6.0, 0.0];
+    for bad in [seven, far, vec![[f64::NAN, 0.0, 0.0]; 8]] {
+        match engine.request(TrackerRequest::PutSensorOffsets { offsets_mm: Some(bad.clone()) }) {
+            Outcome::Now(Reply::Error(e)) => {
+                assert_eq!(e.field.as_deref(), Some("offsets_mm"), "{e:?}");
+                assert!(e.detail.contains("allowed"), "{}", e.detail);
+            }
+            other => panic!("{bad:?}: {other:?}"),
+        }
+    }
+    assert_eq!(engine.sensor_offsets_mm(), Some(&offsets[..]), "a refused request changes nothing");
+    match engine.request(TrackerRequest::PutSensorOffsets { offsets_mm: None }) {
+        Outcome::Now(Reply::Done { value }) => assert_eq!(value["sensor_offsets_mm"], serde_json::Value::Null),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(engine.sensor_offsets_mm(), None);
+    assert_eq!(engine.geometry().sensors_mm(), configured.sensors_mm());
+}

@@ -71,6 +71,27 @@ pub enum AcquisitionRequest {
     RecordingStatus,
     /// Reply: the recordings in the folder.
     RecordingList,
+    /// Start a self-calibration of `recording` (a recording in the recordings folder) in the
+    /// background; reply: the job's `RefineJob` (running). One job at a time.
+    RefineStart {
+        /// File name of the recording (its first segment) in the recordings folder.
+        recording: String,
+        /// Keep the sensors at their configured positions.
+        #[serde(default)]
+        fixed_positions: bool,
+    },
+    /// Reply: the job's `RefineJob`.
+    RefineStatus,
+    /// Cancel the running job; reply: its `RefineJob`.
+    RefineCancel,
+    /// Install a refinement: its corrections composed with the board calibration and applied
+    /// as `calibration_load` applies one; reply: `{"calibration": the document in effect,
+    /// "position_offsets_mm": [[x, y, z], …]}` (the positions are the tracker's to apply).
+    RefineInstall {
+        /// A `magtrack-calibration-refinement` v1 document; absent: the finished job's.
+        #[serde(default)]
+        refinement: Option<Value>,
+    },
 }
 
 impl AcquisitionRequest {
@@ -79,6 +100,9 @@ impl AcquisitionRequest {
         match self {
             AcquisitionRequest::SetConfig { rate_hz, range_ut, filter } => {
                 validate_config(*rate_hz, *range_ut, *filter)
+            }
+            AcquisitionRequest::RefineStart { recording, .. } => {
+                check_recording_name(recording).map_err(|e| ControlError { field: Some("recording".into()), ..e })
             }
             _ => Ok(()),
         }
@@ -190,7 +214,18 @@ pub enum TrackerRequest {
     ClearGazeReference,
     /// Drop the lock; the next sample is locked afresh.
     ResetLock,
+    /// Move the sensors by `offsets_mm` from their configured positions (a refinement's
+    /// position corrections); null clears. The lock is reset; mode and structure are kept.
+    PutSensorOffsets {
+        /// One offset per sensor, mm, each at most [`MAX_SENSOR_OFFSET_MM`] long.
+        #[serde(default)]
+        offsets_mm: Option<Vec<[f64; 3]>>,
+    },
 }
+
+/// Longest sensor offset `put_sensor_offsets` accepts, mm: a refinement corrects assembly
+/// tolerances, not a sensor elsewhere on the board.
+pub const MAX_SENSOR_OFFSET_MM: f64 = 5.0;
 
 impl TrackerRequest {
     /// Checks the request's values against the limits; requests without values always pass.
@@ -202,6 +237,20 @@ impl TrackerRequest {
                 let norm = direction.iter().map(|x| x * x).sum::<f64>().sqrt();
                 if !norm.is_finite() || norm < MIN_DIRECTION_NORM {
                     return Err(ControlError::invalid("direction", "allowed three finite numbers, not all zero"));
+                }
+                Ok(())
+            }
+            TrackerRequest::PutSensorOffsets { offsets_mm: Some(offsets) } => {
+                for (k, o) in offsets.iter().enumerate() {
+                    let norm = o.iter().map(|x| x * x).sum::<f64>().sqrt();
+                    if !norm.is_finite() || norm > MAX_SENSOR_OFFSET_MM {
+                        return Err(ControlError::invalid(
+                            "offsets_mm",
+                            format!(
+                                "sensor {k}: {o:?} given; allowed three finite numbers at most {MAX_SENSOR_OFFSET_MM} mm long"
+                            ),
+                        ));
+                    }
                 }
                 Ok(())
             }
@@ -564,6 +613,75 @@ pub struct TrackerStatus {
     /// The field model of the fits: "dipole" (point dipoles) or "finite" (finite magnets).
     #[serde(default)]
     pub field_model: String,
+    /// The sensors' offsets from their configured positions in effect (`put_sensor_offsets`),
+    /// mm; null: as configured.
+    #[serde(default)]
+    pub sensor_offsets_mm: Option<Vec<[f64; 3]>>,
+}
+
+/// Where a self-calibration job is (JSON: the lower-case name).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum RefineJobState {
+    /// No job since the acquisition started.
+    #[default]
+    Idle,
+    /// Reading the recording or refining.
+    Running,
+    /// Finished; `refinement` is the document.
+    Done,
+    /// Ended on an error; `error` says why.
+    Failed,
+    /// Cancelled by `refine_cancel`.
+    Cancelled,
+}
+
+/// How far a running job is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct RefineProgress {
+    /// "reading" (the recording), "tracking" (the starting poses) or "iteration" (the fit).
+    pub stage: String,
+    /// Samples tracked, or the iteration.
+    pub done: u64,
+    /// Samples to track (both passes), or the iteration cap.
+    pub total: u64,
+    /// RMS residual before the iteration, µT (iterations only).
+    #[serde(default)]
+    pub rms_ut: Option<f64>,
+}
+
+/// A self-calibration job (`refine_start`, `refine_status`, `refine_cancel`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct RefineJob {
+    /// idle, running, done, failed or cancelled.
+    pub state: RefineJobState,
+    /// The recording refined.
+    #[serde(default)]
+    pub recording: Option<String>,
+    /// The sensors were kept at their configured positions.
+    #[serde(default)]
+    pub fixed_positions: bool,
+    /// When the job started, RFC 3339 UTC.
+    #[serde(default)]
+    pub started_utc: Option<String>,
+    /// Time since the start (running) or the job's duration (ended), s.
+    #[serde(default)]
+    pub elapsed_s: f64,
+    /// While running: where it is.
+    #[serde(default)]
+    pub progress: Option<RefineProgress>,
+    /// When done: the `magtrack-calibration-refinement` v1 document.
+    #[serde(default)]
+    pub refinement: Option<Value>,
+    /// When done: the document's file, next to the recording.
+    #[serde(default)]
+    pub file: Option<String>,
+    /// When failed: why.
+    #[serde(default)]
+    pub error: Option<String>,
 }
 
 #[cfg(test)]
@@ -637,6 +755,36 @@ mod tests {
         assert_eq!(gaze(0, [0.0, 0.0, 1.0]), Err(ControlError::invalid("samples", "0 given; allowed 1–100000")));
         assert_eq!(gaze(5, [0.0; 3]).unwrap_err().field.as_deref(), Some("direction"));
         assert_eq!(gaze(5, [f64::NAN, 0.0, 1.0]).unwrap_err().field.as_deref(), Some("direction"));
+    }
+
+    #[test]
+    fn refine_requests_read_and_are_checked() {
+        let r: AcquisitionRequest = serde_json::from_str(r#"{"op":"refine_start","recording":"a.mtrec"}"#).unwrap();
+        assert_eq!(r, AcquisitionRequest::RefineStart { recording: "a.mtrec".into(), fixed_positions: false });
+        assert_eq!(r.validate(), Ok(()));
+        let i: AcquisitionRequest = serde_json::from_str(r#"{"op":"refine_install"}"#).unwrap();
+        assert_eq!(i, AcquisitionRequest::RefineInstall { refinement: None });
+        for bad in ["../a.mtrec", "a/b", ".hidden", ""] {
+            let e = AcquisitionRequest::RefineStart { recording: bad.into(), fixed_positions: true }
+                .validate()
+                .unwrap_err();
+            assert_eq!(e.field.as_deref(), Some("recording"), "{bad}");
+            assert!(e.detail.contains("no directories"), "{}", e.detail);
+        }
+        let t: TrackerRequest = serde_json::from_str(r#"{"op":"put_sensor_offsets"}"#).unwrap();
+        assert_eq!(t, TrackerRequest::PutSensorOffsets { offsets_mm: None });
+        assert_eq!(t.validate(), Ok(()));
+        let put = |o: Vec<[f64; 3]>| TrackerRequest::PutSensorOffsets { offsets_mm: Some(o) }.validate();
+        assert_eq!(put(vec![[0.1, -0.2, 0.0]; 8]), Ok(()));
+        for bad in [[6.0, 0.0, 0.0], [3.0, 3.0, 3.0], [f64::NAN, 0.0, 0.0], [f64::INFINITY, 0.0, 0.0]] {
+            let mut offsets = vec![[0.0; 3]; 8];
+            offsets[5] = bad;
+            let e = put(offsets).unwrap_err();
+            assert_eq!(e.field.as_deref(), Some("offsets_mm"));
+            assert!(e.detail.starts_with("sensor 5:") && e.detail.contains("at most 5 mm"), "{}", e.detail);
+        }
+        let job = serde_json::to_value(RefineJob::default()).unwrap();
+        assert_eq!(job["state"], "idle");
     }
 
     #[test]

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use magtrack_wire::clock::{monotonic_ns, utc_ns};
 use magtrack_wire::control::{
-    AcquisitionConfig, AcquisitionRequest, AcquisitionStatus, ControlError, ErrorKind, RecordingState, Reply,
-    TrackMode, TrackerRequest, TrackerStatus,
+    AcquisitionConfig, AcquisitionRequest, AcquisitionStatus, ControlError, ErrorKind, RecordingState, RefineJob,
+    RefineJobState, Reply, TrackMode, TrackerRequest, TrackerStatus,
 };
 use magtrack_wire::payload::{POSE_GAZE, POSE_PRECISION};
 use magtrack_wire::{JsonMessage, Names, Pose, Sample, ipc};
@@ -137,6 +137,9 @@ fn acquisition(
     ready.send(()).unwrap();
     let (mut recording, mut calibrating, mut calibration): (Option<(String, u64)>, bool, Option<Value>) =
         (None, false, None);
+    // The fake's refinement runs until cancelled, but of a recording whose name contains
+    // "quick": that one is done 100 ms after its start.
+    let (mut refine, mut refine_started) = (RefineJob::default(), Instant::now());
     let mut next_status = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         while let Some(request) = server.receive().unwrap() {
@@ -146,6 +149,13 @@ fn acquisition(
             }
             shared.requests.lock().unwrap().push(serde_json::from_str(&text).unwrap_or(Value::Null));
             let mut config = shared.config.lock().unwrap();
+            if refine.state == RefineJobState::Running
+                && refine.recording.as_deref().is_some_and(|r| r.contains("quick"))
+                && refine_started.elapsed() > Duration::from_millis(100)
+            {
+                refine.state = RefineJobState::Done;
+                refine.refinement = Some(json!({"format": "magtrack-calibration-refinement", "version": 1}));
+            }
             let reply = match request.payload().decode::<AcquisitionRequest>() {
                 Err(e) => Reply::Error(ControlError::new(ErrorKind::InvalidValue, format!("not a request: {e}"))),
                 Ok(r) => match r {
@@ -253,6 +263,53 @@ fn acquisition(
                     AcquisitionRequest::RecordingList => {
                         Reply::done(json!({"folder": options.recordings, "recordings": []}))
                     }
+                    AcquisitionRequest::RefineStart { .. } if refine.state == RefineJobState::Running => {
+                        conflict("a refinement is running; wait for it or cancel it (refine_cancel) first")
+                    }
+                    AcquisitionRequest::RefineStart { recording, .. }
+                        if !options.recordings.join(&recording).is_file() =>
+                    {
+                        Reply::Error(ControlError::new(
+                            ErrorKind::NotFound,
+                            format!("no recording {recording} in the recordings folder"),
+                        ))
+                    }
+                    AcquisitionRequest::RefineStart { recording, fixed_positions } => {
+                        refine = RefineJob {
+                            state: RefineJobState::Running,
+                            recording: Some(recording),
+                            fixed_positions,
+                            started_utc: Some("2026-01-01T00:00:00Z".into()),
+                            ..RefineJob::default()
+                        };
+                        refine_started = Instant::now();
+                        Reply::done(&refine)
+                    }
+                    AcquisitionRequest::RefineStatus => Reply::done(&refine),
+                    AcquisitionRequest::RefineCancel if refine.state != RefineJobState::Running => {
+                        conflict("no refinement is running")
+                    }
+                    AcquisitionRequest::RefineCancel => {
+                        refine.state = RefineJobState::Cancelled;
+                        Reply::done(&refine)
+                    }
+                    AcquisitionRequest::RefineInstall { refinement } => {
+                        let doc = refinement.or_else(|| refine.refinement.clone());
+                        match doc {
+                            None => conflict("no finished refinement to install"),
+                            Some(d) if d.get("bad").is_some() => Reply::Error(ControlError::invalid(
+                                "refinement",
+                                "expected a magtrack-calibration-refinement version 1 document",
+                            )),
+                            Some(_) => {
+                                let doc = json!({"format": "magtrack-calibration", "version": 1, "id": "refined"});
+                                calibration = Some(doc.clone());
+                                Reply::done(
+                                    json!({"calibration": doc, "position_offsets_mm": vec![[0.01, -0.02, 0.0]; 8]}),
+                                )
+                            }
+                        }
+                    }
                 },
             };
             drop(config);
@@ -294,6 +351,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
     let status = ipc::status(&node, &names.tracker_status()).unwrap().publisher_builder().create().unwrap();
     ready.send(()).unwrap();
     let (mut mode, mut structure, mut gaze) = (TrackMode::Auto, None::<Value>, false);
+    let mut offsets: Option<Vec<[f64; 3]>> = None;
     let mut pending: Vec<(Instant, ipc::ActiveControlRequest, Reply)> = Vec::new();
     let mut next_status = Instant::now();
     while !stop.load(Ordering::Relaxed) {
@@ -352,6 +410,10 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                         Reply::Done { value: Value::Null }
                     }
                     TrackerRequest::ResetLock => Reply::Done { value: Value::Null },
+                    TrackerRequest::PutSensorOffsets { offsets_mm } => {
+                        offsets = offsets_mm;
+                        Reply::done(json!({"sensor_offsets_mm": offsets}))
+                    }
                 },
             };
             let _ = ipc::reply(&request, &reply);
@@ -382,6 +444,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 gaze_reference: gaze,
                 poses: shared.poses_sent.load(Ordering::Relaxed),
                 field_model: "finite".into(),
+                sensor_offsets_mm: offsets.clone(),
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
         }
