@@ -27,10 +27,14 @@ struct Setup {
 }
 
 fn setup(with_fakes: bool) -> Setup {
+    setup_with(with_fakes.then(fakes::Options::default))
+}
+
+/// The router against the fakes of `options` (their recordings folder: the test's).
+fn setup_with(options: Option<fakes::Options>) -> Setup {
     let ns = namespace();
     let dir = tempfile::tempdir().unwrap();
-    let fakes = with_fakes
-        .then(|| fakes::start(&ns, fakes::Options { recordings: dir.path().to_owned(), ..Default::default() }));
+    let fakes = options.map(|o| fakes::start(&ns, fakes::Options { recordings: dir.path().to_owned(), ..o }));
     let config = Config { namespace: Some(ns), recordings: dir.path().to_owned(), ..Config::default() };
     let (_tx, rx) = tokio::sync::watch::channel(false);
     std::mem::forget(_tx);
@@ -86,6 +90,9 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("DELETE", "/api/v1/calibration", None),
         ("POST", "/api/v1/recordings/start", Some(json!({"name": "a.mtrec"}))),
         ("POST", "/api/v1/recordings/stop", None),
+        ("POST", "/api/v1/calibration/refine", Some(json!({"recording": "a.mtrec"}))),
+        ("DELETE", "/api/v1/calibration/refine", None),
+        ("PUT", "/api/v1/calibration/refine", Some(json!({"format": "magtrack-calibration-refinement", "version": 1}))),
         ("PUT", "/api/v1/tracker/mode", Some(json!({"mode": "9"}))),
         ("POST", "/api/v1/tracker/identify", Some(json!({"samples": 10}))),
         ("PUT", "/api/v1/tracker/structure", Some(json!({"format": "magtrack-structure", "version": 1}))),
@@ -113,7 +120,10 @@ async fn every_route_works_against_the_fakes() {
     // The states the fakes start in make the state-changing list valid in order.
     for (method, path, body) in state_changing() {
         let (st, v) = call(app, method, path, body, Some(TOKEN)).await;
-        assert_eq!(st, StatusCode::OK, "{method} {path}: {v}");
+        // A refinement runs in the background: accepted, not done.
+        let expected =
+            if path.ends_with("/refine") && method == "POST" { StatusCode::ACCEPTED } else { StatusCode::OK };
+        assert_eq!(st, expected, "{method} {path}: {v}");
     }
     assert_eq!(fakes.config().rate_hz, 100);
     assert!(!fakes.config().streaming);
@@ -122,8 +132,9 @@ async fn every_route_works_against_the_fakes() {
     assert_eq!(st, StatusCode::OK);
     assert_eq!((v["rate_hz"].as_u64(), v["range_ut"].as_u64(), v["filter"].as_u64()), (Some(100), Some(200), Some(4)));
 
+    // The refinement installed after the calibration was cleared is in effect.
     let (st, v) = call(app, "GET", "/api/v1/calibration", None, None).await;
-    assert_eq!((st, v), (StatusCode::OK, Value::Null));
+    assert_eq!((st, &v["id"]), (StatusCode::OK, &json!("refined")), "{v}");
     let (st, v) = call(app, "GET", "/api/v1/tracker/mode", None, None).await;
     assert_eq!((st, v), (StatusCode::OK, json!({"mode": "9"})));
     let (st, v) = call(app, "GET", "/api/v1/tracker/structure", None, None).await;
@@ -164,6 +175,7 @@ async fn openapi_lists_every_route() {
         ("GET", "/api/v1/status"),
         ("GET", "/api/v1/acquisition/config"),
         ("GET", "/api/v1/calibration"),
+        ("GET", "/api/v1/calibration/refine"),
         ("GET", "/api/v1/recordings"),
         ("GET", "/api/v1/recordings/{name}"),
         ("GET", "/api/v1/tracker/mode"),
@@ -180,6 +192,15 @@ async fn openapi_lists_every_route() {
     }
     let documented: usize = paths.values().map(|p| p.as_object().unwrap().len()).sum();
     assert_eq!(documented, expected.len(), "no undocumented extras");
+    // The refinement job: accepted with its state, which the components describe.
+    let refine = &paths["/api/v1/calibration/refine"];
+    assert!(refine["post"]["responses"]["202"].is_object(), "{refine}");
+    assert!(refine["put"]["requestBody"].is_object(), "{refine}");
+    let schemas = &v["components"]["schemas"];
+    for name in ["RefineJob", "RefineJobState", "RefineProgress", "RefineBody", "RefineInstalled"] {
+        assert!(schemas[name].is_object(), "{name} missing");
+    }
+    assert_eq!(schemas["RefineJobState"]["enum"], json!(["idle", "running", "done", "failed", "cancelled"]));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -229,6 +250,27 @@ async fn bad_input_is_a_400_naming_the_field() {
             "calibration",
         ),
         ("PUT", "/api/v1/tracker/structure", json!({"format": "other", "version": 1}), "format"),
+        ("POST", "/api/v1/calibration/refine", json!({"recording": "../etc/passwd"}), "recording"),
+        ("POST", "/api/v1/calibration/refine", json!({"recording": "a/b.mtrec"}), "no directories"),
+        ("POST", "/api/v1/calibration/refine", json!({}), "recording"),
+        ("POST", "/api/v1/calibration/refine", json!({"recording": 5}), "recording"),
+        (
+            "POST",
+            "/api/v1/calibration/refine",
+            json!({"recording": "a.mtrec", "fixed_positions": "yes"}),
+            "fixed_positions",
+        ),
+        ("POST", "/api/v1/calibration/refine", json!({"recording": "a.mtrec", "speed": 2}), "speed"),
+        ("POST", "/api/v1/calibration/refine", json!([]), "body"),
+        ("PUT", "/api/v1/calibration/refine", json!({"format": "magtrack-calibration", "version": 1}), "format"),
+        ("PUT", "/api/v1/calibration/refine", json!({"format": "magtrack-calibration-refinement"}), "version"),
+        (
+            "PUT",
+            "/api/v1/calibration/refine",
+            json!({"format": "magtrack-calibration-refinement", "version": 1, "bad": true}),
+            "refinement",
+        ),
+        ("PUT", "/api/v1/calibration/refine", json!([1]), "body"),
         ("POST", "/api/v1/recordings/start", json!([1]), "body"),
         ("PUT", "/api/v1/acquisition/config", json!([null, null]), "body"),
     ];
@@ -291,6 +333,80 @@ async fn not_found_conflict_and_method_errors() {
     s.fakes.as_ref().unwrap().shared.connected.store(false, Ordering::Relaxed);
     let (st, v) = call(app, "GET", "/api/v1/acquisition/config", None, None).await;
     assert_error(st, &v, StatusCode::SERVICE_UNAVAILABLE, "not_connected", "not connected");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refinement_jobs_start_run_cancel_and_install() {
+    let s = setup(true);
+    let app = &s.app;
+    let t = Some(TOKEN);
+    let route = "/api/v1/calibration/refine";
+    let (st, v) = call(app, "GET", route, None, None).await;
+    assert_eq!((st, &v["state"]), (StatusCode::OK, &json!("idle")), "{v}");
+    let (st, v) = call(app, "POST", route, Some(json!({"recording": "missing.mtrec"})), t).await;
+    assert_error(st, &v, StatusCode::NOT_FOUND, "not_found", "missing.mtrec");
+    for name in ["slow.mtrec", "quick.mtrec"] {
+        std::fs::write(s._dir.path().join(name), b"magtrack-recording fake\n").unwrap();
+    }
+    let (st, v) = call(app, "POST", route, Some(json!({"recording": "slow.mtrec", "fixed_positions": true})), t).await;
+    assert_eq!(st, StatusCode::ACCEPTED, "{v}");
+    assert_eq!(
+        (&v["state"], &v["recording"], &v["fixed_positions"]),
+        (&json!("running"), &json!("slow.mtrec"), &json!(true))
+    );
+    let (st, v) = call(app, "POST", route, Some(json!({"recording": "quick.mtrec"})), t).await;
+    assert_error(st, &v, StatusCode::CONFLICT, "conflict", "running");
+    let (st, v) = call(app, "PUT", route, None, t).await;
+    assert_error(st, &v, StatusCode::CONFLICT, "conflict", "no finished refinement");
+    let (st, v) = call(app, "DELETE", route, None, t).await;
+    assert_eq!((st, &v["state"]), (StatusCode::OK, &json!("cancelled")), "{v}");
+    let (st, v) = call(app, "DELETE", route, None, t).await;
+    assert_error(st, &v, StatusCode::CONFLICT, "conflict", "no refinement is running");
+
+    // A job that finishes, installed without a body: the acquisition's part, then the tracker's.
+    let (st, _) = call(app, "POST", route, Some(json!({"recording": "quick.mtrec"})), t).await;
+    assert_eq!(st, StatusCode::ACCEPTED);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        let (_, v) = call(app, "GET", route, None, None).await;
+        if v["state"] == "done" {
+            assert_eq!(v["refinement"]["format"], "magtrack-calibration-refinement", "{v}");
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "not done: {v}");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    let (st, v) = call(app, "PUT", route, None, t).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["calibration"]["id"], "refined", "{v}");
+    let offsets = json!(vec![[0.01, -0.02, 0.0]; 8]);
+    assert_eq!(v["position_offsets_mm"], offsets);
+    assert_eq!(v["tracker"]["sensor_offsets_mm"], offsets, "{v}");
+    assert_eq!(v["tracker_error"], Value::Null);
+    let requests = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
+    let sent: Vec<&Value> = requests.iter().filter(|r| r["op"] == "put_sensor_offsets").collect();
+    assert_eq!(sent, [&json!({"op": "put_sensor_offsets", "offsets_mm": offsets})]);
+    // Both installs (the refused one and this) without a body: the job's document.
+    let installs: Vec<&Value> = requests.iter().filter(|r| r["op"] == "refine_install").collect();
+    assert_eq!(installs, [&json!({"op": "refine_install", "refinement": null}); 2]);
+    // The tracker's status shows the offsets in effect.
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    let (_, v) = call(app, "GET", "/api/v1/status", None, None).await;
+    assert_eq!(v["tracker"]["status"]["sensor_offsets_mm"], offsets, "{v}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refinement_installs_without_the_tracker_and_says_so() {
+    let s = setup_with(Some(fakes::Options { tracker: false, ..Default::default() }));
+    let doc = json!({"format": "magtrack-calibration-refinement", "version": 1});
+    let (st, v) = call(&s.app, "PUT", "/api/v1/calibration/refine", Some(doc.clone()), Some(TOKEN)).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["calibration"]["id"], "refined", "the acquisition's part is done: {v}");
+    assert_eq!(v["tracker"], Value::Null);
+    let error = v["tracker_error"].as_str().unwrap_or_else(|| panic!("no tracker_error: {v}"));
+    assert!(error.contains("magtrack-tracker is not running") && error.contains("positions"), "{error}");
+    let requests = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
+    assert_eq!(requests, [json!({"op": "refine_install", "refinement": doc})]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

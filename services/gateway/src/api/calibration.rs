@@ -1,14 +1,19 @@
 //! `/api/v1/calibration/…`: calibration sessions and documents, relayed to
 //! `magtrack/acquisition/control`.
 
+use axum::Json;
+use axum::body::Bytes;
 use axum::extract::State;
-use magtrack_wire::control::AcquisitionRequest;
+use axum::extract::rejection::BytesRejection;
+use axum::http::StatusCode;
+use magtrack_wire::control::{AcquisitionRequest, RefineJob, TrackerRequest};
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
+use serde_json::{Value, json};
 use utoipa::ToSchema;
 
-use super::{ApiJson, ApiResult, Errors, acq, document};
+use super::{ApiJson, ApiResult, Errors, acq, document, optional_body, trk};
 use crate::AppState;
+use crate::error::ApiError;
 
 /// The `format` of a calibration document.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
@@ -26,6 +31,67 @@ pub struct CalibrationDoc {
     /// 1.
     #[schema(minimum = 1, maximum = 1)]
     pub version: u32,
+}
+
+/// The `format` of a refinement document.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub enum RefinementFormat {
+    /// The only one.
+    #[serde(rename = "magtrack-calibration-refinement")]
+    MagtrackCalibrationRefinement,
+}
+
+/// A refinement document (documented here by its header; the acquisition checks the rest),
+/// e.g. one `magtrack calibrate --refine` wrote.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct RefinementDoc {
+    /// "magtrack-calibration-refinement".
+    pub format: RefinementFormat,
+    /// 1.
+    #[schema(minimum = 1, maximum = 1)]
+    pub version: u32,
+}
+
+/// Refine a recording.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RefineBody {
+    /// File name of a recording in the recordings folder (its first segment): 1–128 of
+    /// A–Z a–z 0–9 . _ -, not starting with a dot.
+    #[schema(pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")]
+    #[serde(deserialize_with = "recording")]
+    pub recording: String,
+    /// Keep the sensors at their configured positions (default false: refine them too).
+    #[serde(default, deserialize_with = "fixed_positions")]
+    pub fixed_positions: bool,
+}
+
+// serde's own messages for a wrong type do not name the field.
+fn recording<'de, D: serde::Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+    let v = Value::deserialize(d)?;
+    v.as_str()
+        .map(str::to_owned)
+        .ok_or_else(|| serde::de::Error::custom(format!("recording: {v} given; expected the file name of a recording")))
+}
+
+fn fixed_positions<'de, D: serde::Deserializer<'de>>(d: D) -> Result<bool, D::Error> {
+    let v = Value::deserialize(d)?;
+    v.as_bool().ok_or_else(|| serde::de::Error::custom(format!("fixed_positions: {v} given; expected true or false")))
+}
+
+/// What installing a refinement put in effect.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct RefineInstalled {
+    /// The calibration document now in effect in the acquisition (board calibration and
+    /// refinement composed).
+    pub calibration: Value,
+    /// The sensors' position corrections, mm, one [x, y, z] per sensor.
+    pub position_offsets_mm: Vec<[f64; 3]>,
+    /// The tracker's reply to the positions (`{"sensor_offsets_mm": …}`), null if it failed.
+    pub tracker: Option<Value>,
+    /// Why the tracker did not take the positions (e.g. not running), null if it did: the
+    /// calibration is installed all the same; PUT again once the tracker runs.
+    pub tracker_error: Option<String>,
 }
 
 /// Start a calibration session (turn the array in a uniform field, no magnet near).
@@ -64,4 +130,61 @@ pub async fn calibration_put(State(s): State<AppState>, ApiJson(doc): ApiJson<Va
     responses((status = 200, body = Value, description = "null"), Errors))]
 pub async fn calibration_delete(State(s): State<AppState>) -> ApiResult {
     acq(&s, AcquisitionRequest::CalibrationClear).await
+}
+
+/// Start refining a recording in the background (self-calibration: every sensor's residual
+/// offset, response and position from the tracking data). 409 while a job runs, 404 for an
+/// unknown recording.
+#[utoipa::path(post, path = "/api/v1/calibration/refine", tag = "calibration", request_body = RefineBody,
+    security(("bearer" = [])), responses((status = 202, body = RefineJob, description = "The job, running"), Errors))]
+pub async fn refine_start(
+    State(s): State<AppState>,
+    ApiJson(b): ApiJson<RefineBody>,
+) -> Result<(StatusCode, Json<Value>), ApiError> {
+    let request = AcquisitionRequest::RefineStart { recording: b.recording, fixed_positions: b.fixed_positions };
+    acq(&s, request).await.map(|job| (StatusCode::ACCEPTED, job))
+}
+
+/// The refinement job: idle, running (with its progress), done (with the document), failed
+/// (with why) or cancelled.
+#[utoipa::path(get, path = "/api/v1/calibration/refine", tag = "calibration",
+    responses((status = 200, body = RefineJob, description = "The job"), Errors))]
+pub async fn refine_status(State(s): State<AppState>) -> ApiResult {
+    acq(&s, AcquisitionRequest::RefineStatus).await
+}
+
+/// Cancel the running refinement (409 if none runs).
+#[utoipa::path(delete, path = "/api/v1/calibration/refine", tag = "calibration", security(("bearer" = [])),
+    responses((status = 200, body = RefineJob, description = "The job, ending cancelled"), Errors))]
+pub async fn refine_cancel(State(s): State<AppState>) -> ApiResult {
+    acq(&s, AcquisitionRequest::RefineCancel).await
+}
+
+/// Install a refinement: the finished job's (no body), or the document given. The acquisition
+/// applies its corrections composed with the board calibration; then the tracker moves the
+/// sensors to the refined positions (if it cannot, `tracker_error` says why and the
+/// calibration stays installed). 409: no finished job and no document.
+#[utoipa::path(put, path = "/api/v1/calibration/refine", tag = "calibration", security(("bearer" = [])),
+    request_body(content = Option<RefinementDoc>, description = "A magtrack-calibration-refinement version 1 document, or nothing"),
+    responses((status = 200, body = RefineInstalled, description = "What is in effect"), Errors))]
+pub async fn refine_install(State(s): State<AppState>, body: Result<Bytes, BytesRejection>) -> ApiResult {
+    let refinement = match optional_body::<Value>(body)? {
+        Value::Null => None,
+        v => Some(document(v, "magtrack-calibration-refinement")?),
+    };
+    let Json(installed) = acq(&s, AcquisitionRequest::RefineInstall { refinement }).await?;
+    let offsets: Vec<[f64; 3]> = serde_json::from_value(installed["position_offsets_mm"].clone())
+        .map_err(|e| ApiError::internal(format!("magtrack-acquisition: position_offsets_mm: {e}")))?;
+    let positions = TrackerRequest::PutSensorOffsets { offsets_mm: Some(offsets.clone()) };
+    // The calibration is in effect already; the tracker's part is reported, not a failure.
+    let (tracker, tracker_error) = match trk(&s, positions, None).await {
+        Ok(Json(v)) => (Some(v), None),
+        Err(e) => (None, Some(format!("the sensor positions were not applied: {} ({})", e.detail, e.code))),
+    };
+    Ok(Json(json!({
+        "calibration": installed["calibration"],
+        "position_offsets_mm": offsets,
+        "tracker": tracker,
+        "tracker_error": tracker_error,
+    })))
 }

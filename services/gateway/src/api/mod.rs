@@ -44,6 +44,13 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
             "/api/v1/calibration",
             get(calibration::calibration_get).put(calibration::calibration_put).delete(calibration::calibration_delete),
         ),
+        (
+            "/api/v1/calibration/refine",
+            post(calibration::refine_start)
+                .get(calibration::refine_status)
+                .delete(calibration::refine_cancel)
+                .put(calibration::refine_install),
+        ),
         ("/api/v1/recordings/start", post(recordings::recording_start)),
         ("/api/v1/recordings/stop", post(recordings::recording_stop)),
         ("/api/v1/recordings", get(recordings::recordings)),

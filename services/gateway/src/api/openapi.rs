@@ -8,7 +8,7 @@ use utoipa::openapi::schema::{KnownFormat, ObjectBuilder, OneOfBuilder, Schema, 
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::{Modify, OpenApi, ToSchema};
 
-use magtrack_wire::control::{AcquisitionStatus, TrackerStatus};
+use magtrack_wire::control::{AcquisitionStatus, RefineJob, TrackerStatus};
 
 use super::{acquisition, calibration, recordings, status, tracker};
 use crate::error::ErrorBody;
@@ -58,12 +58,14 @@ impl Modify for SecurityAddon {
     info(title = "magtrack gateway", description = "magtrack's services over HTTP and WebSocket. Units are in the field names. State-changing routes need `Authorization: Bearer <token>`."),
     paths(status::status, acquisition::get_config, acquisition::put_config, acquisition::start, acquisition::stop,
           calibration::calibration_start, calibration::calibration_finish, calibration::calibration_get,
-          calibration::calibration_put, calibration::calibration_delete, recordings::recording_start,
+          calibration::calibration_put, calibration::calibration_delete, calibration::refine_start,
+          calibration::refine_status, calibration::refine_cancel, calibration::refine_install,
+          recordings::recording_start,
           recordings::recording_stop, recordings::recordings, recordings::recording_download,
           tracker::get_mode, tracker::put_mode, tracker::identify, tracker::get_structure, tracker::put_structure,
           tracker::set_gaze, tracker::clear_gaze, tracker::reset,
           crate::ws::poses, crate::ws::samples),
-    components(schemas(ErrorBody, AcquisitionStatus, TrackerStatus)),
+    components(schemas(ErrorBody, AcquisitionStatus, TrackerStatus, RefineJob)),
     modifiers(&SecurityAddon),
 )]
 #[derive(Debug)]
