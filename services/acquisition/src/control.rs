@@ -4,6 +4,7 @@
 //! changes nothing.
 
 use magtrack_board::RawConfig;
+use magtrack_physics::{Mat3, Structure};
 use magtrack_wire::control::{
     self, AcquisitionRequest, ControlError, ErrorKind, Reply, check_new_recording_name, check_recording_name,
     segment_of,
@@ -214,7 +215,8 @@ impl Acquisition {
     }
 
     /// Installs `given` (else the finished job's document): checked against the configured
-    /// array, composed with the board calibration, loaded; the positions are the tracker's.
+    /// array, composed with the board calibration, loaded; the positions and the structure
+    /// are the tracker's, in the reply.
     fn refine_install(&mut self, given: Option<Value>) -> Reply {
         let value = match given {
             Some(v) => v,
@@ -243,8 +245,13 @@ impl Acquisition {
         };
         let calibration = self.load_calibration(cal);
         let offsets: Vec<[f64; 3]> = doc.sensors.iter().map(|s| s.position_mm).collect();
+        // ⟨R⟩ was refined jointly with the corrections (the common gain is in its scale): the
+        // corrected stream fits it, not a structure identified before.
+        let r = &doc.structure;
+        let structure = Structure { r: Mat3::from_fn(|i, j| r[i][j]) }
+            .to_file(Some("refined"), u64::try_from(doc.quality.samples).ok());
         info!(created_utc = doc.created_utc, "refinement installed");
-        Reply::done(json!({"calibration": calibration, "position_offsets_mm": offsets}))
+        Reply::done(json!({"calibration": calibration, "position_offsets_mm": offsets, "structure": structure}))
     }
 
     fn recording_start(&mut self, name: Option<String>) -> Reply {

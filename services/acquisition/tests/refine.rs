@@ -153,6 +153,12 @@ fn a_recording_is_refined_in_the_background_and_installed() {
     let calibration = &installed["calibration"];
     assert_eq!(calibration["format"], "magtrack-calibration");
     assert_eq!(done(ipc.call(&AcquisitionRequest::CalibrationGet)), *calibration);
+    // The structure refined with the corrections, for the tracker.
+    assert_eq!(installed["structure"]["format"], "magtrack-structure");
+    assert_eq!(installed["structure"]["method"], "refined");
+    for (field, (i, j)) in [("r11_mam2", (0, 0)), ("r12_mm", (0, 1)), ("r23_mam2", (1, 2)), ("r33_mam2", (2, 2))] {
+        assert_eq!(installed["structure"][field], doc["structure"][i][j], "{field}");
+    }
     let offsets: Vec<[f64; 3]> = serde_json::from_value(installed["position_offsets_mm"].clone()).unwrap();
     assert_eq!(offsets.len(), 8);
     for k in 0..8 {

@@ -382,10 +382,14 @@ async fn refinement_jobs_start_run_cancel_and_install() {
     let offsets = json!(vec![[0.01, -0.02, 0.0]; 8]);
     assert_eq!(v["position_offsets_mm"], offsets);
     assert_eq!(v["tracker"]["sensor_offsets_mm"], offsets, "{v}");
+    assert_eq!(v["structure"]["method"], "refined", "{v}");
+    assert_eq!(v["tracker"]["structure"]["structure"], v["structure"], "the fake tracker's reply: {v}");
     assert_eq!(v["tracker_error"], Value::Null);
     let requests = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
     let sent: Vec<&Value> = requests.iter().filter(|r| r["op"] == "put_sensor_offsets").collect();
     assert_eq!(sent, [&json!({"op": "put_sensor_offsets", "offsets_mm": offsets})]);
+    let (_, structure) = call(app, "GET", "/api/v1/tracker/structure", None, None).await;
+    assert_eq!(structure["method"], "refined", "the tracker took the refined structure");
     // Both installs (the refused one and this) without a body: the job's document.
     let installs: Vec<&Value> = requests.iter().filter(|r| r["op"] == "refine_install").collect();
     assert_eq!(installs, [&json!({"op": "refine_install", "refinement": null}); 2]);
@@ -404,7 +408,7 @@ async fn a_refinement_installs_without_the_tracker_and_says_so() {
     assert_eq!(v["calibration"]["id"], "refined", "the acquisition's part is done: {v}");
     assert_eq!(v["tracker"], Value::Null);
     let error = v["tracker_error"].as_str().unwrap_or_else(|| panic!("no tracker_error: {v}"));
-    assert!(error.contains("magtrack-tracker is not running") && error.contains("positions"), "{error}");
+    assert!(error.contains("magtrack-tracker is not running") && error.contains("positions and structure"), "{error}");
     let requests = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
     assert_eq!(requests, [json!({"op": "refine_install", "refinement": doc})]);
 }

@@ -86,7 +86,8 @@ pub enum AcquisitionRequest {
     RefineCancel,
     /// Install a refinement: its corrections composed with the board calibration and applied
     /// as `calibration_load` applies one; reply: `{"calibration": the document in effect,
-    /// "position_offsets_mm": [[x, y, z], …]}` (the positions are the tracker's to apply).
+    /// "position_offsets_mm": [[x, y, z], …], "structure": the refined ⟨R⟩ (magtrack-structure
+    /// v1)}` (the positions and the structure are the tracker's to apply).
     RefineInstall {
         /// A `magtrack-calibration-refinement` v1 document; absent: the finished job's.
         #[serde(default)]

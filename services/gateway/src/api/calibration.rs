@@ -87,7 +87,9 @@ pub struct RefineInstalled {
     pub calibration: Value,
     /// The sensors' position corrections, mm, one [x, y, z] per sensor.
     pub position_offsets_mm: Vec<[f64; 3]>,
-    /// The tracker's reply to the positions (`{"sensor_offsets_mm": …}`), null if it failed.
+    /// The structure ⟨R⟩ refined with the corrections (a magtrack-structure v1 document).
+    pub structure: Value,
+    /// The tracker's replies, `{"sensor_offsets_mm": …, "structure": …}`; null if it failed.
     pub tracker: Option<Value>,
     /// Why the tracker did not take the positions (e.g. not running), null if it did: the
     /// calibration is installed all the same; PUT again once the tracker runs.
@@ -162,8 +164,9 @@ pub async fn refine_cancel(State(s): State<AppState>) -> ApiResult {
 
 /// Install a refinement: the finished job's (no body), or the document given. The acquisition
 /// applies its corrections composed with the board calibration; then the tracker moves the
-/// sensors to the refined positions (if it cannot, `tracker_error` says why and the
-/// calibration stays installed). 409: no finished job and no document.
+/// sensors to the refined positions and takes the refined structure ⟨R⟩ (if it cannot,
+/// `tracker_error` says why and the calibration stays installed). 409: no finished job and no
+/// document.
 #[utoipa::path(put, path = "/api/v1/calibration/refine", tag = "calibration", security(("bearer" = [])),
     request_body(content = Option<RefinementDoc>, description = "A magtrack-calibration-refinement version 1 document, or nothing"),
     responses((status = 200, body = RefineInstalled, description = "What is in effect"), Errors))]
@@ -175,15 +178,26 @@ pub async fn refine_install(State(s): State<AppState>, body: Result<Bytes, Bytes
     let Json(installed) = acq(&s, AcquisitionRequest::RefineInstall { refinement }).await?;
     let offsets: Vec<[f64; 3]> = serde_json::from_value(installed["position_offsets_mm"].clone())
         .map_err(|e| ApiError::internal(format!("magtrack-acquisition: position_offsets_mm: {e}")))?;
-    let positions = TrackerRequest::PutSensorOffsets { offsets_mm: Some(offsets.clone()) };
+    let structure = installed["structure"].clone();
+    // The positions, then ⟨R⟩: both were refined with the corrections the acquisition now
+    // applies, and the tracker fits the corrected stream well only with both.
+    let tracker_part = async {
+        let positions = TrackerRequest::PutSensorOffsets { offsets_mm: Some(offsets.clone()) };
+        let Json(moved) = trk(&s, positions, None).await?;
+        let Json(fitted) = trk(&s, TrackerRequest::PutStructure { structure: structure.clone() }, None).await?;
+        Ok::<_, ApiError>(json!({"sensor_offsets_mm": moved["sensor_offsets_mm"], "structure": fitted}))
+    };
     // The calibration is in effect already; the tracker's part is reported, not a failure.
-    let (tracker, tracker_error) = match trk(&s, positions, None).await {
-        Ok(Json(v)) => (Some(v), None),
-        Err(e) => (None, Some(format!("the sensor positions were not applied: {} ({})", e.detail, e.code))),
+    let (tracker, tracker_error) = match tracker_part.await {
+        Ok(v) => (Some(v), None),
+        Err(e) => {
+            (None, Some(format!("the sensor positions and structure were not applied: {} ({})", e.detail, e.code)))
+        }
     };
     Ok(Json(json!({
         "calibration": installed["calibration"],
         "position_offsets_mm": offsets,
+        "structure": structure,
         "tracker": tracker,
         "tracker_error": tracker_error,
     })))

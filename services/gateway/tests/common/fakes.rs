@@ -304,9 +304,11 @@ fn acquisition(
                             Some(_) => {
                                 let doc = json!({"format": "magtrack-calibration", "version": 1, "id": "refined"});
                                 calibration = Some(doc.clone());
-                                Reply::done(
-                                    json!({"calibration": doc, "position_offsets_mm": vec![[0.01, -0.02, 0.0]; 8]}),
-                                )
+                                Reply::done(json!({
+                                    "calibration": doc,
+                                    "position_offsets_mm": vec![[0.01, -0.02, 0.0]; 8],
+                                    "structure": {"format": "magtrack-structure", "version": 1, "method": "refined"},
+                                }))
                             }
                         }
                     }
