@@ -18,7 +18,7 @@ use tracing::{info, warn};
 
 use crate::calibration::rfc3339;
 use crate::offline::recorded_samples;
-use crate::recording::Header;
+use crate::recording::{Header, Reader, Record};
 use crate::refinement::RefinementDoc;
 
 /// What a job writes next to its recording `NAME`: `NAME.refinement.json`.
@@ -204,6 +204,32 @@ fn check_positions(header: &Header, geometry: &Geometry) -> Result<(), String> {
     }
 }
 
+/// The refinement corrects what one board calibration left and is composed with it: samples
+/// converted with another (loaded, cleared or fitted during the recording, or a later segment
+/// started with another) would be corrected for the wrong one.
+fn check_one_calibration(segments: &[PathBuf], first: &Option<Value>) -> Result<(), String> {
+    let first = first.clone().unwrap_or(Value::Null);
+    for segment in segments {
+        let reader = Reader::open(segment).map_err(|e| format!("cannot read {}: {e:#}", segment.display()))?;
+        let name = segment.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if reader.header.calibration.clone().unwrap_or(Value::Null) != first {
+            return Err(format!(
+                "segment {name} was recorded with another calibration than the first; {ONE_CALIBRATION}"
+            ));
+        }
+        for record in reader {
+            if let Record::Calibration(v) = record
+                && v["calibration"] != first
+            {
+                return Err(format!("the calibration changed during {name}; {ONE_CALIBRATION}"));
+            }
+        }
+    }
+    Ok(())
+}
+
+const ONE_CALIBRATION: &str = "refine a recording made with one board calibration throughout";
+
 /// Reads, checks and refines the recording at `path`; writes the document next to it.
 fn refine_recording(
     path: &Path,
@@ -218,6 +244,7 @@ fn refine_recording(
         return Err(Stopped::Cancelled);
     }
     check_positions(&recorded.header, geometry).map_err(Stopped::Failed)?;
+    check_one_calibration(&recorded.segments, &recorded.header.calibration).map_err(Stopped::Failed)?;
     let k = geometry.len();
     // Saturated or unreadable sensors carry no field to refine on: such samples are left out,
     // as the tracker leaves them unfitted.

@@ -95,6 +95,20 @@ fn a_recording_is_refined_in_the_background_and_installed() {
     let why = failed.error.unwrap();
     assert!(why.contains("at least 1000"), "{why}");
 
+    // A recording during which the calibration changed: its samples have no one board
+    // calibration to compose a refinement with.
+    done(ipc.call(&AcquisitionRequest::RecordingStart { name: Some("mixed.mtrec".into()) }));
+    std::thread::sleep(Duration::from_millis(100));
+    done(ipc.call(&AcquisitionRequest::CalibrationClear));
+    std::thread::sleep(Duration::from_millis(100));
+    done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: board.clone() }));
+    done(ipc.call(&AcquisitionRequest::RecordingStop));
+    done(ipc.call(&start("mixed.mtrec")));
+    let (failed, _) = wait_ended(&ipc, Duration::from_secs(30));
+    assert_eq!(failed.state, RefineJobState::Failed, "{failed:?}");
+    let why = failed.error.unwrap();
+    assert!(why.contains("the calibration changed during mixed.mtrec"), "{why}");
+
     // ≈ 40 s of device time: 8,000 samples of the helical motion.
     done(ipc.call(&AcquisitionRequest::RecordingStart { name: Some("session.mtrec".into()) }));
     std::thread::sleep(Duration::from_secs(4));
