@@ -408,7 +408,11 @@ async fn a_refinement_installs_without_the_tracker_and_says_so() {
     assert_eq!(v["calibration"]["id"], "refined", "the acquisition's part is done: {v}");
     assert_eq!(v["tracker"], Value::Null);
     let error = v["tracker_error"].as_str().unwrap_or_else(|| panic!("no tracker_error: {v}"));
-    assert!(error.contains("magtrack-tracker is not running") && error.contains("positions and structure"), "{error}");
+    assert!(
+        error.contains("magtrack-tracker is not running")
+            && error.contains("neither the sensor positions nor the structure"),
+        "{error}"
+    );
     let requests = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
     assert_eq!(requests, [json!({"op": "refine_install", "refinement": doc})]);
 }

@@ -183,16 +183,19 @@ pub async fn refine_install(State(s): State<AppState>, body: Result<Bytes, Bytes
     // applies, and the tracker fits the corrected stream well only with both.
     let tracker_part = async {
         let positions = TrackerRequest::PutSensorOffsets { offsets_mm: Some(offsets.clone()) };
-        let Json(moved) = trk(&s, positions, None).await?;
-        let Json(fitted) = trk(&s, TrackerRequest::PutStructure { structure: structure.clone() }, None).await?;
-        Ok::<_, ApiError>(json!({"sensor_offsets_mm": moved["sensor_offsets_mm"], "structure": fitted}))
+        let Json(moved) = trk(&s, positions, None).await.map_err(|e| {
+            format!("neither the sensor positions nor the structure were applied: {} ({})", e.detail, e.code)
+        })?;
+        let Json(fitted) =
+            trk(&s, TrackerRequest::PutStructure { structure: structure.clone() }, None).await.map_err(|e| {
+                format!("the sensor positions were applied, the structure was not: {} ({})", e.detail, e.code)
+            })?;
+        Ok::<_, String>(json!({"sensor_offsets_mm": moved["sensor_offsets_mm"], "structure": fitted}))
     };
     // The calibration is in effect already; the tracker's part is reported, not a failure.
     let (tracker, tracker_error) = match tracker_part.await {
         Ok(v) => (Some(v), None),
-        Err(e) => {
-            (None, Some(format!("the sensor positions and structure were not applied: {} ({})", e.detail, e.code)))
-        }
+        Err(e) => (None, Some(e)),
     };
     Ok(Json(json!({
         "calibration": installed["calibration"],
