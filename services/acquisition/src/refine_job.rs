@@ -18,14 +18,11 @@ use tracing::{info, warn};
 
 use crate::calibration::rfc3339;
 use crate::offline::recorded_samples;
-use crate::recording::{Header, Reader, Record};
-use crate::refinement::RefinementDoc;
+use crate::recording::{Reader, Record};
+use crate::refinement::{RefinementDoc, check_recorded_array};
 
 /// What a job writes next to its recording `NAME`: `NAME.refinement.json`.
 pub const REFINEMENT_SUFFIX: &str = ".refinement.json";
-/// Largest difference between a recording's sensor positions and the configured ones, mm (the
-/// rule of `magtrack calibrate --refine`).
-const SAME_POSITION_MM: f64 = 1e-6;
 
 /// The job as both threads see it.
 #[derive(Debug, Default)]
@@ -182,28 +179,6 @@ impl Refiner {
     }
 }
 
-/// The recording's positions against the configured ones (a recording without any is taken
-/// as made with them).
-fn check_positions(header: &Header, geometry: &Geometry) -> Result<(), String> {
-    let Some(positions) =
-        header.geometry.get("sensors_mm").and_then(|v| serde_json::from_value::<Vec<[f64; 3]>>(v.clone()).ok())
-    else {
-        return Ok(());
-    };
-    let configured = geometry.sensors_mm();
-    let same = positions.len() == configured.len()
-        && positions.iter().zip(configured).all(|(a, b)| (Vec3::from(*a) - b).amax() < SAME_POSITION_MM);
-    if same {
-        Ok(())
-    } else {
-        Err(format!(
-            "the recording was made with {} sensors at other positions than the configured array's; \
-             start the acquisition with the --geometry of the array that recorded it",
-            positions.len()
-        ))
-    }
-}
-
 /// The refinement corrects what one board calibration left and is composed with it: samples
 /// converted with another (loaded, cleared or fitted during the recording, or a later segment
 /// started with another) would be corrected for the wrong one.
@@ -243,7 +218,7 @@ fn refine_recording(
     if cancel.load(Ordering::Relaxed) {
         return Err(Stopped::Cancelled);
     }
-    check_positions(&recorded.header, geometry).map_err(Stopped::Failed)?;
+    check_recorded_array(&recorded.header, geometry).map_err(Stopped::Failed)?;
     check_one_calibration(&recorded.segments, &recorded.header.calibration).map_err(Stopped::Failed)?;
     let k = geometry.len();
     // Saturated or unreadable sensors carry no field to refine on: such samples are left out,
@@ -286,9 +261,8 @@ fn refine_recording(
 /// Writes `value` to `file` through a hidden temporary file in the same folder and a rename:
 /// a reader sees the whole document or none.
 fn write_atomically(file: &Path, value: &Value) -> std::io::Result<()> {
-    let name = file.file_name().and_then(|n| n.to_str()).unwrap_or("refinement.json");
-    // A leading dot and `.partial`: what the acquisition removes at start if a kill left it.
-    let temporary = file.with_file_name(format!(".{name}.partial"));
+    // What the acquisition removes at start if a kill left it.
+    let temporary = crate::recording::partial_path(file);
     let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
     let written = (|| {
         let mut f = std::fs::File::create(&temporary)?;

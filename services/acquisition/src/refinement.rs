@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::calibration::{CalibrationDoc, FORMAT as CALIBRATION_FORMAT, SensorDoc, rfc3339};
+use crate::recording::Header;
 
 /// `format` of a refinement document.
 pub const REFINEMENT_FORMAT: &str = "magtrack-calibration-refinement";
@@ -19,6 +20,30 @@ pub const REFINEMENT_VERSION: u32 = 1;
 /// Largest difference between the configured positions a refinement was made for and the
 /// geometry it is applied to, mm.
 const SAME_POSITION_MM: f64 = 1e-6;
+
+fn same_position(recorded_mm: &[f64; 3], configured_mm: &Vec3) -> bool {
+    (configured_mm - Vec3::from(*recorded_mm)).amax() <= SAME_POSITION_MM
+}
+
+/// Checks that a recording's header holds `geometry`'s sensor positions (a header without any
+/// is taken as made with them): a refinement is for the array that recorded its data.
+pub fn check_recorded_array(header: &Header, geometry: &Geometry) -> Result<(), String> {
+    let Some(positions) =
+        header.geometry.get("sensors_mm").and_then(|v| serde_json::from_value::<Vec<[f64; 3]>>(v.clone()).ok())
+    else {
+        return Ok(());
+    };
+    let configured = geometry.sensors_mm();
+    if positions.len() == configured.len() && positions.iter().zip(configured).all(|(r, c)| same_position(r, c)) {
+        Ok(())
+    } else {
+        Err(format!(
+            "the recording was made with {} sensors at other positions than the configured array's; \
+             use the --geometry of the array that recorded it",
+            positions.len()
+        ))
+    }
+}
 
 fn rows(m: &Mat3) -> [[f64; 3]; 3] {
     [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]])
@@ -173,7 +198,7 @@ impl RefinementDoc {
             ));
         }
         for (k, (s, r)) in geometry.sensors_mm().iter().zip(&self.sensors_mm).enumerate() {
-            if (s - Vec3::from(*r)).amax() > SAME_POSITION_MM {
+            if !same_position(r, s) {
                 return Err(format!(
                     "sensor {k} is configured at {:?} mm; the refinement was made for {r:?} mm (another array)",
                     [s.x, s.y, s.z]

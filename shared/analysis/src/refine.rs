@@ -8,6 +8,8 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use magtrack_acquisition::RefinementDoc;
+use magtrack_acquisition::recording::Header;
+use magtrack_acquisition::refinement::check_recorded_array;
 use magtrack_physics::{Geometry, RefineOptions, RefineProgress, Structure, Vec3};
 use serde_json::Value;
 
@@ -29,21 +31,12 @@ pub struct RefineRequest {
     pub fixed_positions: bool,
 }
 
-/// What a recording's header says about the board that made it.
-struct RecordedBoard {
-    device_info: Option<Value>,
-    sensors_mm: Option<Vec<[f64; 3]>>,
-    calibration: Option<Value>,
-}
-
-/// The board of a recording (None for a samples CSV).
-fn recording_facts(path: &Path) -> anyhow::Result<Option<RecordedBoard>> {
+/// A recording's header (None for a samples CSV).
+fn recording_header(path: &Path) -> anyhow::Result<Option<Header>> {
     if !crate::recordings::is_recording(path) {
         return Ok(None);
     }
-    let header = magtrack_acquisition::recording::Reader::open(path)?.header;
-    let sensors_mm = header.geometry.get("sensors_mm").and_then(|v| serde_json::from_value(v.clone()).ok());
-    Ok(Some(RecordedBoard { device_info: header.device_info, sensors_mm, calibration: header.calibration }))
+    Ok(Some(magtrack_acquisition::recording::Reader::open(path)?.header))
 }
 
 fn serial(info: &Option<Value>) -> Option<String> {
@@ -66,21 +59,10 @@ pub fn run(request: &RefineRequest) -> anyhow::Result<()> {
     let mut board: Option<(PathBuf, Option<Value>)> = None;
     let mut calibrations: Vec<Option<Value>> = Vec::new();
     for input in &request.inputs {
-        if let Some(RecordedBoard { device_info: info, sensors_mm, calibration }) = recording_facts(input)? {
-            calibrations.push(calibration);
-            if let Some(positions) = sensors_mm {
-                let configured: Vec<[f64; 3]> = geometry.sensors_mm().iter().map(|s| [s.x, s.y, s.z]).collect();
-                let same = positions.len() == configured.len()
-                    && positions.iter().zip(&configured).all(|(a, b)| (0..3).all(|i| (a[i] - b[i]).abs() < 1e-6));
-                if !same {
-                    bail!(
-                        "{}: recorded with {} sensors at other positions than the configuration's; \
-                         give the --geometry of the array that recorded it",
-                        input.display(),
-                        positions.len()
-                    );
-                }
-            }
+        if let Some(header) = recording_header(input)? {
+            check_recorded_array(&header, &geometry).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+            calibrations.push(header.calibration);
+            let info = header.device_info;
             match &board {
                 Some((first, first_info)) if serial(first_info) != serial(&info) => bail!(
                     "{} was recorded by board {} and {} by board {}: a refinement is for one board",
