@@ -8,7 +8,7 @@ use magtrack_physics::{Config, GazeReference, Geometry, Mat3, ModelName, RealMag
 use magtrack_simulator::motion::Motion;
 use magtrack_simulator::{MotionSpec, Scenario};
 use magtrack_tracker::engine::{Engine, Outcome};
-use magtrack_wire::control::{Reply, TrackMode, TrackerRequest};
+use magtrack_wire::control::{Reply, TrackMode, TrackerRequest, TrackerState};
 use magtrack_wire::payload::{POSE_ACQUIRED, POSE_LOCKED, POSE_TWIN_SWAPPED};
 use magtrack_wire::{Pose, Sample};
 use nalgebra::{Rotation3, UnitQuaternion};
@@ -430,4 +430,36 @@ fn sensor_offsets_move_the_array_the_fits_use() {
     }
     assert_eq!(engine.sensor_offsets_mm(), None);
     assert_eq!(engine.geometry().sensors_mm(), configured.sensors_mm());
+}
+
+#[test]
+fn an_absurd_structure_is_refused_and_never_locks() {
+    let mut run = Run::new("helical", 200.0);
+    let absurd = serde_json::json!({"format": "magtrack-structure", "version": 1, "r11_mam2": 1e308, "r12_mm": 1e308,
+        "r22_mm": 1e308, "r13_mam2": 1e308, "r23_mam2": 1e308, "r33_mam2": 1e308});
+    // Fitting with one anyway (the configured structure of an engine that tracked in 15
+    // parameters, switched to 9): the fits overflow, and no pose may claim a lock.
+    let r = Mat3::from_element(1e308).upper_triangle();
+    let mut engine = Engine::new(&run.geometry, Structure { r }, TrackMode::Full);
+    for _ in 0..50 {
+        let (sample, _, _) = run.next();
+        engine.process(&sample, 0, || 0);
+    }
+    assert_eq!(engine.state(), TrackerState::Tracking);
+    let _ = engine.request(TrackerRequest::SetMode { mode: TrackMode::Rigid });
+    let mut statuses = std::collections::BTreeMap::new();
+    for _ in 0..200 {
+        let (sample, _, _) = run.next();
+        let (pose, _) = engine.process(&sample, 0, || 0);
+        *statuses.entry(pose.status).or_insert(0) += 1;
+    }
+    assert_eq!(statuses.get(&POSE_LOCKED), None, "{statuses:?}");
+    // The document is refused, naming the field and its range.
+    let mut engine = Engine::new(&run.geometry, Structure { r: run.structure }, TrackMode::Rigid);
+    match engine.request(TrackerRequest::PutStructure { structure: absurd }) {
+        Outcome::Now(Reply::Error(e)) => {
+            assert!(e.detail.contains("r11_mam2") && e.detail.contains("allowed"), "{e:?}")
+        }
+        other => panic!("{other:?}"),
+    }
 }

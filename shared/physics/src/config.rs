@@ -9,6 +9,7 @@ use crate::field_model::{FieldModel, ModelName};
 use crate::magnet::{MAX_POLARISATION_T, MagnetSpec, RealMagnets};
 use crate::model::{DualDipole, Geometry, RigidPose};
 use crate::rotation::EulerZxz;
+use crate::structure::MIN_NON_COPLANARITY;
 use crate::{Mat3, Vec3};
 
 /// The TOML text of the shipped defaults.
@@ -183,13 +184,13 @@ impl Assembly {
             return Err(invalid("m2_mam2", "m1 is the stronger dipole by definition: need m2_mam2 <= m1_mam2"));
         }
         let (a, b, g) = (self.alpha_deg.to_radians(), self.beta_deg.to_radians(), self.gamma_deg.to_radians());
-        if !(a.sin() > 1e-3) {
+        if !(a.sin() > MIN_NON_COPLANARITY) {
             return Err(invalid(
                 "alpha_deg",
                 format!("{} given; need 0 < α < 180 (D must not be parallel to m1)", self.alpha_deg),
             ));
         }
-        if !(g.cos().abs() > 1e-3) {
+        if !(g.cos().abs() > MIN_NON_COPLANARITY) {
             return Err(invalid(
                 "gamma_deg",
                 format!("{} given; γ = 90 puts m2 in the plane of m1 and D", self.gamma_deg),

@@ -3,6 +3,7 @@
 //! and the SVD precision figures e, f of eq. (6).
 
 use std::collections::VecDeque;
+use std::ops::RangeInclusive;
 
 use nalgebra::Rotation3;
 use serde::{Deserialize, Serialize};
@@ -188,18 +189,65 @@ impl Structure {
                 format!("{:?} version {} given; expected {STRUCTURE_FORMAT:?} version 1", f.format, f.version),
             ));
         }
-        let values = [f.r11_mam2, f.r12_mm, f.r22_mm, f.r13_mam2, f.r23_mam2, f.r33_mam2];
-        if !values.iter().all(|v| v.is_finite()) {
-            return Err(invalid("structure", "every entry must be a finite number"));
-        }
-        if !(f.r11_mam2 > 0.0 && f.r22_mm > 0.0 && f.r33_mam2 != 0.0) {
-            return Err(invalid(
-                "structure",
-                "need r11_mam2 > 0, r22_mm > 0 and r33_mam2 != 0 (a non-coplanar triplet)",
-            ));
-        }
-        Ok(Self { r: Mat3::new(f.r11_mam2, f.r12_mm, f.r13_mam2, 0.0, f.r22_mm, f.r23_mam2, 0.0, 0.0, f.r33_mam2) })
+        let r = Mat3::new(f.r11_mam2, f.r12_mm, f.r13_mam2, 0.0, f.r22_mm, f.r23_mam2, 0.0, 0.0, f.r33_mam2);
+        check_plausible(&r)?;
+        Ok(Self { r })
     }
+}
+
+/// The moments |m1|, |m2| a structure may have, mA·m²: from a 0.2 mm cube of Nd-Fe-B to about
+/// a 1 cm one (the shipped assembly's are 2.666 and 1.332).
+pub const STRUCTURE_MOMENT_MAM2: RangeInclusive<f64> = 0.01..=1000.0;
+/// The separation |D| a structure may have, mm: two magnets side by side up to well beyond
+/// the array's size (the shipped assembly's is 18.85).
+pub const STRUCTURE_SEPARATION_MM: RangeInclusive<f64> = 0.5..=200.0;
+/// The least sin∠(m1, D) and |cos γ| (m2 out of the plane of m1 and D): a (nearly) coplanar
+/// triplet has no orientation to fit. The configured assembly's α and γ are held to it too.
+pub const MIN_NON_COPLANARITY: f64 = 1e-3;
+
+/// Checks that an upper-triangular R is a structure the fits can use: finite, each moment and
+/// the separation in their plausible range, and not coplanar (right- or left-handed alike).
+/// `Structure::from_file` applies it, so every structure document (the tracker's control
+/// requests, `--structure FILE`, the gateway's PUT) is held to the same rule.
+pub fn check_plausible(r: &Mat3) -> Result<(), crate::Error> {
+    use crate::error::invalid;
+    let [r11, r12, r22, r13, r23, r33] = R_ENTRIES.map(|(i, j)| r[(i, j)]);
+    if ![r11, r12, r22, r13, r23, r33].iter().all(|v| v.is_finite()) {
+        return Err(invalid("structure", "every entry must be a finite number"));
+    }
+    let (m1, d, m2) = (r11, r12.hypot(r22), r13.hypot(r23).hypot(r33));
+    let range = |what: &'static str, name: &str, value: f64, allowed: &RangeInclusive<f64>, unit: &str| {
+        if allowed.contains(&value) {
+            Ok(())
+        } else {
+            Err(invalid(
+                what,
+                format!("{name} = {value} {unit} given; allowed {}–{} {unit}", allowed.start(), allowed.end()),
+            ))
+        }
+    };
+    range("r11_mam2", "|m1| = r11_mam2", m1, &STRUCTURE_MOMENT_MAM2, "mA·m²")?;
+    range("r12_mm, r22_mm", "|D|", d, &STRUCTURE_SEPARATION_MM, "mm")?;
+    range("r13_mam2, r23_mam2, r33_mam2", "|m2|", m2, &STRUCTURE_MOMENT_MAM2, "mA·m²")?;
+    if !(r22 / d >= MIN_NON_COPLANARITY) {
+        return Err(invalid(
+            "r22_mm",
+            format!(
+                "r22_mm / |D| = {} given; allowed at least {MIN_NON_COPLANARITY} (D must not lie along m1)",
+                r22 / d
+            ),
+        ));
+    }
+    if !(r33.abs() / m2 >= MIN_NON_COPLANARITY) {
+        return Err(invalid(
+            "r33_mam2",
+            format!(
+                "|r33_mam2| / |m2| = {} given; allowed at least {MIN_NON_COPLANARITY} (m2 must not lie in the plane of m1 and D; negative: left-handed)",
+                r33.abs() / m2
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Non-orthogonality of B = M⟨R⟩⁻¹ (paper eq. 6): both zero for an exact rotation.
