@@ -1,5 +1,6 @@
 //! The bearer token: every state-changing request (PUT, POST, DELETE) needs
-//! `Authorization: Bearer <token>`, compared in constant time. GETs are open.
+//! `Authorization: Bearer <token>` (the scheme case-insensitive, RFC 9110 §11.1), compared in
+//! constant time. GETs are open.
 
 use axum::extract::{Request, State};
 use axum::http::{Method, header};
@@ -21,18 +22,27 @@ pub fn generate_token() -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// The credentials of an `Authorization` value of the Bearer scheme: RFC 9110 §11.4 allows
+/// any case for the scheme and one or more spaces before the credentials (`None`: another
+/// scheme, or nothing after it).
+pub fn bearer_credentials(value: &str) -> Option<&str> {
+    let (scheme, rest) = value.split_once(' ')?;
+    let token = rest.trim_matches(' ');
+    (scheme.eq_ignore_ascii_case("bearer") && !token.is_empty()).then_some(token)
+}
+
 /// The middleware.
 pub async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
     if matches!(*request.method(), Method::GET | Method::HEAD | Method::OPTIONS) {
         return next.run(request).await;
     }
     let given = request.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
-    match given.and_then(|v| v.strip_prefix("Bearer ")) {
+    match given.and_then(bearer_credentials) {
         None => ApiError::unauthorized(
             "Authorization: missing; state-changing requests need the header Authorization: Bearer <token>",
         )
         .into_response(),
-        Some(token) if token_matches(&state.token, token.trim()) => next.run(request).await,
+        Some(token) if token_matches(&state.token, token) => next.run(request).await,
         Some(_) => ApiError::unauthorized("Authorization: wrong token").into_response(),
     }
 }

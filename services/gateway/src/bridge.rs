@@ -84,7 +84,8 @@ enum CallError {
 
 #[derive(Debug)]
 struct Call {
-    request: Value,
+    /// Encoded on the caller's side, where a request too long for the payload is a 413.
+    request: Box<JsonMessage>,
     timeout: Duration,
     reply: oneshot::Sender<Result<Reply, CallError>>,
 }
@@ -199,7 +200,13 @@ impl Bridge {
         request: &impl serde::Serialize,
         timeout: Option<Duration>,
     ) -> Result<Value, ApiError> {
-        let request = serde_json::to_value(request).map_err(|e| ApiError::internal(e.to_string()))?;
+        let request = Box::new(JsonMessage::encode(request).map_err(|e| match e {
+            WireError::TooLong { len, capacity } => ApiError::payload_too_large(format!(
+                "the request to {} is {len} bytes as compact JSON; a control message holds at most {capacity}",
+                target.service()
+            )),
+            e => ApiError::internal(e.to_string()),
+        })?);
         let timeout = timeout.unwrap_or(self.timeout);
         let (tx, rx) = oneshot::channel();
         let sender = match target {
@@ -389,14 +396,10 @@ fn control_thread(name: &str, calls: Receiver<Call>, stop: &AtomicBool, ready: R
         }
         while in_flight.len() < max_in_flight {
             let Some(call) = queue.pop_front() else { break };
-            let sent = JsonMessage::encode(&call.request).map_err(|e| CallError::Ipc(e.to_string())).and_then(|m| {
-                client
-                    .loan_uninit()
-                    .map_err(|e| CallError::Ipc(format!("{e:?}")))?
-                    .write_payload(m)
-                    .send()
-                    .map_err(|e| CallError::Ipc(format!("{e:?}")))
-            });
+            let sent = client
+                .loan_uninit()
+                .map_err(|e| CallError::Ipc(format!("{e:?}")))
+                .and_then(|p| p.write_payload(*call.request).send().map_err(|e| CallError::Ipc(format!("{e:?}"))));
             match sent {
                 Ok(pending) if pending.number_of_server_connections() == 0 => {
                     let _ = call.reply.send(Err(CallError::NotRunning));

@@ -23,6 +23,11 @@ pub struct Config {
     /// http://127.0.0.1:PORT and http://localhost:PORT.
     #[arg(long = "allow-origin")]
     pub allow_origins: Vec<String>,
+    /// A host name (or address) the Host header may name besides the loopback ones (localhost,
+    /// 127.0.0.1, [::1]) and the listen address, with any port: the name a reverse proxy or
+    /// the network uses for the gateway; repeatable. Other Host values get 421 (DNS rebinding).
+    #[arg(long = "allowed-host")]
+    pub allowed_hosts: Vec<String>,
     /// Deadline of a control call, ms.
     #[arg(long, default_value_t = 2000)]
     pub control_timeout_ms: u64,
@@ -52,6 +57,7 @@ impl Default for Config {
             namespace: None,
             recordings: PathBuf::from("recordings"),
             allow_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
             control_timeout_ms: 2000,
             request_timeout_s: 10,
             queue: 64,

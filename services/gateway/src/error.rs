@@ -13,7 +13,8 @@ use utoipa::ToSchema;
 #[derive(Debug, Clone, Serialize, serde::Deserialize, ToSchema)]
 pub struct ErrorBody {
     /// A stable code: invalid_value, unauthorized, forbidden, not_found, method_not_allowed,
-    /// conflict, payload_too_large, unsupported_media_type, service_unavailable, overloaded,
+    /// conflict, payload_too_large, unsupported_media_type, misdirected_request,
+    /// service_unavailable, overloaded,
     /// timeout, insufficient_storage, internal.
     pub error: String,
     /// What was wrong and, for bad input, the field and what is allowed.
@@ -57,6 +58,18 @@ impl ApiError {
     pub fn not_found(detail: impl Into<String>) -> Self {
         Self::new(StatusCode::NOT_FOUND, "not_found", detail)
     }
+    /// 413: `detail` says which limit (see `BODY_LIMIT_BYTES`, `JSON_CAPACITY`).
+    pub fn payload_too_large(detail: impl std::fmt::Display) -> Self {
+        Self::new(StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", format!("body: {detail}"))
+    }
+    /// 413: a body over `BODY_LIMIT_BYTES`, wherever it was noticed.
+    pub fn body_too_large() -> Self {
+        Self::payload_too_large(format!(
+            "at most {} bytes allowed (and a document's compact JSON must fit a {}-byte control message)",
+            crate::BODY_LIMIT_BYTES,
+            magtrack_wire::payload::JSON_CAPACITY
+        ))
+    }
     /// 503: a magtrack service is not running.
     pub fn unavailable(detail: impl Into<String>) -> Self {
         Self::new(StatusCode::SERVICE_UNAVAILABLE, "service_unavailable", detail)
@@ -85,12 +98,19 @@ impl From<ControlError> for ApiError {
     }
 }
 
+impl From<magtrack_physics::Error> for ApiError {
+    fn from(e: magtrack_physics::Error) -> Self {
+        match e {
+            magtrack_physics::Error::Invalid { what, detail } => Self::invalid(what, detail),
+            other => Self::bad_request(other.to_string()),
+        }
+    }
+}
+
 impl From<JsonRejection> for ApiError {
     fn from(r: JsonRejection) -> Self {
         match r.status() {
-            StatusCode::PAYLOAD_TOO_LARGE => {
-                Self::new(StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", "body: at most 1 MiB allowed")
-            }
+            StatusCode::PAYLOAD_TOO_LARGE => Self::body_too_large(),
             StatusCode::UNSUPPORTED_MEDIA_TYPE => Self::new(
                 StatusCode::UNSUPPORTED_MEDIA_TYPE,
                 "unsupported_media_type",
@@ -124,6 +144,7 @@ pub fn code_for(status: StatusCode) -> &'static str {
         StatusCode::CONFLICT => "conflict",
         StatusCode::PAYLOAD_TOO_LARGE => "payload_too_large",
         StatusCode::UNSUPPORTED_MEDIA_TYPE => "unsupported_media_type",
+        StatusCode::MISDIRECTED_REQUEST => "misdirected_request",
         StatusCode::REQUEST_TIMEOUT | StatusCode::GATEWAY_TIMEOUT => "timeout",
         StatusCode::SERVICE_UNAVAILABLE => "service_unavailable",
         StatusCode::INSUFFICIENT_STORAGE => "insufficient_storage",

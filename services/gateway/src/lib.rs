@@ -19,6 +19,8 @@ pub mod config;
 pub mod error;
 /// Each stream's fan-out to the WebSocket clients' queues.
 pub mod fanout;
+/// The Host check (DNS rebinding).
+pub mod host;
 /// The browser page.
 pub mod page;
 /// The WebSocket streams.
@@ -51,8 +53,10 @@ pub use crate::bridge::Bridge;
 pub use crate::config::Config;
 pub use crate::error::ApiError;
 
-/// Largest request body.
-pub const BODY_LIMIT: usize = 1 << 20;
+/// Largest request body, bytes. Every body is a document for a control message of
+/// `JSON_CAPACITY` bytes, checked exactly when the message is encoded (413); the body may be
+/// four times that so that a pretty-printed document whose compact form fits is taken.
+pub const BODY_LIMIT_BYTES: usize = 4 * magtrack_wire::payload::JSON_CAPACITY;
 
 /// The gateway's own counters.
 #[derive(Debug)]
@@ -99,6 +103,8 @@ pub struct Inner {
     pub token: String,
     /// Allowed browser origins (CORS and WebSocket).
     pub origins: Vec<String>,
+    /// Allowed Host values.
+    pub hosts: host::AllowedHosts,
     /// The iceoryx2 bridge.
     pub bridge: Bridge,
     /// Counters.
@@ -125,7 +131,8 @@ impl AppState {
         let names = config.namespace.as_deref().map(Names::new).unwrap_or_else(Names::from_env);
         let bridge = Bridge::start(&names, config.control_timeout())?;
         let origins = config.origins(port);
-        Ok(Self(Arc::new(Inner { config, token, origins, bridge, counters: Counters::default(), shutdown })))
+        let hosts = host::AllowedHosts::new(config.listen, port, &config.allowed_hosts);
+        Ok(Self(Arc::new(Inner { config, token, origins, hosts, bridge, counters: Counters::default(), shutdown })))
     }
 }
 
@@ -150,6 +157,10 @@ async fn error_shape(response: Response) -> Response {
         .is_some_and(|v| v.starts_with("application/json"));
     if !(status.is_client_error() || status.is_server_error()) || is_json {
         return response;
+    }
+    if status == StatusCode::PAYLOAD_TOO_LARGE {
+        // tower-http's own reply (a Content-Length over the limit) does not name the limit.
+        return ApiError::body_too_large().into_response();
     }
     let (parts, body) = response.into_parts();
     let text = axum::body::to_bytes(body, 64 * 1024).await.unwrap_or_default();
@@ -203,7 +214,9 @@ pub fn app(state: AppState) -> Router {
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), auth::require_token))
-        .layer(RequestBodyLimitLayer::new(BODY_LIMIT))
+        // Before the token and the body: a foreign Host gets nothing else.
+        .layer(middleware::from_fn_with_state(state.clone(), host::require_own_host))
+        .layer(RequestBodyLimitLayer::new(BODY_LIMIT_BYTES))
         .layer(
             ServiceBuilder::new()
                 .layer(HandleErrorLayer::new(handle_error))

@@ -2,81 +2,13 @@
 
 mod common;
 
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::Ordering;
 
-use axum::Router;
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
+use common::app::{TOKEN, assert_error, call, raw, setup, setup_with};
 use common::fakes;
-use http_body_util::BodyExt;
-use magtrack_gateway::{AppState, Config, app};
 use serde_json::{Value, json};
-use tower::ServiceExt;
-
-const TOKEN: &str = "test-token-0123456789";
-
-fn namespace() -> String {
-    static N: AtomicU32 = AtomicU32::new(0);
-    format!("gw-router-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
-}
-
-struct Setup {
-    app: Router,
-    fakes: Option<fakes::Fakes>,
-    _dir: tempfile::TempDir,
-}
-
-fn setup(with_fakes: bool) -> Setup {
-    setup_with(with_fakes.then(fakes::Options::default))
-}
-
-/// The router against the fakes of `options` (their recordings folder: the test's).
-fn setup_with(options: Option<fakes::Options>) -> Setup {
-    let ns = namespace();
-    let dir = tempfile::tempdir().unwrap();
-    let fakes = options.map(|o| fakes::start(&ns, fakes::Options { recordings: dir.path().to_owned(), ..o }));
-    let config = Config { namespace: Some(ns), recordings: dir.path().to_owned(), ..Config::default() };
-    let (_tx, rx) = tokio::sync::watch::channel(false);
-    std::mem::forget(_tx);
-    let state = AppState::new(config, TOKEN.into(), 8750, rx).unwrap();
-    // Let the status subscribers see the fakes' first status.
-    std::thread::sleep(std::time::Duration::from_millis(300));
-    Setup { app: app(state), fakes, _dir: dir }
-}
-
-async fn raw(app: &Router, request: Request<Body>) -> (StatusCode, Vec<u8>, axum::http::HeaderMap) {
-    let response = app.clone().oneshot(request).await.unwrap();
-    let status = response.status();
-    let headers = response.headers().clone();
-    let body = response.into_body().collect().await.unwrap().to_bytes().to_vec();
-    (status, body, headers)
-}
-
-async fn call(app: &Router, method: &str, path: &str, body: Option<Value>, token: Option<&str>) -> (StatusCode, Value) {
-    let mut b = Request::builder().method(method).uri(path);
-    if let Some(t) = token {
-        b = b.header(header::AUTHORIZATION, format!("Bearer {t}"));
-    }
-    let request = match body {
-        Some(v) => b.header(header::CONTENT_TYPE, "application/json").body(Body::from(v.to_string())).unwrap(),
-        None => b.body(Body::empty()).unwrap(),
-    };
-    let (status, body, _) = raw(app, request).await;
-    let value = if body.is_empty() {
-        Value::Null
-    } else {
-        serde_json::from_slice(&body).unwrap_or(Value::String(String::from_utf8_lossy(&body).into()))
-    };
-    (status, value)
-}
-
-fn assert_error(status: StatusCode, body: &Value, expected: StatusCode, code: &str, mentions: &str) {
-    assert_eq!(status, expected, "{body}");
-    assert_eq!(body["error"], code, "{body}");
-    let detail = body["detail"].as_str().unwrap_or_else(|| panic!("no detail: {body}"));
-    assert!(detail.contains(mentions), "detail {detail:?} should mention {mentions:?}");
-    assert_eq!(body.as_object().unwrap().len(), 2, "only error and detail: {body}");
-}
 
 /// Every state-changing route (method, path, a valid body).
 fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
@@ -95,7 +27,12 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("PUT", "/api/v1/calibration/refine", Some(json!({"format": "magtrack-calibration-refinement", "version": 1}))),
         ("PUT", "/api/v1/tracker/mode", Some(json!({"mode": "9"}))),
         ("POST", "/api/v1/tracker/identify", Some(json!({"samples": 10}))),
-        ("PUT", "/api/v1/tracker/structure", Some(json!({"format": "magtrack-structure", "version": 1}))),
+        (
+            "PUT",
+            "/api/v1/tracker/structure",
+            Some(json!({"format": "magtrack-structure", "version": 1, "r11_mam2": 2.666, "r12_mm": 3.273,
+                        "r22_mm": 18.564, "r13_mam2": 0.394, "r23_mam2": 0.228, "r33_mam2": 1.252})),
+        ),
         ("POST", "/api/v1/tracker/gaze-reference", Some(json!({"samples": 5, "direction": [0, 0, 1]}))),
         ("DELETE", "/api/v1/tracker/gaze-reference", None),
         ("POST", "/api/v1/tracker/reset", None),

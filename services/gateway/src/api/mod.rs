@@ -77,15 +77,56 @@ pub(crate) type ApiResult = Result<Json<Value>, ApiError>;
 
 /// Checks `r` against the contract's limits, then asks the acquisition.
 pub(crate) async fn acq(s: &AppState, r: AcquisitionRequest) -> ApiResult {
-    r.validate()?;
-    Ok(Json(s.bridge.call(Target::Acquisition, &r, None).await?))
+    r.validate().map_err(ApiError::from).map_err(in_routes)?;
+    Ok(Json(s.bridge.call(Target::Acquisition, &r, None).await.map_err(in_routes)?))
 }
 
 /// Checks `r` against the contract's limits, then asks the tracker (within `timeout`, or the
 /// default).
 pub(crate) async fn trk(s: &AppState, r: TrackerRequest, timeout: Option<Duration>) -> ApiResult {
-    r.validate()?;
-    Ok(Json(s.bridge.call(Target::Tracker, &r, timeout).await?))
+    r.validate().map_err(ApiError::from).map_err(in_routes)?;
+    Ok(Json(s.bridge.call(Target::Tracker, &r, timeout).await.map_err(in_routes)?))
+}
+
+/// The control operations a service's message may name (e.g. "send calibration_start first"),
+/// and the route that does the same: a REST client is told the route.
+const ROUTES_OF_OPERATIONS: [(&str, &str); 17] = [
+    ("set_config", "PUT /api/v1/acquisition/config"),
+    ("calibration_start", "POST /api/v1/calibration/start"),
+    ("calibration_finish", "POST /api/v1/calibration/finish"),
+    ("calibration_load", "PUT /api/v1/calibration"),
+    ("calibration_clear", "DELETE /api/v1/calibration"),
+    ("recording_start", "POST /api/v1/recordings/start"),
+    ("recording_stop", "POST /api/v1/recordings/stop"),
+    ("refine_start", "POST /api/v1/calibration/refine"),
+    ("refine_status", "GET /api/v1/calibration/refine"),
+    ("refine_cancel", "DELETE /api/v1/calibration/refine"),
+    ("refine_install", "PUT /api/v1/calibration/refine"),
+    ("set_mode", "PUT /api/v1/tracker/mode"),
+    ("identify_structure", "POST /api/v1/tracker/identify"),
+    ("put_structure", "PUT /api/v1/tracker/structure"),
+    ("set_gaze_reference", "POST /api/v1/tracker/gaze-reference"),
+    ("clear_gaze_reference", "DELETE /api/v1/tracker/gaze-reference"),
+    ("reset_lock", "POST /api/v1/tracker/reset"),
+];
+
+/// `e` with every operation its detail names (as a whole word) replaced by its route.
+fn in_routes(mut e: ApiError) -> ApiError {
+    let word = |c: char| c.is_ascii_alphanumeric() || c == '_';
+    for (operation, route) in ROUTES_OF_OPERATIONS {
+        let mut out = String::with_capacity(e.detail.len());
+        let mut rest = e.detail.as_str();
+        while let Some(i) = rest.find(operation) {
+            let (before, after) = (&rest[..i], &rest[i + operation.len()..]);
+            let whole = !before.ends_with(word) && !after.starts_with(word);
+            out.push_str(before);
+            out.push_str(if whole { route } else { operation });
+            rest = after;
+        }
+        out.push_str(rest);
+        e.detail = out;
+    }
+    e
 }
 
 /// `axum::Json` whose rejections are `ApiError`s (400, 413, 415 with `{error, detail}`).
@@ -118,7 +159,7 @@ fn kind(v: &Value) -> &'static str {
 pub(crate) fn optional_body<T: DeserializeOwned + Default>(body: Result<Bytes, BytesRejection>) -> Result<T, ApiError> {
     let body = body.map_err(|e| {
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError::new(StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", "body: at most 1 MiB allowed")
+            ApiError::body_too_large()
         } else {
             ApiError::bad_request(format!("body: {}", e.body_text()))
         }
@@ -184,14 +225,20 @@ pub struct Errors;
 
 impl utoipa::IntoResponses for Errors {
     fn responses() -> BTreeMap<String, RefOr<utoipa::openapi::response::Response>> {
+        let too_large = format!(
+            "Body over {} bytes, or a request whose compact JSON exceeds the {}-byte control message that carries it to the service",
+            crate::BODY_LIMIT_BYTES,
+            magtrack_wire::payload::JSON_CAPACITY
+        );
         [
             ("400", "Bad input: `detail` names the field and what is allowed"),
             ("401", "State-changing request without the right bearer token"),
             ("404", "Not found"),
             ("405", "Method not allowed"),
             ("409", "Not possible in the current state"),
-            ("413", "Body over 1 MiB"),
+            ("413", too_large.as_str()),
             ("415", "Body not application/json"),
+            ("421", "The Host header names another host (DNS rebinding); `detail` lists the allowed ones"),
             ("500", "A service failed"),
             ("503", "A magtrack service is not running, the device is not connected, or the gateway is overloaded"),
             ("504", "The service did not reply in time"),

@@ -77,7 +77,8 @@ pub async fn recording_stop(State(s): State<AppState>) -> ApiResult {
     acq(&s, AcquisitionRequest::RecordingStop).await
 }
 
-/// The recordings folder's files (read by the gateway) and the recording state.
+/// The recordings folder's files (read by the gateway; regular files only: `DirEntry::metadata`
+/// does not follow symbolic links, and links are not served) and the recording state.
 #[utoipa::path(get, path = "/api/v1/recordings", tag = "recordings", responses((status = 200, body = RecordingList), Errors))]
 pub async fn recordings(State(s): State<AppState>) -> Result<Json<RecordingList>, ApiError> {
     let dir = s.config.recordings.clone();
@@ -98,6 +99,39 @@ pub async fn recordings(State(s): State<AppState>) -> Result<Json<RecordingList>
     Ok(Json(RecordingList { folder: dir.display().to_string(), recordings: list, state }))
 }
 
+/// Opens the recording `name` (a checked name: no directories) of `folder`: a regular file
+/// inside it, never a symbolic link or what one points to. The file opened is the one looked
+/// at (same device and inode), so a link swapped in between is refused as well.
+async fn open_recording(
+    folder: &std::path::Path,
+    name: &str,
+) -> Result<(tokio::fs::File, std::fs::Metadata), ApiError> {
+    use std::os::unix::fs::MetadataExt;
+    let absent = || {
+        ApiError::not_found(format!(
+            "name: no recording {name:?} (only regular files of the folder are served, no symbolic links)"
+        ))
+    };
+    let failed = |e: std::io::Error| ApiError::internal(format!("{name}: {e}"));
+    let path = folder.join(name);
+    let looked = match tokio::fs::symlink_metadata(&path).await {
+        Ok(m) if m.file_type().is_file() => m,
+        Ok(_) => return Err(absent()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(absent()),
+        Err(e) => return Err(failed(e)),
+    };
+    let file = match tokio::fs::File::open(&path).await {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(absent()),
+        Err(e) => return Err(failed(e)),
+    };
+    let meta = file.metadata().await.map_err(failed)?;
+    if !meta.is_file() || (meta.dev(), meta.ino()) != (looked.dev(), looked.ino()) {
+        return Err(absent());
+    }
+    Ok((file, meta))
+}
+
 /// Download a recording.
 #[utoipa::path(get, path = "/api/v1/recordings/{name}", tag = "recordings",
     params(("name" = String, Path, pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$", description = "File name")),
@@ -108,18 +142,7 @@ pub async fn recording_download(
 ) -> Result<Response, ApiError> {
     let Path(name) = name.map_err(|e| ApiError::bad_request(format!("name: {}", e.body_text())))?;
     check_name(&name)?;
-    let path = s.config.recordings.join(&name);
-    let file = match tokio::fs::File::open(&path).await {
-        Ok(f) => f,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(ApiError::not_found(format!("name: no recording {name:?}")));
-        }
-        Err(e) => return Err(ApiError::internal(format!("{name}: {e}"))),
-    };
-    let meta = file.metadata().await.map_err(|e| ApiError::internal(format!("{name}: {e}")))?;
-    if !meta.is_file() {
-        return Err(ApiError::not_found(format!("name: no recording {name:?}")));
-    }
+    let (file, meta) = open_recording(&s.config.recordings, &name).await?;
     let stream = futures_util::stream::unfold(file, |mut file| async move {
         use tokio::io::AsyncReadExt;
         let mut buf = vec![0u8; 64 * 1024];

@@ -13,6 +13,9 @@ use utoipa::openapi::Schema;
 use super::openapi::integer_within;
 use super::{ApiJson, ApiResult, Errors, document, integer_field, trk};
 use crate::AppState;
+use crate::error::ApiError;
+use magtrack_physics::Structure;
+use magtrack_physics::structure::StructureFile;
 
 /// The `format` of a structure document.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
@@ -22,8 +25,9 @@ pub enum StructureFormat {
     MagtrackStructure,
 }
 
-/// A structure document ⟨R⟩ (documented here by its header; the tracker checks the rest:
-/// r11_mam2, r12_mm, r22_mm, r13_mam2, r23_mam2, r33_mam2).
+/// A structure document ⟨R⟩ (documented here by its header; the rest — r11_mam2, r12_mm,
+/// r22_mm, r13_mam2, r23_mam2, r33_mam2 — is checked by `magtrack_physics::Structure::from_file`,
+/// here and in the tracker: finite, |m1| and |m2| 0.01–1000 mA·m², |D| 0.5–200 mm, not coplanar).
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 pub struct StructureDoc {
     /// "magtrack-structure".
@@ -124,12 +128,19 @@ pub async fn get_structure(State(s): State<AppState>) -> ApiResult {
     trk(&s, TrackerRequest::GetStructure, None).await
 }
 
-/// Use a structure document.
+/// Use a structure document. Its values must make a structure the fits can use (400 naming the
+/// field and the allowed range otherwise): finite; |m1| = r11_mam2 and |m2| 0.01–1000 mA·m²;
+/// |D| 0.5–200 mm; not coplanar (r22_mm / |D| and |r33_mam2| / |m2| at least 0.001; r33_mam2
+/// negative for a left-handed triplet).
 #[utoipa::path(put, path = "/api/v1/tracker/structure", tag = "tracker", security(("bearer" = [])),
     request_body(content = StructureDoc, description = "A magtrack-structure version 1 document"),
     responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
 pub async fn put_structure(State(s): State<AppState>, ApiJson(doc): ApiJson<Value>) -> ApiResult {
     let structure = document(doc, "magtrack-structure")?;
+    // The tracker applies the same rule; checked here too so that nothing absurd is relayed.
+    let file: StructureFile =
+        serde_json::from_value(structure.clone()).map_err(|e| ApiError::invalid("structure", e))?;
+    Structure::from_file(&file)?;
     trk(&s, TrackerRequest::PutStructure { structure }, None).await
 }
 
