@@ -144,10 +144,9 @@ impl Acquisition {
                         Reply::Done { value: self.load_calibration(cal) }
                     }
                     // The session goes on collecting: turn the array some more and finish again.
-                    Err(e @ magtrack_physics::calibration::CalibrationError::TooFewSamples { .. }) => {
-                        conflict(&format!("{e}; the session continues"))
-                    }
-                    Err(e) => Reply::Error(ControlError::invalid("calibration", format!("{e}; the session continues"))),
+                    // What the fit lacks (samples, orientations, an ellipsoid) is the session's
+                    // state, not a bad request: a conflict, whichever it is.
+                    Err(e) => conflict(&format!("{e}; the session continues")),
                 }
             }
             AcquisitionRequest::CalibrationGet => {

@@ -80,6 +80,19 @@ fn bad_values_are_refused_and_change_nothing() {
         }
         other => panic!("{other:?}"),
     }
+    // Enough samples of a static array: too few orientations, which is the session's state
+    // (turn the array some more), not a bad request — 409 as for too few samples.
+    let deadline = std::time::Instant::now() + Duration::from_secs(15);
+    let e = loop {
+        std::thread::sleep(Duration::from_millis(500));
+        match ipc.call(&AcquisitionRequest::CalibrationFinish) {
+            Reply::Error(e) if e.detail.contains("samples collected") && std::time::Instant::now() < deadline => {}
+            Reply::Error(e) => break e,
+            other => panic!("{other:?}"),
+        }
+    };
+    assert_eq!(e.kind, ErrorKind::Conflict, "{e:?}");
+    assert!(e.detail.contains("the session continues"), "{}", e.detail);
     drop(sim);
 }
 

@@ -103,8 +103,8 @@ pub async fn calibration_start(State(s): State<AppState>) -> ApiResult {
     acq(&s, AcquisitionRequest::CalibrationStart).await
 }
 
-/// Finish the session: fit, apply, reply with the calibration document (409: too few samples,
-/// the session goes on).
+/// Finish the session: fit, apply, reply with the calibration document (409 without a session,
+/// and while it has too few samples or orientations: the session goes on).
 #[utoipa::path(post, path = "/api/v1/calibration/finish", tag = "calibration", security(("bearer" = [])),
     responses((status = 200, body = Value, description = "The calibration document"), Errors))]
 pub async fn calibration_finish(State(s): State<AppState>) -> ApiResult {
