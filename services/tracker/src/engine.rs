@@ -4,6 +4,7 @@
 
 use magtrack_physics::stats::Summary;
 use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet_angles};
+use magtrack_physics::track::SampleTime;
 use magtrack_physics::{
     Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
 };
@@ -194,7 +195,10 @@ impl Engine {
         let usable = k == self.geometry.len() && sample.all_sensors_valid();
         let estimate = if usable {
             let field: Vec<Vec3> = sample.field_ut[..k].iter().map(|b| Vec3::from(*b)).collect();
-            Some(self.tracker.update(&field))
+            // seq and device time let the tracker see a gap (loss, skipped samples, a restart)
+            // and lock afresh rather than warm-start from an unrelated pose.
+            let at = SampleTime { seq: sample.seq, device_time_us: sample.device_time_us };
+            Some(self.tracker.update_at(&field, at))
         } else {
             None
         };

@@ -1,6 +1,17 @@
 //! Tracking a stream of samples: lock on the first, warm-start each fit from the previous
 //! output, keep the twin labels continuous, and detect a lost lock from the residual.
 //!
+//! Continuity rule: a warm start, and with it the paper's continuity labels (swap when
+//! D₍ₙ₋₁₎·Dₙ < 0), is taken only from a recent, close pose. A gap since the last locked sample
+//! beyond [`MAX_GAP_US`] of device time or [`MAX_SEQ_STEP`] sequence numbers (or either going
+//! back: a restart) drops the lock before the fit; a warm fit that moved beyond [`MAX_STEP_MM`]
+//! or turned beyond [`MAX_TURN_DEG`] from the previous pose is a jump, and the sample is locked
+//! afresh. Between unrelated poses the sign of D₍ₙ₋₁₎·Dₙ means nothing, and a warm fit from the
+//! previous pose often converges to the twin (a quarter of 300 unrelated poses in a row were
+//! labelled the wrong way round without this rule). A fresh lock labels by strength
+//! (m1 the stronger); a 15-parameter warm fit whose |m2| exceeds [`STRENGTH_MARGIN`] × |m1| is
+//! relabelled, which catches a wrong label that passed the jump test by chance.
+//!
 //! Lost-lock rule: a warm fit is suspect when its RMS residual exceeds both `lost_factor` × the
 //! median of the recent accepted residuals and the absolute `lost_floor_ut`. Real data has a
 //! residual floor of calibration and model error well above the sensor noise; comparing with the
@@ -21,6 +32,45 @@ use crate::stats::median;
 use crate::structure::{Structure, qr};
 use crate::uncertainty::{covariance9, covariance15, std_devs};
 use crate::{Mat3, Vec3};
+
+/// Longest interval of device time between a locked sample and the next across which the track
+/// continues, µs. The fastest saccades turn the eye at ≈900 °/s: in 50 ms that is the
+/// [`MAX_TURN_DEG`] the continuity labels are trusted across. A stream at 20 Sa/s (with the
+/// clock's jitter) or slower is therefore locked afresh at most samples (≈1.5 ms each), labelled
+/// by strength.
+pub const MAX_GAP_US: u64 = 50_000;
+/// Largest step of `seq` between a locked sample and the next across which the track continues:
+/// 50 ms at the board's fastest rate, 200 Sa/s (at lower rates [`MAX_GAP_US`] is the tighter).
+pub const MAX_SEQ_STEP: u64 = 10;
+/// Largest move of r between two samples of a continuing track, mm: a lens 12 mm in front of the
+/// eye's centre turning [`MAX_TURN_DEG`] moves 9.2 mm.
+pub const MAX_STEP_MM: f64 = 10.0;
+/// Largest turn of the assembly's frame between two samples of a continuing track, degrees: half
+/// the 90° at which D₍ₙ₋₁₎·Dₙ changes sign, and 2.5× the step of the fastest saccade (≈900 °/s)
+/// at 50 Sa/s (18°; 9° at 100 Sa/s, 4.5° at 200 Sa/s).
+pub const MAX_TURN_DEG: f64 = 45.0;
+/// A 15-parameter warm fit is relabelled when |m2| > this × |m1|: a clear contradiction of the
+/// labels (the paper's pair is 2:1; fitted moments are good to ≪ 1 %), which magnets of nearly
+/// equal strength never reach, so their labels stay with continuity.
+pub const STRENGTH_MARGIN: f64 = 1.2;
+
+/// When a sample was taken, for the gap rule: the board's sequence number and time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SampleTime {
+    /// The board's sequence number.
+    pub seq: u64,
+    /// The board's time of the measurement, µs.
+    pub device_time_us: u64,
+}
+
+impl SampleTime {
+    /// Whether a track may continue from a locked sample at `self` to one at `next`.
+    pub fn continues_to(&self, next: &SampleTime) -> bool {
+        next.seq >= self.seq
+            && next.seq - self.seq <= MAX_SEQ_STEP
+            && next.device_time_us.abs_diff(self.device_time_us) <= MAX_GAP_US
+    }
+}
 
 /// Which model is fitted.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -100,9 +150,10 @@ pub struct Estimate {
     pub rotation: Rotation3<f64>,
     /// How the fit went.
     pub report: FitReport,
-    /// A fresh lock was adopted at this sample (the first, or after a lost lock).
+    /// A fresh lock was adopted at this sample (the first, after a lost lock, a gap or a jump).
     pub acquired: bool,
-    /// The twin labels were swapped at this sample to keep D continuous.
+    /// The twin labels of the warm fit were swapped at this sample: to keep D continuous, or
+    /// (15 parameters) because the strengths contradicted them.
     pub twin_swapped: bool,
     /// Standard deviations of (r, B_geo, m1, D, m2) (15) — in units mm, µT, mA·m², mm, mA·m².
     pub std15: Option<SVector<f64, 15>>,
@@ -119,6 +170,10 @@ pub struct Tracker {
     options: TrackerOptions,
     previous: Option<DualDipole>,
     previous_rotation: Option<Rotation3<f64>>,
+    /// When the previous pose was taken, if the caller said (`update_at`).
+    previous_at: Option<SampleTime>,
+    /// When the sample being tracked was taken.
+    current_at: Option<SampleTime>,
     recent_rms: VecDeque<f64>,
     lock_losses: u64,
 }
@@ -133,6 +188,8 @@ impl Tracker {
             options,
             previous: None,
             previous_rotation: None,
+            previous_at: None,
+            current_at: None,
             recent_rms: VecDeque::with_capacity(options.history),
             lock_losses: 0,
         }
@@ -153,6 +210,7 @@ impl Tracker {
     pub fn reset(&mut self) {
         self.previous = None;
         self.previous_rotation = None;
+        self.previous_at = None;
         self.recent_rms.clear();
     }
 
@@ -166,38 +224,118 @@ impl Tracker {
         self.lock_losses
     }
 
-    /// Tracks one sample (one field vector per sensor, µT, array frame).
+    /// Tracks one sample (one field vector per sensor, µT, array frame) of a stream with no
+    /// timing: the jump rule applies, the gap rule cannot (see [`Tracker::update_at`]).
     pub fn update(&mut self, sample: &[Vec3]) -> Estimate {
+        self.track(sample, None)
+    }
+
+    /// Tracks one sample taken `at`: after a gap (see [`SampleTime::continues_to`]) since the
+    /// last locked sample the lock is dropped and this one is locked afresh.
+    pub fn update_at(&mut self, sample: &[Vec3], at: SampleTime) -> Estimate {
+        self.track(sample, Some(at))
+    }
+
+    fn track(&mut self, sample: &[Vec3], at: Option<SampleTime>) -> Estimate {
         if self.geometry.check_sample(sample).is_err() {
             return self.unfitted(Status::InvalidSample, sample);
         }
+        // An invalid sample above leaves the lock alone: the gap is counted from the last locked one.
+        if let (Some(now), Some(then)) = (at, self.previous_at)
+            && !then.continues_to(&now)
+        {
+            self.reset();
+        }
+        self.current_at = at;
         let Some(previous) = self.previous else {
             return match self.fresh(sample) {
-                Some(est) if est.report.rms_ut <= self.options.max_lock_rms_ut => self.accept(est, true, sample),
+                Some(est) if est.report.rms_ut <= self.options.max_lock_rms_ut => self.accept(est, true),
                 _ => self.unfitted(Status::NoLock, sample),
             };
         };
         let warm = self.warm(sample, &previous);
         if !self.suspect(&warm) {
-            return self.accept(warm, false, sample);
+            return match self.continued(&warm, &previous, sample) {
+                Some(est) => self.accept(est, false),
+                None => {
+                    let fresh = self.fresh(sample);
+                    self.relock(&warm, fresh, sample)
+                }
+            };
         }
-        match self.fresh(sample) {
+        let fresh = self.fresh(sample);
+        match fresh {
             Some(fresh) if fresh.report.rms_ut < 0.5 * warm.report.rms_ut || !warm.pose.is_finite() => {
                 self.lock_losses += 1;
                 self.recent_rms.clear();
                 if fresh.report.rms_ut <= self.options.max_lock_rms_ut {
-                    self.accept(fresh, true, sample)
+                    self.accept(fresh, true)
                 } else {
                     self.reset();
                     self.unfitted(Status::NoLock, sample)
                 }
             }
-            _ if warm.pose.is_finite() => self.accept(warm, false, sample),
+            _ if warm.pose.is_finite() => match self.continued(&warm, &previous, sample) {
+                Some(est) => self.accept(est, false),
+                None => self.relock(&warm, fresh, sample),
+            },
             _ => {
                 self.reset();
                 self.unfitted(Status::NoLock, sample)
             }
         }
+    }
+
+    /// The warm fit `est` labelled from `previous` — by continuity (15 parameters; a 9-parameter
+    /// fit's labels are the structure's), then by strength where that contradicts them by
+    /// [`STRENGTH_MARGIN`] — or `None` when it moved or turned beyond what the assembly can
+    /// between two samples: then continuity says nothing.
+    fn continued(&self, est: &Estimate, previous: &DualDipole, sample: &[Vec3]) -> Option<Estimate> {
+        let full = est.parameters == 15;
+        let (pose, mut swapped) =
+            if full { est.pose.labelled_by_continuity(&previous.d_mm) } else { (est.pose, false) };
+        let step_mm = (pose.r_mm - previous.r_mm).norm();
+        let turn_rad = match (frame(previous), frame(&pose)) {
+            (Some(before), Some(after)) => (before.inverse() * after).angle(),
+            _ => std::f64::consts::PI,
+        };
+        if !(step_mm <= MAX_STEP_MM && turn_rad <= MAX_TURN_DEG.to_radians()) {
+            return None;
+        }
+        // Checked after the jump test: a relabelled pose moves by D, which is no jump.
+        swapped ^= full && pose.m2_mam2.norm() > STRENGTH_MARGIN * pose.m1_mam2.norm();
+        let mut est = if swapped { self.swapped(est, sample) } else { *est };
+        est.twin_swapped = swapped;
+        Some(est)
+    }
+
+    /// After a jump: the better of the fresh lock of this sample and the warm fit labelled by
+    /// strength (the lock's rule), so a lock that misses does not throw away a good fit.
+    fn relock(&mut self, warm: &Estimate, fresh: Option<Estimate>, sample: &[Vec3]) -> Estimate {
+        let warm = self.by_strength(warm, sample);
+        let best = match fresh {
+            Some(fresh) if fresh.report.rms_ut <= warm.report.rms_ut || !warm.pose.is_finite() => fresh,
+            _ => warm,
+        };
+        if best.pose.is_finite() && best.report.rms_ut <= self.options.max_lock_rms_ut {
+            self.accept(best, true)
+        } else {
+            self.reset();
+            self.unfitted(Status::NoLock, sample)
+        }
+    }
+
+    /// `est` labelled by strength (15 parameters; 9 as it is).
+    fn by_strength(&self, est: &Estimate, sample: &[Vec3]) -> Estimate {
+        if est.parameters == 15 && est.pose.labelled_by_strength().1 { self.swapped(est, sample) } else { *est }
+    }
+
+    /// The 15-parameter `est` with its labels swapped, refitted where the field model tells the
+    /// magnets apart.
+    fn swapped(&self, est: &Estimate, sample: &[Vec3]) -> Estimate {
+        let refit =
+            swapped_labels(&self.geometry, sample, &Fit15 { pose: est.pose, report: est.report }, &self.options.fit);
+        Estimate { pose: refit.pose, report: refit.report, ..*est }
     }
 
     fn suspect(&self, est: &Estimate) -> bool {
@@ -209,19 +347,12 @@ impl Tracker {
         est.report.rms_ut > self.options.lost_factor * level && est.report.rms_ut > self.options.lost_floor_ut
     }
 
-    fn accept(&mut self, mut est: Estimate, acquired: bool, sample: &[Vec3]) -> Estimate {
-        if !acquired && let Some(prev) = self.previous {
-            let (pose, swapped) = est.pose.labelled_by_continuity(&prev.d_mm);
-            if swapped && est.parameters == 15 {
-                let fit = Fit15 { pose: est.pose, report: est.report };
-                let refit = swapped_labels(&self.geometry, sample, &fit, &self.options.fit);
-                (est.pose, est.report) = (refit.pose, refit.report);
-            } else {
-                est.pose = pose;
-            }
-            est.twin_swapped = swapped;
-        }
+    /// Adopts a labelled estimate as the new previous pose.
+    fn accept(&mut self, mut est: Estimate, acquired: bool) -> Estimate {
         est.acquired = acquired;
+        if acquired {
+            est.twin_swapped = false;
+        }
         if est.parameters == 15 {
             est.rotation = qr(&est.pose.moment_matrix()).map(|d| d.q).unwrap_or_else(Rotation3::identity);
             self.previous_rotation = None;
@@ -243,6 +374,7 @@ impl Tracker {
         }
         self.recent_rms.push_back(est.report.rms_ut);
         self.previous = Some(est.pose);
+        self.previous_at = self.current_at;
         est
     }
 
@@ -315,6 +447,11 @@ impl Tracker {
             std9: None,
         }
     }
+}
+
+/// The state's frame: Q of the QR of M (U itself for U·⟨R⟩, ⟨R⟩ upper triangular).
+fn frame(pose: &DualDipole) -> Option<Rotation3<f64>> {
+    qr(&pose.moment_matrix()).map(|d| d.q)
 }
 
 /// The rotation U with M ≈ U·R for a 15-parameter state and structure R.
