@@ -87,5 +87,9 @@ fn config_from(cli: Cli) -> anyhow::Result<Config> {
 /// Runs the command line `args` (the program name first) to its exit code.
 pub fn main(args: impl IntoIterator<Item = std::ffi::OsString>) -> ExitCode {
     let cli = Cli::try_parse_from(args).unwrap_or_else(|e| e.exit());
-    magtrack_process::service_main("magtrack-acquisition", |shutdown| crate::run(config_from(cli)?, shutdown))
+    magtrack_process::service_main("magtrack-acquisition", |shutdown| {
+        // Bad options do not heal by a restart.
+        let config = config_from(cli).map_err(|e| magtrack_process::ConfigError::new(format!("{e:#}")))?;
+        crate::run(config, shutdown)
+    })
 }

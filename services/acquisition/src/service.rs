@@ -13,7 +13,7 @@ use magtrack_process::Shutdown;
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{AcquisitionStatus, LinkState, RecordingState};
 use serde_json::{Value, json};
-use tracing::{debug, info, warn};
+use tracing::{info, warn};
 
 use crate::board_client::{BoardClient, BoardError};
 use crate::calibration::Calibration;
@@ -68,6 +68,9 @@ pub struct Acquisition {
     pub next_attempt: Instant,
     pub backoff: Duration,
     pub connected_once: bool,
+    /// Why the device is not connected (the last open, connect or link error), for the status
+    /// and to log each new reason once.
+    pub not_connected_why: Option<String>,
     pub replay: Option<Replay>,
     pub pipe: Pipeline,
     /// The configured array (`--geometry`): what a refinement is made and installed for.
@@ -109,6 +112,7 @@ impl Acquisition {
             next_attempt: now,
             backoff: BACKOFF_MIN,
             connected_once: false,
+            not_connected_why: None,
             replay,
             pipe,
             geometry,
@@ -243,6 +247,7 @@ impl Acquisition {
     fn disconnect(&mut self, why: &str) {
         if self.link.take().is_some() {
             warn!("device lost: {why}");
+            self.not_connected_why = Some(format!("device lost: {why}"));
         }
         self.backoff = BACKOFF_MIN;
         self.next_attempt = Instant::now() + BACKOFF_MIN;
@@ -262,7 +267,7 @@ impl Acquisition {
         let mut link = match DeviceLink::open(&path, id, self.tx.clone()) {
             Ok(l) => l,
             Err(e) => {
-                debug!(device = %path.display(), "cannot open: {e}");
+                self.not_connected(format!("cannot open {}: {e}", path.display()));
                 schedule(self);
                 return;
             }
@@ -280,15 +285,26 @@ impl Acquisition {
                     self.pipe.stats.counters.reconnects += 1;
                 }
                 self.connected_once = true;
+                self.not_connected_why = None;
                 self.backoff = BACKOFF_MIN;
                 self.pipe.set_config(acquisition_config(&confirmed));
             }
             Err(e) => {
-                warn!(device = %path.display(), "connection failed: {e}");
+                self.not_connected(format!("connection to {} failed: {e}", path.display()));
                 drop(link);
                 schedule(self);
             }
         }
+    }
+
+    /// Notes why the device is not connected; a reason differing from the last is logged once
+    /// (a missing device is retried every few seconds, and says so once, not at every try; the
+    /// link's change to down is the warning, with this reason).
+    fn not_connected(&mut self, why: String) {
+        if self.not_connected_why.as_deref() != Some(why.as_str()) {
+            info!("{why}; retrying");
+        }
+        self.not_connected_why = Some(why);
     }
 
     pub(crate) fn device_info(&self) -> Option<Value> {
@@ -326,7 +342,10 @@ impl Acquisition {
             epoch: self.pipe.settings.epoch,
             last_frame_ns: self.pipe.stats.last_frame_ns(),
         };
-        let (link, changed) = self.link_monitor.judge(view, &self.pipe.stats.counters);
+        let (mut link, changed) = self.link_monitor.judge(view, &self.pipe.stats.counters);
+        if !connected && let (SourceConfig::Device(_), Some(why)) = (&self.config.source, &self.not_connected_why) {
+            link.reason = format!("not connected: {why}");
+        }
         if changed {
             match link.state {
                 LinkState::Ok => info!("link ok {}", link.reason),

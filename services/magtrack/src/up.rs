@@ -1,37 +1,43 @@
 //! `magtrack up`: the whole system as separate processes — the simulated (or a real) board,
-//! acquisition, tracker and gateway — supervised: a crashed child is restarted with backoff,
-//! Ctrl-C or SIGTERM stops them all cleanly, stale iceoryx2 resources are removed at start.
+//! acquisition, tracker and gateway — checked before anything starts (`preflight`), then
+//! supervised: a crashed child is restarted with backoff, one failing on its configuration
+//! stops the system, Ctrl-C or SIGTERM stops the children in turn (consumers first).
 //! The children are this same executable (`magtrack __service NAME …`), so one build has them.
 
 use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use magtrack_process::Shutdown;
 use serde::Deserialize;
 
+/// What `--scenario` says (a test checks it names every built-in scenario).
+const SCENARIO_HELP: &str = "The simulated board's scenario: static, circular, helical, eye, calibration, refine, \
+refine-eye, or a scenario TOML file (services/simulator/SCENARIOS.md) [default: helical]";
+
 /// Arguments of `magtrack up` (each overrides its key of the configuration file).
 #[derive(Debug, clap::Args)]
 pub struct UpArgs {
-    /// Configuration TOML (every key documented in deploy/magtrack.toml); defaults if absent.
+    /// Configuration TOML (every key documented in deploy/magtrack.toml) [default: none, the
+    /// defaults shown there].
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// A real board's serial device (instead of the simulated board).
+    /// A real board's serial device, e.g. /dev/ttyACM0 [default: none, the simulated board].
     #[arg(long)]
     pub device: Option<String>,
-    /// The simulated board's scenario.
-    #[arg(long)]
+    #[arg(long, help = SCENARIO_HELP)]
     pub scenario: Option<String>,
-    /// The gateway's address.
+    /// The gateway's address, IP:PORT (port 0: any free port) [default: 127.0.0.1:8750].
     #[arg(long)]
     pub listen: Option<String>,
-    /// The iceoryx2 namespace.
+    /// The iceoryx2 namespace; two systems on one machine need two [default: none].
     #[arg(long)]
     pub namespace: Option<String>,
-    /// The simulated board's speed (device time per real time).
+    /// The simulated board's speed (device time per real time) [default: 1].
     #[arg(long)]
     pub speed: Option<f64>,
 }
@@ -86,13 +92,14 @@ pub struct GatewaySection {
 pub struct SupervisorSection {
     pub restart_backoff_ms: u64,
     pub restart_backoff_max_ms: u64,
+    pub give_up_after: u32,
 }
 
 impl Default for UpConfig {
     fn default() -> Self {
         Self {
             namespace: String::new(),
-            run_dir: PathBuf::from(".magtrack"),
+            run_dir: PathBuf::new(),
             geometry: String::new(),
             board: BoardSection::default(),
             acquisition: AcquisitionSection::default(),
@@ -133,7 +140,7 @@ impl Default for GatewaySection {
 
 impl Default for SupervisorSection {
     fn default() -> Self {
-        Self { restart_backoff_ms: 100, restart_backoff_max_ms: 1000 }
+        Self { restart_backoff_ms: 100, restart_backoff_max_ms: 1000, give_up_after: 5 }
     }
 }
 
@@ -159,6 +166,9 @@ impl UpConfig {
         if let Some(n) = &args.namespace {
             config.namespace = n.clone();
         }
+        if config.run_dir.as_os_str().is_empty() {
+            config.run_dir = state_base().join(namespace_label(&config.namespace));
+        }
         if let Some(s) = args.speed {
             config.board.speed = s;
         }
@@ -173,7 +183,21 @@ impl UpConfig {
         {
             bail!("supervisor: need 0 < restart_backoff_ms <= restart_backoff_max_ms");
         }
+        if config.supervisor.give_up_after == 0 {
+            bail!("supervisor.give_up_after = 0; must be at least 1");
+        }
         Ok(config)
+    }
+
+    /// The gateway's address, checked.
+    pub fn listen_addr(&self) -> anyhow::Result<SocketAddr> {
+        self.gateway.listen.parse::<SocketAddr>().map_err(|_| {
+            anyhow::anyhow!(
+                "gateway.listen (--listen) = {:?} is not an address; give IP:PORT, e.g. 127.0.0.1:8750 \
+                 (port 0: any free port)",
+                self.gateway.listen
+            )
+        })
     }
 
     /// The device the acquisition opens: the real board, or the simulated board's link.
@@ -248,6 +272,94 @@ impl UpConfig {
 /// child asks the kernel to stop it when `up` dies.
 pub const PARENT_ENV: &str = "MAGTRACK_UP_PID";
 
+/// Where `up` keeps its runtime state (device link, factory calibration, the namespace locks):
+/// `$XDG_RUNTIME_DIR/magtrack`, else `<temp>/magtrack-<uid>`; never the working folder.
+pub fn state_base() -> PathBuf {
+    match std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
+        Some(dir) if dir.is_dir() => dir.join("magtrack"),
+        _ => std::env::temp_dir().join(format!("magtrack-{}", rustix::process::getuid().as_raw())),
+    }
+}
+
+/// A namespace as a file name ("" is `default`).
+fn namespace_label(namespace: &str) -> String {
+    if namespace.is_empty() { "default".into() } else { namespace.replace(['/', '\\'], "_") }
+}
+
+/// The namespace's lock, held while this `up` runs (the kernel drops it when the process dies,
+/// so a crashed `up` leaves nothing stale); the file says the holder's pid.
+#[derive(Debug)]
+struct NamespaceLock {
+    _file: std::fs::File,
+}
+
+impl NamespaceLock {
+    fn take(namespace: &str) -> anyhow::Result<Self> {
+        use std::io::{Read, Seek, Write};
+        let dir = state_base();
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let path = dir.join(format!("{}.lock", namespace_label(namespace)));
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                let shown = if namespace.is_empty() {
+                    "the default namespace".to_owned()
+                } else {
+                    format!("namespace {namespace:?}")
+                };
+                bail!(
+                    "{shown} is in use by a running magtrack up (pid {}); stop it, or start this one \
+                     in another namespace with --namespace NAME (and another --listen address)",
+                    holder.trim()
+                );
+            }
+            Err(std::fs::TryLockError::Error(e)) => {
+                return Err(e).with_context(|| format!("cannot lock {}", path.display()));
+            }
+        }
+        file.set_len(0)?;
+        file.rewind()?;
+        write!(file, "{}", std::process::id())?;
+        Ok(Self { _file: file })
+    }
+}
+
+/// Everything `up` checks before it starts a child, each failure naming what to change: the
+/// namespace is free (no other `up` holds it), the listen address is an address and free, the
+/// scenario exists; a real device that does not exist (yet) is a warning (acquisition keeps
+/// trying, and its status says why the link is down).
+fn preflight(config: &UpConfig) -> anyhow::Result<NamespaceLock> {
+    let lock = NamespaceLock::take(&config.namespace)?;
+    let addr = config.listen_addr()?;
+    if addr.port() != 0 {
+        std::net::TcpListener::bind(addr).map_err(|e| {
+            anyhow::anyhow!(
+                "cannot listen on {addr} (gateway.listen, --listen): {e}; another program (or magtrack \
+                 up) uses it: stop it, or choose another address with --listen"
+            )
+        })?;
+    }
+    if config.board.device.is_empty() {
+        magtrack_simulator::Scenario::load(&config.board.scenario).map_err(|e| anyhow::anyhow!("--scenario: {e:#}"))?;
+    } else if !Path::new(&config.board.device).exists() {
+        eprintln!(
+            "magtrack: warning: device {} does not exist (yet); acquisition keeps trying to open it, \
+             and its status shows the link down with the reason",
+            config.board.device
+        );
+    }
+    Ok(lock)
+}
+
 /// One supervised child.
 struct Supervised {
     name: &'static str,
@@ -255,8 +367,17 @@ struct Supervised {
     child: Option<Child>,
     started: Instant,
     crashes: u32,
+    /// Failed exits in a row, each soon after its start (a crash loop).
+    quick_failures: u32,
     restart_at: Option<Instant>,
+    /// The child's last error line (`…: error: …`).
+    last_error: Arc<Mutex<Option<String>>>,
 }
+
+/// A child that failed within this time of its start counts towards giving up.
+const QUICK_FAILURE: Duration = Duration::from_secs(10);
+/// How long a stopping child gets before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(3);
 
 /// A line a child prints on stdout that `up` reads: the gateway's address.
 enum Said {
@@ -280,6 +401,7 @@ fn spawn(
     name: &'static str,
     args: &[String],
     said: &mpsc::Sender<Said>,
+    last_error: &Arc<Mutex<Option<String>>>,
 ) -> anyhow::Result<Child> {
     let mut child = Command::new(exe)
         .arg("__service")
@@ -310,8 +432,12 @@ fn spawn(
             }
         }
     });
+    let last_error = last_error.clone();
     std::thread::spawn(move || {
         for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if line.contains(": error: ") {
+                *last_error.lock().unwrap() = Some(line.clone());
+            }
             eprintln!("[{name}] {line}");
         }
     });
@@ -324,9 +450,11 @@ fn terminate(child: &Child) {
     }
 }
 
-/// Runs `magtrack up` until SIGINT or SIGTERM.
+/// Runs `magtrack up` until SIGINT or SIGTERM, or until a child fails on its configuration or
+/// in a loop (then stops the others and returns the error).
 pub fn run(args: &UpArgs) -> anyhow::Result<()> {
     let config = UpConfig::load(args)?;
+    let _lock = preflight(&config)?;
     let shutdown = Shutdown::on_signals().context("cannot install the signal handler")?;
     std::fs::create_dir_all(&config.run_dir).with_context(|| format!("cannot create {}", config.run_dir.display()))?;
     std::fs::create_dir_all(&config.acquisition.recordings)
@@ -344,7 +472,9 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
             child: None,
             started: Instant::now(),
             crashes: 0,
+            quick_failures: 0,
             restart_at: Some(Instant::now()),
+            last_error: Arc::default(),
         })
         .collect();
     let board_link = config.board.device.is_empty().then(|| config.device());
@@ -354,25 +484,55 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
         (t, _) => t.to_owned(),
     };
     let (mut url, mut announced) = (None, false);
-    while !shutdown.is_requested() {
+    let mut failure: Option<anyhow::Error> = None;
+    'supervise: while !shutdown.is_requested() {
         for c in children.iter_mut() {
             if let Some(child) = &mut c.child
                 && let Ok(Some(status)) = child.try_wait()
             {
-                if c.started.elapsed() >= Duration::from_secs(10) {
+                let ran = c.started.elapsed();
+                c.child = None;
+                let last_error =
+                    c.last_error.lock().unwrap().clone().unwrap_or_else(|| format!("{} exited ({status})", c.name));
+                if status.code() == Some(i32::from(magtrack_process::EXIT_CONFIG)) {
+                    eprintln!("magtrack: {} failed on its configuration; stopping the system", c.name);
+                    failure = Some(anyhow::anyhow!("{}: {last_error}", c.name));
+                    break 'supervise;
+                }
+                // A failure of its own (not a signal from outside, e.g. kill -9) soon after the start.
+                if status.code().is_some() && ran < QUICK_FAILURE {
+                    c.quick_failures += 1;
+                } else {
+                    c.quick_failures = 0;
+                }
+                if c.quick_failures >= config.supervisor.give_up_after {
+                    eprintln!(
+                        "magtrack: {} failed {} times in a row within {} s of its start; giving up",
+                        c.name,
+                        c.quick_failures,
+                        QUICK_FAILURE.as_secs()
+                    );
+                    failure = Some(anyhow::anyhow!(
+                        "{} keeps failing ({} times in a row); its last error: {last_error}",
+                        c.name,
+                        c.quick_failures
+                    ));
+                    break 'supervise;
+                }
+                if ran >= QUICK_FAILURE {
                     c.crashes = 0;
                 }
                 c.crashes += 1;
                 let backoff = (config.supervisor.restart_backoff_ms << (c.crashes - 1).min(10))
                     .min(config.supervisor.restart_backoff_max_ms);
                 eprintln!("magtrack: {} exited ({status}); restarting in {backoff} ms", c.name);
-                c.child = None;
                 c.restart_at = Some(Instant::now() + Duration::from_millis(backoff));
             }
             // Start in order: acquisition only once the simulated board's link exists.
             let waiting_for_board = c.name != "simulator" && board_link.as_ref().is_some_and(|l| !l.exists());
             if c.child.is_none() && c.restart_at.is_some_and(|t| Instant::now() >= t) && !waiting_for_board {
-                match spawn(&exe, &config, &token, c.name, &c.args, &said_tx) {
+                *c.last_error.lock().unwrap() = None;
+                match spawn(&exe, &config, &token, c.name, &c.args, &said_tx, &c.last_error) {
                     Ok(child) => {
                         c.child = Some(child);
                         c.started = Instant::now();
@@ -399,17 +559,14 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
         std::thread::sleep(Duration::from_millis(50));
     }
     eprintln!("magtrack: stopping");
-    // Stop in reverse order: consumers before producers, the board last.
-    for c in children.iter().rev() {
-        if let Some(child) = &c.child {
-            terminate(child);
-        }
-    }
-    let deadline = Instant::now() + Duration::from_secs(5);
+    // In reverse order, each gone before the next is asked: consumers before producers, the
+    // board last (a board stopped first is a lost device to the acquisition).
     for c in children.iter_mut().rev() {
         if let Some(child) = &mut c.child {
+            terminate(child);
+            let deadline = Instant::now() + STOP_GRACE;
             while Instant::now() < deadline && matches!(child.try_wait(), Ok(None)) {
-                std::thread::sleep(Duration::from_millis(20));
+                std::thread::sleep(Duration::from_millis(10));
             }
             if matches!(child.try_wait(), Ok(None)) {
                 eprintln!("magtrack: {} did not stop in time; killing it", c.name);
@@ -422,13 +579,53 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
     if let Some(link) = board_link {
         let _ = std::fs::remove_file(link);
     }
-    eprintln!("magtrack: stopped");
-    Ok(())
+    match failure {
+        Some(e) => Err(e),
+        None => {
+            eprintln!("magtrack: stopped");
+            Ok(())
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_scenario_help_names_every_built_in_scenario() {
+        for name in magtrack_simulator::scenario::PRESETS {
+            assert!(
+                SCENARIO_HELP.contains(&format!("{name},")) || SCENARIO_HELP.contains(&format!(" {name} ")),
+                "{name}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_runtime_state_is_not_in_the_working_folder() {
+        let config = UpConfig::load(&UpArgs {
+            config: None,
+            device: None,
+            scenario: None,
+            listen: None,
+            namespace: Some("ns1".into()),
+            speed: None,
+        })
+        .unwrap();
+        assert!(config.run_dir.is_absolute(), "{}", config.run_dir.display());
+        assert!(config.run_dir.ends_with("ns1"), "{}", config.run_dir.display());
+    }
+
+    #[test]
+    fn a_listen_value_that_is_not_an_address_is_named() {
+        let config = UpConfig {
+            gateway: GatewaySection { listen: "8751".into(), ..GatewaySection::default() },
+            ..UpConfig::default()
+        };
+        let e = config.listen_addr().unwrap_err().to_string();
+        assert!(e.contains("\"8751\"") && e.contains("IP:PORT"), "{e}");
+    }
 
     #[test]
     fn every_child_that_knows_the_array_gets_the_geometry() {

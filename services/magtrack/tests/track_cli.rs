@@ -180,3 +180,16 @@ fn a_missing_input_file_is_named() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot open /nonexistent/samples.csv"));
 }
+
+#[test]
+fn an_output_in_a_missing_folder_is_refused_before_the_work() {
+    let (dir, input, _, _) = setup(50);
+    let output = dir.path().join("no-such-folder").join("poses.csv");
+    let out = magtrack(&["track", "--input", input.to_str().unwrap(), "--output", output.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    let folder = dir.path().join("no-such-folder");
+    let wanted = format!("cannot write {}: the folder {} does not exist", output.display(), folder.display());
+    assert!(err.contains(&wanted), "{err}");
+    assert!(!err.contains("tracked"), "refused before tracking: {err}");
+}

@@ -105,7 +105,8 @@ fn config_from(cli: &Cli) -> anyhow::Result<SimConfig> {
 }
 
 fn run(cli: &Cli, shutdown: Shutdown) -> anyhow::Result<()> {
-    let config = config_from(cli)?;
+    // Nothing in the options heals by restarting.
+    let config = config_from(cli).map_err(|e| magtrack_process::ConfigError::new(format!("{e:#}")))?;
     if let Some(path) = &cli.factory_calibration {
         let sampler = crate::Sampler::new(&config.scenario, &config.physics, config.seed, false)?;
         let doc = crate::truth::factory_calibration(&sampler.truth_header()).context("a sensor matrix is singular")?;

@@ -58,31 +58,37 @@ fn parse_mode(text: &str) -> Result<TrackMode, String> {
 
 /// Runs the tracker until `shutdown` is set.
 pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
-    let physics = match &config.geometry {
-        Some(path) => PhysicsConfig::from_toml(
-            &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
-        )
-        .with_context(|| format!("in {}", path.display()))?,
-        None => PhysicsConfig::defaults(),
-    };
-    let geometry = physics.geometry()?;
-    tracing::info!(field_model = geometry.field_model().name().as_str(), "tracker field model");
-    for note in physics.assembly.magnet_notes() {
-        if note.contains("WARNING") {
-            tracing::warn!("{note}");
-        } else {
-            tracing::info!("{note}");
+    // The geometry and the starting structure: what fails here does not heal by a restart.
+    let (geometry, mut engine) = (|| -> anyhow::Result<_> {
+        let physics = match &config.geometry {
+            Some(path) => PhysicsConfig::from_toml(
+                &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
+            )
+            .with_context(|| format!("in {}", path.display()))?,
+            None => PhysicsConfig::defaults(),
+        };
+        let geometry = physics.geometry()?;
+        tracing::info!(field_model = geometry.field_model().name().as_str(), "tracker field model");
+        for note in physics.assembly.magnet_notes() {
+            if note.contains("WARNING") {
+                tracing::warn!("{note}");
+            } else {
+                tracing::info!("{note}");
+            }
         }
-    }
-    let configured = Structure { r: physics.assembly.structure()? };
-    let mut engine = Engine::new(&geometry, configured, config.mode);
-    if let Some(path) = &config.structure {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let value: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("in {}", path.display()))?;
-        if let Outcome::Now(Reply::Error(e)) = engine.request(TrackerRequest::PutStructure { structure: value }) {
-            anyhow::bail!("{}: {}", path.display(), e.detail);
+        let configured = Structure { r: physics.assembly.structure()? };
+        let mut engine = Engine::new(&geometry, configured, config.mode);
+        if let Some(path) = &config.structure {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            let value: serde_json::Value =
+                serde_json::from_str(&text).with_context(|| format!("in {}", path.display()))?;
+            if let Outcome::Now(Reply::Error(e)) = engine.request(TrackerRequest::PutStructure { structure: value }) {
+                anyhow::bail!("{}: {}", path.display(), e.detail);
+            }
         }
-    }
+        Ok((geometry, engine))
+    })()
+    .map_err(|e| magtrack_process::ConfigError::new(format!("{e:#}")))?;
     let names = config.namespace.as_deref().map(Names::new).unwrap_or_else(Names::from_env);
     let node = ipc::node("magtrack-tracker")?;
     let subscriber = ipc::samples(&node, &names.samples())?

@@ -8,7 +8,7 @@ use magtrack_acquisition::recorded_samples;
 
 use magtrack_wire::csv::{samples_header, write_samples_row};
 
-use crate::samples::{SampleRow, write_atomically};
+use crate::samples::{SampleRow, check_writable, write_atomically};
 
 /// Arguments of `magtrack export`.
 #[derive(Debug, clap::Args)]
@@ -79,6 +79,7 @@ pub fn rows(path: &Path) -> anyhow::Result<(Vec<SampleRow>, usize)> {
 
 /// Runs `magtrack export`.
 pub fn export(args: &ExportArgs) -> anyhow::Result<()> {
+    check_writable(&args.csv)?;
     let (rows, skipped) = rows(&args.recording)?;
     let Some(first) = rows.first() else { bail!("{}: no valid sample in the recording", args.recording.display()) };
     let sensors = first.field_ut.len();
@@ -110,6 +111,9 @@ pub fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
         });
     }
     let recording = args.recording.as_ref().context("give a recording, or --refine INPUT…")?;
+    if let Some(path) = &args.out {
+        check_writable(path)?;
+    }
     let doc = magtrack_acquisition::calibrate_recording(recording)?;
     let text = serde_json::to_string_pretty(&doc).context("cannot encode the calibration")?;
     match &args.out {

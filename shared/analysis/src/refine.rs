@@ -14,7 +14,7 @@ use magtrack_physics::{Geometry, RefineOptions, RefineProgress, Structure, Vec3}
 use serde_json::Value;
 
 use crate::analyze::input::Source;
-use crate::samples::{SampleRow, write_atomically};
+use crate::samples::{SampleRow, check_writable, write_atomically};
 
 /// What `--refine` needs besides its inputs.
 #[derive(Debug, Clone)]
@@ -45,6 +45,7 @@ fn serial(info: &Option<Value>) -> Option<String> {
 
 /// Runs `magtrack calibrate --refine`.
 pub fn run(request: &RefineRequest) -> anyhow::Result<()> {
+    check_writable(&request.out)?;
     let started = Instant::now();
     let config = crate::analyze::load_config(request.geometry.as_ref())?;
     let geometry = config.geometry()?;

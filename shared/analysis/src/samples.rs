@@ -84,6 +84,22 @@ pub fn parse_samples(input: impl std::io::Read, sensors: usize) -> anyhow::Resul
     Ok(rows)
 }
 
+/// Checks before any work that `path` can be written: its folder exists and takes a new file.
+/// Every command calls it on its outputs first, so a long run never fails at its end on a
+/// path it could have refused at its start.
+pub fn check_writable(path: &Path) -> anyhow::Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    path.file_name().with_context(|| format!("cannot write {}: the path has no file name", path.display()))?;
+    if !dir.is_dir() {
+        anyhow::bail!("cannot write {}: the folder {} does not exist", path.display(), dir.display());
+    }
+    let probe = dir.join(format!(".magtrack-probe-{}", std::process::id()));
+    std::fs::File::create(&probe)
+        .with_context(|| format!("cannot write {}: the folder {} refuses a new file", path.display(), dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
 /// Writes `content` to `path` through a temporary file in the same folder renamed into place,
 /// so that a failure never leaves a half-written file.
 pub fn write_atomically(path: &Path, write: impl FnOnce(&mut dyn Write) -> anyhow::Result<()>) -> anyhow::Result<()> {
@@ -91,7 +107,8 @@ pub fn write_atomically(path: &Path, write: impl FnOnce(&mut dyn Write) -> anyho
     let name = path.file_name().context("the output path has no file name")?.to_string_lossy().into_owned();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     let result = (|| {
-        let file = std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        let file = std::fs::File::create(&tmp)
+            .with_context(|| format!("cannot write {} (through {})", path.display(), tmp.display()))?;
         let mut out = std::io::BufWriter::new(file);
         write(&mut out)?;
         let file = out.into_inner().map_err(|e| e.into_error())?;

@@ -15,7 +15,7 @@ use magtrack_wire::Pose;
 use magtrack_wire::control::TrackMode;
 use magtrack_wire::csv::{pose_record, poses_header};
 
-use crate::samples::{SampleRow, read_samples, write_atomically};
+use crate::samples::{SampleRow, check_writable, read_samples, write_atomically};
 
 /// The values of `--mode`: the contract's mode names, with what each does here.
 fn mode_parser() -> impl clap::builder::TypedValueParser<Value = TrackMode> {
@@ -82,6 +82,10 @@ pub(crate) fn parse_vec3(text: &str) -> Result<Vec3, String> {
 
 /// Runs `magtrack track`.
 pub fn run(args: &TrackArgs) -> anyhow::Result<()> {
+    check_writable(&args.output)?;
+    if let Some(path) = &args.save_structure {
+        check_writable(path)?;
+    }
     let config = match &args.geometry {
         Some(path) => {
             let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;

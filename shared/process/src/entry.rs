@@ -1,5 +1,6 @@
 //! The entry of a service process: logs to stderr (RUST_LOG, default `info`), a shutdown on
-//! SIGINT/SIGTERM, then the service; an error becomes one line `program: error: …` and exit 1.
+//! SIGINT/SIGTERM, then the service; an error becomes one line `program: error: …` and exit 1
+//! (`EXIT_CONFIG` for a configuration error).
 
 use std::process::ExitCode;
 
@@ -22,7 +23,7 @@ pub fn service_main(program: &str, service: impl FnOnce(Shutdown) -> anyhow::Res
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("{program}: error: {e:#}");
-            ExitCode::FAILURE
+            if crate::is_config_error(&e) { ExitCode::from(crate::EXIT_CONFIG) } else { ExitCode::FAILURE }
         }
     }
 }

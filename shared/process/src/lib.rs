@@ -1,11 +1,15 @@
 //! magtrack-process: what every service process shares, so each `cli.rs` only parses its
 //! arguments — the one shutdown handle every `run(config, shutdown)` takes (`shutdown`), and
-//! the process entry: logging, SIGINT/SIGTERM, the error line and the exit code (`entry`).
+//! the process entry: logging, SIGINT/SIGTERM, the error line and the exit code (`entry`), and
+//! the configuration error no restart heals (`config_error`).
 
+/// Configuration errors and their exit code.
+pub mod config_error;
 /// The process entry: logging, signals, the error line, the exit code.
 pub mod entry;
 /// The shutdown handle.
 pub mod shutdown;
 
+pub use config_error::{ConfigError, EXIT_CONFIG, is_config_error};
 pub use entry::service_main;
 pub use shutdown::Shutdown;
