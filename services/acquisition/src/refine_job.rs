@@ -99,10 +99,15 @@ impl Refiner {
             ));
         }
         let path = folder.join(recording);
-        if !path.is_file() {
+        // A regular file of the folder only: a symbolic link could point anywhere (and the
+        // job writes its document next to what it reads), as the gateway serves no link either.
+        if !std::fs::symlink_metadata(&path).is_ok_and(|m| m.file_type().is_file()) {
             return Err(ControlError::new(
                 ErrorKind::NotFound,
-                format!("no recording {recording} in the recordings folder {}", folder.display()),
+                format!(
+                    "no recording {recording} in the recordings folder {} (symbolic links are not recordings)",
+                    folder.display()
+                ),
             ));
         }
         if let Some(t) = self.thread.take() {
@@ -275,4 +280,19 @@ fn write_atomically(file: &Path, value: &Value) -> std::io::Result<()> {
         let _ = std::fs::remove_file(&temporary);
     }
     written
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_symbolic_link_is_no_recording_of_the_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        std::os::unix::fs::symlink("/etc/hostname", dir.path().join("link.mtrec")).unwrap();
+        let geometry = magtrack_physics::Config::defaults().geometry().unwrap();
+        let e = Refiner::default().start(dir.path(), "link.mtrec", false, &geometry, None).unwrap_err();
+        assert_eq!(e.kind, ErrorKind::NotFound, "{e:?}");
+        assert!(e.detail.contains("link.mtrec"), "{}", e.detail);
+    }
 }
