@@ -16,6 +16,14 @@ pub struct SampleRow {
     pub field_ut: Vec<Vec3>,
 }
 
+impl SampleRow {
+    /// When it was measured, as the tracker's gap rule reads it (the live path's `seq` and
+    /// device time): offline tracking continues a track exactly where the live one would.
+    pub fn time(&self) -> magtrack_physics::track::SampleTime {
+        magtrack_physics::track::SampleTime { seq: self.seq, device_time_us: (self.t_s.max(0.0) * 1e6).round() as u64 }
+    }
+}
+
 /// Reads a samples CSV for a geometry of `sensors` sensors.
 pub fn read_samples(path: &Path, sensors: usize) -> anyhow::Result<Vec<SampleRow>> {
     let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;

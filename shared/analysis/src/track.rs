@@ -163,7 +163,7 @@ pub(crate) struct Tracked {
 
 fn track(geometry: &Geometry, mode: FitMode, options: TrackerOptions, rows: &[SampleRow]) -> Vec<Estimate> {
     let mut tracker = Tracker::new(geometry, mode, options);
-    rows.iter().map(|row| tracker.update(&row.field_ut)).collect()
+    rows.iter().map(|row| tracker.update_at(&row.field_ut, row.time())).collect()
 }
 
 pub(crate) fn structure_of(e: &Estimate) -> Option<Mat3> {
@@ -208,7 +208,7 @@ fn auto(
     let mut first_pass = Vec::new();
     let mut stable = None;
     for row in rows {
-        let est = tracker.update(&row.field_ut);
+        let est = tracker.update_at(&row.field_ut, row.time());
         match structure_of(&est) {
             Some(r) => stability.push(r),
             None => stability.clear(),

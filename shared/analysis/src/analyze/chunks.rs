@@ -115,12 +115,12 @@ fn track_chunk(
     const BATCH: u64 = 256;
     let warm_up = warm_up.min(range.start);
     for row in &rows[range.start - warm_up..range.start] {
-        tracker.update(&row.field_ut);
+        tracker.update_at(&row.field_ut, row.time());
     }
     let mut out = Vec::with_capacity(range.len());
     let mut pending = 0;
     for row in &rows[range] {
-        out.push(tracker.update(&row.field_ut));
+        out.push(tracker.update_at(&row.field_ut, row.time()));
         pending += 1;
         if pending == BATCH {
             progress.inc(BATCH);
