@@ -13,6 +13,8 @@ pub mod config;
 pub mod cylinder;
 pub mod error;
 pub mod field_model;
+/// One-Euro smoothing of poses (position, orientation on SO(3)), gaze and torsion.
+pub mod filter;
 pub mod finite;
 pub mod fit;
 pub mod gaze;
