@@ -85,6 +85,7 @@ pub struct TrackerSection {
 pub struct GatewaySection {
     pub listen: String,
     pub token: String,
+    pub allowed_hosts: Vec<String>,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -134,7 +135,7 @@ impl Default for TrackerSection {
 
 impl Default for GatewaySection {
     fn default() -> Self {
-        Self { listen: "127.0.0.1:8750".into(), token: String::new() }
+        Self { listen: "127.0.0.1:8750".into(), token: String::new(), allowed_hosts: Vec::new() }
     }
 }
 
@@ -257,12 +258,15 @@ impl UpConfig {
         }
         geometry(&mut args);
         out.push(("tracker", args));
-        let args = vec![
+        let mut args = vec![
             "--listen".into(),
             self.gateway.listen.clone(),
             "--recordings".into(),
             self.acquisition.recordings.display().to_string(),
         ];
+        for host in &self.gateway.allowed_hosts {
+            args.extend(["--allowed-host".into(), host.clone()]);
+        }
         out.push(("gateway", args));
         out
     }
@@ -591,6 +595,19 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_documented_file_is_the_defaults_and_allowed_hosts_reach_the_gateway() {
+        let documented: UpConfig = toml::from_str(include_str!("../../../deploy/magtrack.toml")).unwrap();
+        assert_eq!(documented, UpConfig::default(), "deploy/magtrack.toml shows the defaults");
+        let config = UpConfig {
+            gateway: GatewaySection { allowed_hosts: vec!["tracker.lab:8750".into()], ..GatewaySection::default() },
+            ..UpConfig::default()
+        };
+        let children = config.children();
+        let (_, gateway) = children.iter().find(|(name, _)| *name == "gateway").unwrap();
+        assert!(gateway.windows(2).any(|w| w[0] == "--allowed-host" && w[1] == "tracker.lab:8750"), "{gateway:?}");
+    }
 
     #[test]
     fn the_scenario_help_names_every_built_in_scenario() {

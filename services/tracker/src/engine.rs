@@ -8,7 +8,9 @@ use magtrack_physics::track::SampleTime;
 use magtrack_physics::{
     Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
 };
-use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerState};
+use magtrack_wire::control::{
+    ControlError, ErrorKind, Reply, RunningOperation, TrackMode, TrackerRequest, TrackerState, collect_limit_s,
+};
 use magtrack_wire::{Pose, Sample};
 use serde_json::json;
 
@@ -42,6 +44,7 @@ struct Collect {
     id: u64,
     wanted: usize,
     ms: Vec<Mat3>,
+    started: std::time::Instant,
 }
 
 #[derive(Debug)]
@@ -50,6 +53,23 @@ struct GazeCollect {
     wanted: usize,
     direction: Vec3,
     ms: Vec<Mat3>,
+    started: std::time::Instant,
+}
+
+/// A collection's progress as the status shows it.
+fn running(kind: &str, collected: usize, wanted: usize, started: std::time::Instant) -> RunningOperation {
+    RunningOperation {
+        kind: kind.into(),
+        collected: collected as u32,
+        wanted: wanted as u32,
+        elapsed_s: started.elapsed().as_secs_f64(),
+        limit_s: collect_limit_s(wanted as u32),
+    }
+}
+
+/// The reply of a collection that ended before it was done.
+fn ended(why: &str) -> Reply {
+    Reply::Error(ControlError::new(ErrorKind::Conflict, why))
 }
 
 /// The engine.
@@ -68,6 +88,8 @@ pub struct Engine {
     stability: StructureEstimator,
     identify: Option<Collect>,
     gaze_collect: Option<GazeCollect>,
+    /// Replies of collections ended early, for `take_ended`.
+    ended: Vec<Completion>,
     gaze: Option<GazeReference>,
     next_id: u64,
     state: TrackerState,
@@ -89,6 +111,7 @@ impl Engine {
             stability: StructureEstimator::new(AUTO_WINDOW, AUTO_TOLERANCE),
             identify: None,
             gaze_collect: None,
+            ended: Vec::new(),
             gaze: None,
             next_id: 1,
             state: TrackerState::Waiting,
@@ -321,8 +344,12 @@ impl Engine {
                     )));
                 }
                 let id = self.id();
-                self.identify =
-                    Some(Collect { id, wanted: samples as usize, ms: Vec::with_capacity(samples as usize) });
+                self.identify = Some(Collect {
+                    id,
+                    wanted: samples as usize,
+                    ms: Vec::with_capacity(samples as usize),
+                    started: std::time::Instant::now(),
+                });
                 Outcome::Deferred(id)
             }
             TrackerRequest::GetStructure => Outcome::Now(Reply::done(self.structure.map(|s| s.to_file(None, None)))),
@@ -339,21 +366,88 @@ impl Engine {
             TrackerRequest::SetGazeReference { samples, direction } => {
                 let u = Vec3::from(direction);
                 let id = self.id();
-                self.gaze_collect = Some(GazeCollect { id, wanted: samples as usize, direction: u, ms: Vec::new() });
+                let cancelled = self.cancel_gaze_collect("cancelled: a new gaze reference was requested");
+                self.gaze_collect = Some(GazeCollect {
+                    id,
+                    wanted: samples as usize,
+                    direction: u,
+                    ms: Vec::new(),
+                    started: std::time::Instant::now(),
+                });
+                self.ended.extend(cancelled);
                 Outcome::Deferred(id)
             }
             TrackerRequest::ClearGazeReference => {
                 self.gaze = None;
-                self.gaze_collect = None;
-                Outcome::Now(Reply::done(serde_json::Value::Null))
+                let cancelled = self.cancel_gaze_collect("cancelled by DELETE /api/v1/tracker/gaze-reference");
+                let names: Vec<&str> = cancelled.iter().map(|_| "gaze_reference").collect();
+                self.ended.extend(cancelled);
+                Outcome::Now(Reply::done(json!({"gaze_reference": null, "cancelled": names})))
+            }
+            TrackerRequest::CancelIdentify => {
+                let cancelled = self.cancel_identify("cancelled by DELETE /api/v1/tracker/identify");
+                let names: Vec<&str> = cancelled.iter().map(|_| "identify").collect();
+                self.ended.extend(cancelled);
+                Outcome::Now(Reply::done(json!({"cancelled": names})))
             }
             TrackerRequest::ResetLock => {
                 self.tracker.reset();
                 self.state = TrackerState::Acquiring;
-                Outcome::Now(Reply::done(serde_json::Value::Null))
+                let why = "cancelled by POST /api/v1/tracker/reset";
+                let mut names = Vec::new();
+                for (name, c) in
+                    [("identify", self.cancel_identify(why)), ("gaze_reference", self.cancel_gaze_collect(why))]
+                {
+                    if let Some(c) = c {
+                        names.push(name);
+                        self.ended.push(c);
+                    }
+                }
+                Outcome::Now(Reply::done(json!({"lock": "reset", "cancelled": names})))
             }
             TrackerRequest::PutSensorOffsets { offsets_mm } => Outcome::Now(self.put_sensor_offsets(offsets_mm)),
         }
+    }
+
+    /// Ends a running identification with `why`; its completion, if one ran.
+    fn cancel_identify(&mut self, why: &str) -> Option<Completion> {
+        self.identify.take().map(|c| Completion { id: c.id, reply: ended(why) })
+    }
+
+    /// Ends a running gaze collection with `why`; its completion, if one ran.
+    fn cancel_gaze_collect(&mut self, why: &str) -> Option<Completion> {
+        self.gaze_collect.take().map(|g| Completion { id: g.id, reply: ended(why) })
+    }
+
+    /// The replies of collections that ended without their samples (cancelled, or over their
+    /// time bound `collect_limit_s`, checked here): the service sends them at once.
+    pub fn take_ended(&mut self) -> Vec<Completion> {
+        let over = |started: std::time::Instant, wanted: usize| {
+            started.elapsed().as_secs_f64() > collect_limit_s(wanted as u32)
+        };
+        if self.identify.as_ref().is_some_and(|c| over(c.started, c.wanted))
+            && let Some(c) = self.cancel_identify("timeout: too few locked samples arrived in time")
+        {
+            self.ended.push(c);
+        }
+        if self.gaze_collect.as_ref().is_some_and(|g| over(g.started, g.wanted))
+            && let Some(g) = self.cancel_gaze_collect("timeout: too few locked samples arrived in time")
+        {
+            self.ended.push(g);
+        }
+        std::mem::take(&mut self.ended)
+    }
+
+    /// The long-running operations in progress.
+    pub fn operations(&self) -> Vec<RunningOperation> {
+        let mut out = Vec::new();
+        if let Some(c) = &self.identify {
+            out.push(running("identify", c.ms.len(), c.wanted, c.started));
+        }
+        if let Some(g) = &self.gaze_collect {
+            out.push(running("gaze_reference", g.ms.len(), g.wanted, g.started));
+        }
+        out
     }
 
     fn id(&mut self) -> u64 {

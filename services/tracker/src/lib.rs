@@ -151,7 +151,15 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 ),
             }
         }
-        // A client that gave up on a collecting request: forget it.
+        // Collections cancelled or over their time bound: answer their requests now.
+        for c in engine.take_ended() {
+            if let Some(i) = pending.iter().position(|(id, _)| *id == c.id) {
+                let (_, request): (u64, _) = pending.swap_remove(i);
+                respond(&request, &c.reply);
+            }
+        }
+        // A client that gave up on a collecting request: forget the request (the collection
+        // goes on, shown in the status, until done, cancelled or over its time bound).
         pending.retain(|(_, request)| request.is_connected());
         if Instant::now() >= next_status {
             next_status += status_period;
@@ -172,6 +180,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 poses,
                 field_model: geometry.field_model().name().as_str().to_owned(),
                 sensor_offsets_mm: engine.sensor_offsets_mm().map(<[_]>::to_vec),
+                operations: engine.operations(),
             };
             if let Ok(message) = JsonMessage::encode(&doc) {
                 let _ = status.send_copy(message);

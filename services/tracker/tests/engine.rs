@@ -463,3 +463,50 @@ fn an_absurd_structure_is_refused_and_never_locks() {
         other => panic!("{other:?}"),
     }
 }
+
+/// Issue 15 item 3: a running identification is a resource — shown in the status with its
+/// progress, cancelled by `CancelIdentify` and by `ResetLock` (its request answered conflict),
+/// after which auto mode fits 9 parameters again with the known structure.
+#[test]
+fn a_running_identification_is_listed_and_cancelled_by_reset_or_cancel() {
+    let mut run = Run::new("helical", 200.0);
+    let structure = Structure { r: run.structure };
+    let mut engine = Engine::new(&run.geometry, structure, TrackMode::Auto);
+    assert!(matches!(
+        engine.request(TrackerRequest::PutStructure {
+            structure: serde_json::to_value(structure.to_file(None, None)).unwrap()
+        }),
+        Outcome::Now(Reply::Done { .. })
+    ));
+    for (cancel, why) in [
+        (TrackerRequest::ResetLock, "cancelled by POST /api/v1/tracker/reset"),
+        (TrackerRequest::CancelIdentify, "cancelled by DELETE /api/v1/tracker/identify"),
+    ] {
+        let Outcome::Deferred(id) = engine.request(TrackerRequest::IdentifyStructure { samples: 100_000 }) else {
+            panic!("identify is deferred")
+        };
+        for _ in 0..50 {
+            let (sample, _, _) = run.next();
+            engine.process(&sample, 0, || 0);
+        }
+        let ops = engine.operations();
+        assert_eq!(ops.len(), 1, "{ops:?}");
+        assert_eq!((ops[0].kind.as_str(), ops[0].wanted), ("identify", 100_000));
+        assert!(ops[0].collected >= 40, "progress shown: {ops:?}");
+        assert!(ops[0].limit_s > 0.0 && ops[0].limit_s.is_finite(), "bounded: {ops:?}");
+        assert_eq!(engine.fitting(), 15, "identification fits 15 parameters");
+        let Outcome::Now(Reply::Done { value }) = engine.request(cancel.clone()) else { panic!("{cancel:?} answers") };
+        assert_eq!(value["cancelled"], serde_json::json!(["identify"]), "{cancel:?}: {value}");
+        let ended = engine.take_ended();
+        assert_eq!(ended.len(), 1, "{cancel:?}");
+        assert_eq!(ended[0].id, id);
+        match &ended[0].reply {
+            Reply::Error(e) => assert!(e.detail.contains(why), "{e:?}"),
+            other => panic!("{other:?}"),
+        }
+        assert!(engine.operations().is_empty(), "nothing runs after {cancel:?}");
+        assert_eq!(engine.fitting(), 9, "auto mode with a known structure fits 9 again after {cancel:?}");
+        // A second identification may start now (it was 409 while one ran).
+        assert!(matches!(engine.request(TrackerRequest::CancelIdentify), Outcome::Now(Reply::Done { .. })));
+    }
+}

@@ -211,9 +211,12 @@ pub enum TrackerRequest {
         /// The fixated direction, array frame (normalised by the tracker).
         direction: [f64; 3],
     },
-    /// Clear the gaze reference.
+    /// Clear the gaze reference (and cancel a gaze collection running).
     ClearGazeReference,
-    /// Drop the lock; the next sample is locked afresh.
+    /// Cancel a running identification (its request is answered `conflict`, "cancelled").
+    CancelIdentify,
+    /// Drop the lock; the next sample is locked afresh. Cancels a running identification and
+    /// gaze collection: both collect from the track being reset.
     ResetLock,
     /// Move the sensors by `offsets_mm` from their configured positions (a refinement's
     /// position corrections); null clears. The lock is reset; mode and structure are kept.
@@ -618,7 +621,38 @@ pub struct TrackerStatus {
     /// mm; null: as configured.
     #[serde(default)]
     pub sensor_offsets_mm: Option<Vec<[f64; 3]>>,
+    /// The long-running operations in progress (an identification, a gaze collection).
+    #[serde(default)]
+    pub operations: Vec<RunningOperation>,
 }
+
+/// A long-running tracker operation in progress: what it is, how far, and its time bound.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct RunningOperation {
+    /// `identify` (cancel: `DELETE /api/v1/tracker/identify`) or `gaze_reference` (cancel:
+    /// `DELETE /api/v1/tracker/gaze-reference`); `POST /api/v1/tracker/reset` cancels both.
+    pub kind: String,
+    /// Locked samples collected so far.
+    pub collected: u32,
+    /// Locked samples wanted.
+    pub wanted: u32,
+    /// Seconds since it started.
+    pub elapsed_s: f64,
+    /// Seconds after its start at which it is abandoned (`timeout`) if not done.
+    pub limit_s: f64,
+}
+
+/// The time bound of a collection of `wanted` locked samples, s: at least
+/// `COLLECT_MIN_RATE_HZ` locked samples a second on average, plus `COLLECT_GRACE_S`.
+pub fn collect_limit_s(wanted: u32) -> f64 {
+    f64::from(wanted) / COLLECT_MIN_RATE_HZ + COLLECT_GRACE_S
+}
+
+/// The slowest average locked-sample rate a collection waits for, Sa/s.
+pub const COLLECT_MIN_RATE_HZ: f64 = 20.0;
+/// Added to a collection's time bound, s (the lock itself, a short dropout).
+pub const COLLECT_GRACE_S: f64 = 10.0;
 
 /// Where a self-calibration job is (JSON: the lower-case name).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]

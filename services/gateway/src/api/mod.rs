@@ -62,7 +62,7 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
     ];
     let long = [
         ("/api/v1/recordings/{name}", get(recordings::recording_download)),
-        ("/api/v1/tracker/identify", post(tracker::identify)),
+        ("/api/v1/tracker/identify", post(tracker::identify).delete(tracker::cancel_identify)),
         ("/api/v1/tracker/gaze-reference", post(tracker::set_gaze).delete(tracker::clear_gaze)),
     ];
     (router(short), router(long))
@@ -90,7 +90,7 @@ pub(crate) async fn trk(s: &AppState, r: TrackerRequest, timeout: Option<Duratio
 
 /// The control operations a service's message may name (e.g. "send calibration_start first"),
 /// and the route that does the same: a REST client is told the route.
-const ROUTES_OF_OPERATIONS: [(&str, &str); 17] = [
+const ROUTES_OF_OPERATIONS: [(&str, &str); 18] = [
     ("set_config", "PUT /api/v1/acquisition/config"),
     ("calibration_start", "POST /api/v1/calibration/start"),
     ("calibration_finish", "POST /api/v1/calibration/finish"),
@@ -108,6 +108,7 @@ const ROUTES_OF_OPERATIONS: [(&str, &str); 17] = [
     ("set_gaze_reference", "POST /api/v1/tracker/gaze-reference"),
     ("clear_gaze_reference", "DELETE /api/v1/tracker/gaze-reference"),
     ("reset_lock", "POST /api/v1/tracker/reset"),
+    ("cancel_identify", "DELETE /api/v1/tracker/identify"),
 ];
 
 /// `e` with every operation its detail names (as a whole word) replaced by its route.

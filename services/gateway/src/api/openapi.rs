@@ -62,7 +62,7 @@ impl Modify for SecurityAddon {
           calibration::refine_status, calibration::refine_cancel, calibration::refine_install,
           recordings::recording_start,
           recordings::recording_stop, recordings::recordings, recordings::recording_download,
-          tracker::get_mode, tracker::put_mode, tracker::identify, tracker::get_structure, tracker::put_structure,
+          tracker::get_mode, tracker::put_mode, tracker::identify, tracker::cancel_identify, tracker::get_structure, tracker::put_structure,
           tracker::set_gaze, tracker::clear_gaze, tracker::reset,
           crate::ws::poses, crate::ws::samples),
     components(schemas(ErrorBody, AcquisitionStatus, TrackerStatus, RefineJob)),

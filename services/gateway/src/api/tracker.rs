@@ -121,6 +121,14 @@ pub async fn identify(State(s): State<AppState>, ApiJson(b): ApiJson<IdentifyBod
     trk(&s, TrackerRequest::IdentifyStructure { samples: b.samples }, Some(deadline)).await
 }
 
+/// Cancel a running identification (its own request is answered 409, "cancelled"); the
+/// reply lists what was cancelled (`{"cancelled": ["identify"]}`, or `[]`).
+#[utoipa::path(delete, path = "/api/v1/tracker/identify", tag = "tracker", security(("bearer" = [])),
+    responses((status = 200, body = Value, description = "What was cancelled"), Errors))]
+pub async fn cancel_identify(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::CancelIdentify, None).await
+}
+
 /// The structure document in use (or null).
 #[utoipa::path(get, path = "/api/v1/tracker/structure", tag = "tracker",
     responses((status = 200, body = Value, description = "A magtrack-structure v1 document or null"), Errors))]
@@ -152,16 +160,18 @@ pub async fn set_gaze(State(s): State<AppState>, ApiJson(b): ApiJson<GazeBody>) 
     trk(&s, TrackerRequest::SetGazeReference { samples: b.samples, direction: b.direction }, Some(deadline)).await
 }
 
-/// Clear the gaze reference.
+/// Clear the gaze reference, and cancel a gaze collection running (its request is answered
+/// 409); reply `{"gaze_reference": null, "cancelled": [...]}`.
 #[utoipa::path(delete, path = "/api/v1/tracker/gaze-reference", tag = "tracker", security(("bearer" = [])),
-    responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
+    responses((status = 200, body = Value, description = "The cleared reference and what was cancelled"), Errors))]
 pub async fn clear_gaze(State(s): State<AppState>) -> ApiResult {
     trk(&s, TrackerRequest::ClearGazeReference, None).await
 }
 
-/// Drop the lock; the next sample is locked afresh.
+/// Drop the lock; the next sample is locked afresh. Cancels a running identification and gaze
+/// collection (their requests are answered 409); reply `{"lock": "reset", "cancelled": [...]}`.
 #[utoipa::path(post, path = "/api/v1/tracker/reset", tag = "tracker", security(("bearer" = [])),
-    responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
+    responses((status = 200, body = Value, description = "The reset and what was cancelled"), Errors))]
 pub async fn reset(State(s): State<AppState>) -> ApiResult {
     trk(&s, TrackerRequest::ResetLock, None).await
 }

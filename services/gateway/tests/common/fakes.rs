@@ -411,7 +411,8 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                         gaze = false;
                         Reply::Done { value: Value::Null }
                     }
-                    TrackerRequest::ResetLock => Reply::Done { value: Value::Null },
+                    TrackerRequest::ResetLock => Reply::done(json!({"lock": "reset", "cancelled": []})),
+                    TrackerRequest::CancelIdentify => Reply::done(json!({"cancelled": []})),
                     TrackerRequest::PutSensorOffsets { offsets_mm } => {
                         offsets = offsets_mm;
                         Reply::done(json!({"sensor_offsets_mm": offsets}))
@@ -447,6 +448,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 poses: shared.poses_sent.load(Ordering::Relaxed),
                 field_model: "finite".into(),
                 sensor_offsets_mm: offsets.clone(),
+                operations: Vec::new(),
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
         }
