@@ -149,6 +149,11 @@ impl Acquisition {
                     Err(e) => conflict(&format!("{e}; the session continues")),
                 }
             }
+            AcquisitionRequest::CalibrationCancel => {
+                // Only the session's samples go: the calibration in effect is not touched.
+                let cancelled = self.pipe.collector.take().is_some();
+                Reply::done(json!({"calibrating": false, "cancelled": cancelled}))
+            }
             AcquisitionRequest::CalibrationGet => {
                 Reply::done(self.pipe.settings.calibration.as_ref().map(Calibration::to_value))
             }

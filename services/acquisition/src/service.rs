@@ -366,6 +366,7 @@ impl Acquisition {
             recording: self.pipe.recording_state(),
             calibration: self.pipe.settings.calibration.as_ref().map(|c| c.doc.summary()),
             calibrating: self.pipe.collector.is_some(),
+            calibration_samples: self.pipe.collector.as_ref().map_or(0, |c| c.len() as u64),
             config_epoch: self.pipe.settings.epoch,
         }
     }

@@ -93,6 +93,25 @@ fn bad_values_are_refused_and_change_nothing() {
     };
     assert_eq!(e.kind, ErrorKind::Conflict, "{e:?}");
     assert!(e.detail.contains("the session continues"), "{}", e.detail);
+    // The session shows its progress, and is cancelled without touching the calibration in
+    // effect (issue 15 item 3: DELETE /calibration, the only way out before, removed that).
+    let collecting = ipc.wait_status(Duration::from_secs(4), |s| s.calibrating && s.calibration_samples > 100);
+    assert!(collecting.is_some(), "the status shows the session's samples");
+    let in_effect = |ipc: &Ipc| match ipc.call(&AcquisitionRequest::CalibrationGet) {
+        Reply::Done { value } => value,
+        other => panic!("{other:?}"),
+    };
+    let before = in_effect(&ipc);
+    match ipc.call(&AcquisitionRequest::CalibrationCancel) {
+        Reply::Done { value } => assert_eq!(value, serde_json::json!({"calibrating": false, "cancelled": true})),
+        other => panic!("{other:?}"),
+    }
+    assert!(ipc.wait_status(Duration::from_secs(4), |s| !s.calibrating && s.calibration_samples == 0).is_some());
+    assert_eq!(in_effect(&ipc), before, "the calibration in effect stays");
+    match ipc.call(&AcquisitionRequest::CalibrationCancel) {
+        Reply::Done { value } => assert_eq!(value["cancelled"], false, "nothing to cancel now"),
+        other => panic!("{other:?}"),
+    }
     drop(sim);
 }
 

@@ -28,6 +28,7 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("PUT", "/api/v1/tracker/mode", Some(json!({"mode": "9"}))),
         ("POST", "/api/v1/tracker/identify", Some(json!({"samples": 10}))),
         ("DELETE", "/api/v1/tracker/identify", None),
+        ("POST", "/api/v1/calibration/cancel", None),
         (
             "PUT",
             "/api/v1/tracker/structure",

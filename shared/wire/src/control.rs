@@ -50,6 +50,8 @@ pub enum AcquisitionRequest {
     CalibrationStart,
     /// Finish: fit, apply and reply with the calibration document.
     CalibrationFinish,
+    /// Abandon the session's samples; the calibration in effect stays.
+    CalibrationCancel,
     /// Reply: the calibration in effect (or null).
     CalibrationGet,
     /// Apply a calibration document.
@@ -563,6 +565,9 @@ pub struct AcquisitionStatus {
     pub calibration: Option<Value>,
     /// A calibration session is collecting samples.
     pub calibrating: bool,
+    /// Samples the session has collected (0 without one).
+    #[serde(default)]
+    pub calibration_samples: u64,
     /// Configuration epoch.
     pub config_epoch: u32,
 }

@@ -103,6 +103,15 @@ pub async fn calibration_start(State(s): State<AppState>) -> ApiResult {
     acq(&s, AcquisitionRequest::CalibrationStart).await
 }
 
+/// Cancel the session: its samples are dropped, the calibration in effect stays (unlike
+/// `DELETE /api/v1/calibration`, which removes that). Reply `{"calibrating": false, "cancelled":
+/// true}` (`false`: there was no session).
+#[utoipa::path(post, path = "/api/v1/calibration/cancel", tag = "calibration", security(("bearer" = [])),
+    responses((status = 200, body = Value, description = "Whether a session was cancelled"), Errors))]
+pub async fn calibration_cancel(State(s): State<AppState>) -> ApiResult {
+    acq(&s, AcquisitionRequest::CalibrationCancel).await
+}
+
 /// Finish the session: fit, apply, reply with the calibration document (409 without a session,
 /// and while it has too few samples or orientations: the session goes on).
 #[utoipa::path(post, path = "/api/v1/calibration/finish", tag = "calibration", security(("bearer" = [])),

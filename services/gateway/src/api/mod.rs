@@ -40,6 +40,7 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
         ("/api/v1/acquisition/stop", post(acquisition::stop)),
         ("/api/v1/calibration/start", post(calibration::calibration_start)),
         ("/api/v1/calibration/finish", post(calibration::calibration_finish)),
+        ("/api/v1/calibration/cancel", post(calibration::calibration_cancel)),
         (
             "/api/v1/calibration",
             get(calibration::calibration_get).put(calibration::calibration_put).delete(calibration::calibration_delete),
@@ -90,7 +91,7 @@ pub(crate) async fn trk(s: &AppState, r: TrackerRequest, timeout: Option<Duratio
 
 /// The control operations a service's message may name (e.g. "send calibration_start first"),
 /// and the route that does the same: a REST client is told the route.
-const ROUTES_OF_OPERATIONS: [(&str, &str); 18] = [
+const ROUTES_OF_OPERATIONS: [(&str, &str); 19] = [
     ("set_config", "PUT /api/v1/acquisition/config"),
     ("calibration_start", "POST /api/v1/calibration/start"),
     ("calibration_finish", "POST /api/v1/calibration/finish"),
@@ -109,6 +110,7 @@ const ROUTES_OF_OPERATIONS: [(&str, &str); 18] = [
     ("clear_gaze_reference", "DELETE /api/v1/tracker/gaze-reference"),
     ("reset_lock", "POST /api/v1/tracker/reset"),
     ("cancel_identify", "DELETE /api/v1/tracker/identify"),
+    ("calibration_cancel", "POST /api/v1/calibration/cancel"),
 ];
 
 /// `e` with every operation its detail names (as a whole word) replaced by its route.

@@ -57,7 +57,7 @@ impl Modify for SecurityAddon {
 #[openapi(
     info(title = "magtrack gateway", description = "magtrack's services over HTTP and WebSocket. Units are in the field names. State-changing routes need `Authorization: Bearer <token>`."),
     paths(status::status, acquisition::get_config, acquisition::put_config, acquisition::start, acquisition::stop,
-          calibration::calibration_start, calibration::calibration_finish, calibration::calibration_get,
+          calibration::calibration_start, calibration::calibration_finish, calibration::calibration_cancel, calibration::calibration_get,
           calibration::calibration_put, calibration::calibration_delete, calibration::refine_start,
           calibration::refine_status, calibration::refine_cancel, calibration::refine_install,
           recordings::recording_start,

@@ -208,6 +208,10 @@ fn acquisition(
                         calibration = Some(doc.clone());
                         Reply::done(doc)
                     }
+                    AcquisitionRequest::CalibrationCancel => {
+                        let cancelled = std::mem::replace(&mut calibrating, false);
+                        Reply::done(json!({"calibrating": false, "cancelled": cancelled}))
+                    }
                     AcquisitionRequest::CalibrationGet => Reply::done(calibration.clone()),
                     AcquisitionRequest::CalibrationLoad { calibration: doc } => {
                         if doc.get("format").and_then(Value::as_str) == Some("magtrack-calibration")
@@ -339,6 +343,7 @@ fn acquisition(
                 },
                 calibration: calibration.clone(),
                 calibrating,
+                calibration_samples: 0,
                 config_epoch: 1,
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
