@@ -59,6 +59,10 @@ class Pose(ctypes.Structure):
         ("torsion_deg", ctypes.c_double),
         ("head_tilt_deg", ctypes.c_double * 2),
         ("gaze_vs_field_deg", ctypes.c_double * 2),
+        ("filtered_r_mm", Vec3),
+        ("filtered_quaternion_wxyz", ctypes.c_double * 4),
+        ("filtered_gaze", Vec3),
+        ("filtered_torsion_deg", ctypes.c_double),
         ("iterations", ctypes.c_uint32),
         ("status", ctypes.c_uint8),
         ("mode", ctypes.c_uint8),
@@ -71,4 +75,4 @@ class Pose(ctypes.Structure):
 
 
 assert ctypes.sizeof(Sample) == 312, ctypes.sizeof(Sample)
-assert ctypes.sizeof(Pose) == 472, ctypes.sizeof(Pose)
+assert ctypes.sizeof(Pose) == 560, ctypes.sizeof(Pose)

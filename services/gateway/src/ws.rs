@@ -16,7 +16,7 @@ use axum::extract::{Query, State};
 use axum::http::HeaderMap;
 use axum::response::Response;
 use futures_util::{SinkExt, StreamExt};
-use magtrack_wire::payload::{POSE_ACQUIRED, POSE_GAZE, POSE_PRECISION, POSE_TWIN_SWAPPED};
+use magtrack_wire::payload::{POSE_ACQUIRED, POSE_FILTERED, POSE_GAZE, POSE_PRECISION, POSE_TWIN_SWAPPED};
 use magtrack_wire::payload::{SAMPLE_CALIBRATED, SAMPLE_READ_ERROR, SAMPLE_REPLAY, SAMPLE_SATURATED};
 use magtrack_wire::{Pose, Sample};
 use serde::Serialize;
@@ -67,6 +67,17 @@ struct PoseOut<'a> {
     torsion_deg: Option<f64>,
     head_tilt_deg: [Option<f64>; 2],
     gaze_vs_field_deg: Option<[Option<f64>; 2]>,
+    /// The pose filter's values (null when it is off or the pose has no lock); the values above
+    /// are always the raw fit's.
+    filtered: Option<FilteredOut>,
+}
+
+#[derive(Serialize)]
+struct FilteredOut {
+    r_mm: [Option<f64>; 3],
+    quaternion_wxyz: [Option<f64>; 4],
+    gaze: Option<[Option<f64>; 3]>,
+    torsion_deg: Option<f64>,
 }
 
 /// A pose as the JSON text the clients receive, without the leading `missed`.
@@ -109,6 +120,12 @@ pub fn pose_json(p: &Pose) -> String {
         torsion_deg: if gaze { finite(p.torsion_deg) } else { None },
         head_tilt_deg: p.head_tilt_deg.map(finite),
         gaze_vs_field_deg: gaze.then(|| p.gaze_vs_field_deg.map(finite)),
+        filtered: (p.flags & POSE_FILTERED != 0).then(|| FilteredOut {
+            r_mm: finite3(p.filtered_r_mm),
+            quaternion_wxyz: p.filtered_quaternion_wxyz.map(finite),
+            gaze: gaze.then(|| finite3(p.filtered_gaze)),
+            torsion_deg: if gaze { finite(p.filtered_torsion_deg) } else { None },
+        }),
     };
     serde_json::to_string(&out).unwrap_or_else(|_| "{}".into())
 }

@@ -28,6 +28,7 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("PUT", "/api/v1/tracker/mode", Some(json!({"mode": "9"}))),
         ("POST", "/api/v1/tracker/identify", Some(json!({"samples": 10}))),
         ("DELETE", "/api/v1/tracker/identify", None),
+        ("PUT", "/api/v1/tracker/filter", Some(json!({"kind": "one_euro", "beta": 5.0}))),
         ("POST", "/api/v1/calibration/cancel", None),
         (
             "PUT",
@@ -119,6 +120,7 @@ async fn openapi_lists_every_route() {
         ("GET", "/api/v1/recordings/{name}"),
         ("GET", "/api/v1/tracker/mode"),
         ("GET", "/api/v1/tracker/structure"),
+        ("GET", "/api/v1/tracker/filter"),
         ("GET", "/api/v1/stream/poses"),
         ("GET", "/api/v1/stream/samples"),
     ]);
@@ -212,6 +214,9 @@ async fn bad_input_is_a_400_naming_the_field() {
         ("PUT", "/api/v1/calibration/refine", json!([1]), "body"),
         ("POST", "/api/v1/recordings/start", json!([1]), "body"),
         ("PUT", "/api/v1/acquisition/config", json!([null, null]), "body"),
+        ("PUT", "/api/v1/tracker/filter", json!({"kind": "one_euro", "beta": 11}), "beta"),
+        ("PUT", "/api/v1/tracker/filter", json!({"kind": "one_euro", "min_cutoff_hz": 0}), "min_cutoff_hz"),
+        ("PUT", "/api/v1/tracker/filter", json!({"kind": "kalman"}), "filter"),
     ];
     for (method, path, body, field) in cases {
         let (st, v) = call(app, method, path, Some(body.clone()), t).await;

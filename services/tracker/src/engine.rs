@@ -2,6 +2,7 @@
 //! control requests — mode, structure identification, gaze reference — some of which complete
 //! only after N more samples (their replies are returned when they do).
 
+use magtrack_physics::filter::{FilterKind, FilterSettings, GazeFilter, PoseFilter};
 use magtrack_physics::stats::Summary;
 use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet_angles};
 use magtrack_physics::track::SampleTime;
@@ -11,7 +12,9 @@ use magtrack_physics::{
 use magtrack_wire::control::{
     ControlError, ErrorKind, Reply, RunningOperation, TrackMode, TrackerRequest, TrackerState, collect_limit_s,
 };
+use magtrack_wire::payload::{POSE_ACQUIRED, POSE_FILTERED, POSE_GAZE, POSE_LOCKED};
 use magtrack_wire::{Pose, Sample};
+use nalgebra::{Quaternion, UnitQuaternion};
 use serde_json::json;
 
 use crate::pose::{pose_of, unfitted_pose};
@@ -90,6 +93,10 @@ pub struct Engine {
     gaze_collect: Option<GazeCollect>,
     /// Replies of collections ended early, for `take_ended`.
     ended: Vec<Completion>,
+    /// The pose filter's settings, and its state for the pose and for gaze/torsion.
+    filter: FilterSettings,
+    pose_filter: PoseFilter,
+    gaze_filter: GazeFilter,
     gaze: Option<GazeReference>,
     next_id: u64,
     state: TrackerState,
@@ -112,6 +119,9 @@ impl Engine {
             identify: None,
             gaze_collect: None,
             ended: Vec::new(),
+            filter: FilterSettings::default(),
+            pose_filter: PoseFilter::new(&FilterSettings::default()),
+            gaze_filter: GazeFilter::new(&FilterSettings::default()),
             gaze: None,
             next_id: 1,
             state: TrackerState::Waiting,
@@ -236,6 +246,7 @@ impl Engine {
             _ => self.state,
         };
         let mut pose = self.pose(sample, skipped, estimate.as_ref());
+        self.smooth(&mut pose);
         pose.fit_done_monotonic_ns = fit_done();
         (pose, completions)
     }
@@ -317,6 +328,34 @@ impl Engine {
             skipped,
             ..fitted
         }
+    }
+
+    /// Fills the pose's `filtered_*` values; the filter starts afresh at every fresh lock and
+    /// after any pose without a lock (a new track is not the old one's continuation).
+    fn smooth(&mut self, pose: &mut Pose) {
+        if pose.status != POSE_LOCKED || pose.flags & POSE_ACQUIRED != 0 {
+            self.pose_filter.reset();
+            self.gaze_filter.reset();
+        }
+        if pose.status != POSE_LOCKED || self.filter.kind == FilterKind::Off {
+            return;
+        }
+        let [w, x, y, z] = pose.quaternion_wxyz;
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+        let (r, q) = self.pose_filter.filter(pose.device_time_us, Vec3::from(pose.r_mm), q);
+        pose.filtered_r_mm = r.into();
+        pose.filtered_quaternion_wxyz = [q.w, q.i, q.j, q.k];
+        if pose.flags & POSE_GAZE != 0 {
+            let (g, t) = self.gaze_filter.filter(pose.device_time_us, Vec3::from(pose.gaze), pose.torsion_deg);
+            pose.filtered_gaze = g.into();
+            pose.filtered_torsion_deg = t;
+        }
+        pose.flags |= POSE_FILTERED;
+    }
+
+    /// The pose filter's settings as a document.
+    pub fn filter_settings(&self) -> serde_json::Value {
+        serde_json::to_value(self.filter).unwrap_or_default()
     }
 
     /// Handles a control request.
@@ -406,6 +445,21 @@ impl Engine {
                 Outcome::Now(Reply::done(json!({"lock": "reset", "cancelled": names})))
             }
             TrackerRequest::PutSensorOffsets { offsets_mm } => Outcome::Now(self.put_sensor_offsets(offsets_mm)),
+            TrackerRequest::GetFilter => Outcome::Now(Reply::done(self.filter_settings())),
+            TrackerRequest::PutFilter { filter } => {
+                let settings = serde_json::from_value::<FilterSettings>(filter)
+                    .map_err(|e| format!("{e}; expected {{\"kind\": \"off\"}} or {{\"kind\": \"one_euro\", \"min_cutoff_hz\", \"beta\", \"d_cutoff_hz\"}}"))
+                    .and_then(|f| f.validate().map(|()| f).map_err(|e| e.to_string()));
+                match settings {
+                    Ok(f) => {
+                        self.filter = f;
+                        self.pose_filter = PoseFilter::new(&f);
+                        self.gaze_filter = GazeFilter::new(&f);
+                        Outcome::Now(Reply::done(self.filter_settings()))
+                    }
+                    Err(e) => Outcome::Now(invalid("filter", e)),
+                }
+            }
         }
     }
 

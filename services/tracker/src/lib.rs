@@ -181,6 +181,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 field_model: geometry.field_model().name().as_str().to_owned(),
                 sensor_offsets_mm: engine.sensor_offsets_mm().map(<[_]>::to_vec),
                 operations: engine.operations(),
+                filter: engine.filter_settings(),
             };
             if let Ok(message) = JsonMessage::encode(&doc) {
                 let _ = status.send_copy(message);

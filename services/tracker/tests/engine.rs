@@ -510,3 +510,51 @@ fn a_running_identification_is_listed_and_cancelled_by_reset_or_cancel() {
         assert!(matches!(engine.request(TrackerRequest::CancelIdentify), Outcome::Now(Reply::Done { .. })));
     }
 }
+
+/// Issue 16 part 2: the pose filter runs in the tracker (One-Euro by default), its values beside
+/// the raw ones; off leaves them NaN; a bad setting is refused naming the field.
+#[test]
+fn the_pose_filter_fills_the_filtered_values_beside_the_raw_ones() {
+    use magtrack_wire::payload::POSE_FILTERED;
+    let mut run = Run::new("helical", 200.0);
+    let mut engine = Engine::new(&run.geometry, Structure { r: run.structure }, TrackMode::Full);
+    let (mut filtered, mut locked, mut max_gap_mm) = (0, 0, 0.0f64);
+    for _ in 0..400 {
+        let (sample, _, _) = run.next();
+        let (pose, _) = engine.process(&sample, 0, || 0);
+        if pose.status == POSE_LOCKED {
+            locked += 1;
+            if pose.flags & POSE_FILTERED != 0 {
+                filtered += 1;
+                let gap = (Vec3::from(pose.filtered_r_mm) - Vec3::from(pose.r_mm)).norm();
+                max_gap_mm = max_gap_mm.max(gap);
+                let q = pose.filtered_quaternion_wxyz;
+                assert!(((q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt() - 1.0).abs() < 1e-9);
+            }
+        } else {
+            assert_eq!(pose.flags & POSE_FILTERED, 0, "no filtered values without a lock");
+        }
+    }
+    eprintln!("filter on: {filtered} of {locked} locked poses filtered, |filtered − raw| ≤ {max_gap_mm:.4} mm");
+    assert!(locked > 350 && filtered == locked, "{filtered} of {locked}");
+    assert!(max_gap_mm > 0.0 && max_gap_mm < 1.0, "smoothed, not elsewhere: {max_gap_mm}");
+    match engine.request(TrackerRequest::PutFilter { filter: serde_json::json!({"kind": "one_euro", "beta": 11}) }) {
+        Outcome::Now(Reply::Error(e)) => {
+            assert_eq!(e.field.as_deref(), Some("filter"));
+            assert!(e.detail.contains("beta"), "{e:?}");
+        }
+        other => panic!("{other:?}"),
+    }
+    let Outcome::Now(Reply::Done { value }) =
+        engine.request(TrackerRequest::PutFilter { filter: serde_json::json!({"kind": "off"}) })
+    else {
+        panic!("off is accepted")
+    };
+    assert_eq!(value, serde_json::json!({"kind": "off"}));
+    for _ in 0..20 {
+        let (sample, _, _) = run.next();
+        let (pose, _) = engine.process(&sample, 0, || 0);
+        assert_eq!(pose.flags & POSE_FILTERED, 0);
+        assert!(pose.filtered_r_mm.iter().all(|v| v.is_nan()));
+    }
+}

@@ -217,6 +217,13 @@ pub enum TrackerRequest {
     ClearGazeReference,
     /// Cancel a running identification (its request is answered `conflict`, "cancelled").
     CancelIdentify,
+    /// Reply: the pose filter's settings (`{"kind": "off"}` or `{"kind": "one_euro", …}`).
+    GetFilter,
+    /// Set the pose filter (a magtrack-physics `FilterSettings` document, checked by the tracker).
+    PutFilter {
+        /// `{"kind": "off"}` or `{"kind": "one_euro", "min_cutoff_hz", "beta", "d_cutoff_hz"}`.
+        filter: Value,
+    },
     /// Drop the lock; the next sample is locked afresh. Cancels a running identification and
     /// gaze collection: both collect from the track being reset.
     ResetLock,
@@ -629,6 +636,9 @@ pub struct TrackerStatus {
     /// The long-running operations in progress (an identification, a gaze collection).
     #[serde(default)]
     pub operations: Vec<RunningOperation>,
+    /// The pose filter's settings (`GetFilter`'s document).
+    #[serde(default)]
+    pub filter: Value,
 }
 
 /// A long-running tracker operation in progress: what it is, how far, and its time bound.

@@ -97,6 +97,9 @@ pub const POSE_TWIN_SWAPPED: u16 = 1 << 1;
 pub const POSE_GAZE: u16 = 1 << 2;
 /// Pose flag: `e` and `f` are valid (a structure ⟨R⟩ is known).
 pub const POSE_PRECISION: u16 = 1 << 3;
+/// Pose flag: the `filtered_*` values are the pose filter's (a filter is on and the pose is
+/// locked); without it they are NaN. The unprefixed values are always the raw fit.
+pub const POSE_FILTERED: u16 = 1 << 4;
 
 /// One tracked pose, on `magtrack/poses`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -152,6 +155,14 @@ pub struct Pose {
     pub head_tilt_deg: [f64; 2],
     /// The gaze relative to the ambient field: elevation and azimuth, degrees (with `POSE_GAZE`).
     pub gaze_vs_field_deg: [f64; 2],
+    /// `r_mm` through the pose filter (with `POSE_FILTERED`).
+    pub filtered_r_mm: [f64; 3],
+    /// `quaternion_wxyz` through the pose filter, on SO(3) (with `POSE_FILTERED`).
+    pub filtered_quaternion_wxyz: [f64; 4],
+    /// `gaze` through the pose filter (with `POSE_FILTERED` and `POSE_GAZE`).
+    pub filtered_gaze: [f64; 3],
+    /// `torsion_deg` through the pose filter, unwrapped (with `POSE_FILTERED` and `POSE_GAZE`).
+    pub filtered_torsion_deg: f64,
     /// Solver iterations.
     pub iterations: u32,
     /// `POSE_LOCKED`, `POSE_NO_LOCK` or `POSE_INVALID_SAMPLE`.
@@ -218,8 +229,8 @@ mod tests {
         assert_eq!(offset_of!(Sample, field_ut), 48);
         assert_eq!(offset_of!(Sample, raw_counts), 240);
         assert_eq!(offset_of!(Sample, rate_hz), 304);
-        assert_eq!(size_of::<Pose>(), 472);
-        assert_eq!(offset_of!(Pose, iterations), 464);
+        assert_eq!(size_of::<Pose>(), 472 + 11 * 8);
+        assert_eq!(offset_of!(Pose, iterations), 464 + 11 * 8);
         assert_eq!(size_of::<JsonMessage>(), 8 + JSON_CAPACITY);
     }
 

@@ -58,6 +58,7 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
         ("/api/v1/tracker/mode", get(tracker::get_mode).put(tracker::put_mode)),
         ("/api/v1/tracker/structure", get(tracker::get_structure).put(tracker::put_structure)),
         ("/api/v1/tracker/reset", post(tracker::reset)),
+        ("/api/v1/tracker/filter", get(tracker::get_filter).put(tracker::put_filter)),
         ("/api/v1/stream/poses", get(crate::ws::poses)),
         ("/api/v1/stream/samples", get(crate::ws::samples)),
     ];

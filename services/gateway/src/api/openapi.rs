@@ -63,7 +63,7 @@ impl Modify for SecurityAddon {
           recordings::recording_start,
           recordings::recording_stop, recordings::recordings, recordings::recording_download,
           tracker::get_mode, tracker::put_mode, tracker::identify, tracker::cancel_identify, tracker::get_structure, tracker::put_structure,
-          tracker::set_gaze, tracker::clear_gaze, tracker::reset,
+          tracker::set_gaze, tracker::clear_gaze, tracker::reset, tracker::get_filter, tracker::put_filter,
           crate::ws::poses, crate::ws::samples),
     components(schemas(ErrorBody, AcquisitionStatus, TrackerStatus, RefineJob)),
     modifiers(&SecurityAddon),

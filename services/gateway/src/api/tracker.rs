@@ -15,6 +15,7 @@ use super::{ApiJson, ApiResult, Errors, document, integer_field, trk};
 use crate::AppState;
 use crate::error::ApiError;
 use magtrack_physics::Structure;
+use magtrack_physics::filter::FilterSettings;
 use magtrack_physics::structure::StructureFile;
 
 /// The `format` of a structure document.
@@ -150,6 +151,27 @@ pub async fn put_structure(State(s): State<AppState>, ApiJson(doc): ApiJson<Valu
         serde_json::from_value(structure.clone()).map_err(|e| ApiError::invalid("structure", e))?;
     Structure::from_file(&file)?;
     trk(&s, TrackerRequest::PutStructure { structure }, None).await
+}
+
+/// The pose filter's settings.
+#[utoipa::path(get, path = "/api/v1/tracker/filter", tag = "tracker",
+    responses((status = 200, body = Value, description = "`{\"kind\": \"off\"}` or `{\"kind\": \"one_euro\", \"min_cutoff_hz\", \"beta\", \"d_cutoff_hz\"}`"), Errors))]
+pub async fn get_filter(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::GetFilter, None).await
+}
+
+/// Set the pose filter: `{"kind": "off"}`, or the One-Euro filter (Casiez et al., CHI 2012)
+/// `{"kind": "one_euro", "min_cutoff_hz": 0.01–100, "beta": 0–10, "d_cutoff_hz": 0.01–100}`
+/// (a missing parameter takes its default: 2 Hz, 10, 20 Hz). The poses keep their raw values
+/// and carry the filtered ones beside them (`filtered`).
+#[utoipa::path(put, path = "/api/v1/tracker/filter", tag = "tracker", security(("bearer" = [])),
+    request_body(content = Value, description = "The filter's settings"),
+    responses((status = 200, body = Value, description = "The settings in effect"), Errors))]
+pub async fn put_filter(State(s): State<AppState>, ApiJson(doc): ApiJson<Value>) -> ApiResult {
+    // The tracker applies the same check; done here too so that nothing absurd is relayed.
+    let settings: FilterSettings = serde_json::from_value(doc.clone()).map_err(|e| ApiError::invalid("filter", e))?;
+    settings.validate()?;
+    trk(&s, TrackerRequest::PutFilter { filter: doc }, None).await
 }
 
 /// Set the gaze reference from the next `samples` locked samples of a fixation on `direction`.

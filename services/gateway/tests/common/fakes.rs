@@ -359,6 +359,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
     ready.send(()).unwrap();
     let (mut mode, mut structure, mut gaze) = (TrackMode::Auto, None::<Value>, false);
     let mut offsets: Option<Vec<[f64; 3]>> = None;
+    let mut filter = json!({"kind": "off"});
     let mut pending: Vec<(Instant, ipc::ActiveControlRequest, Reply)> = Vec::new();
     let mut next_status = Instant::now();
     while !stop.load(Ordering::Relaxed) {
@@ -418,6 +419,11 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                     }
                     TrackerRequest::ResetLock => Reply::done(json!({"lock": "reset", "cancelled": []})),
                     TrackerRequest::CancelIdentify => Reply::done(json!({"cancelled": []})),
+                    TrackerRequest::GetFilter => Reply::done(filter.clone()),
+                    TrackerRequest::PutFilter { filter: doc } => {
+                        filter = doc;
+                        Reply::done(filter.clone())
+                    }
                     TrackerRequest::PutSensorOffsets { offsets_mm } => {
                         offsets = offsets_mm;
                         Reply::done(json!({"sensor_offsets_mm": offsets}))
@@ -454,6 +460,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 field_model: "finite".into(),
                 sensor_offsets_mm: offsets.clone(),
                 operations: Vec::new(),
+                filter: filter.clone(),
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
         }
@@ -490,6 +497,10 @@ pub fn pose_at(seq: u64, t: f64) -> Pose {
         torsion_deg: 3.0 * s,
         head_tilt_deg: [1.0, 2.0],
         gaze_vs_field_deg: [10.0, 20.0],
+        filtered_r_mm: [f64::NAN; 3],
+        filtered_quaternion_wxyz: [f64::NAN; 4],
+        filtered_gaze: [f64::NAN; 3],
+        filtered_torsion_deg: f64::NAN,
         iterations: 4,
         status: 0,
         mode: 15,
