@@ -170,3 +170,25 @@ async fn errors_name_the_route_not_the_ipc_operation() {
     assert_error(st, &v, StatusCode::CONFLICT, "conflict", "POST /api/v1/calibration/start first");
     assert!(!v["detail"].as_str().unwrap().contains("calibration_start"), "{v}");
 }
+
+/// Issue 15 item 7: the mode is read as the pose stream spells it (the integers 15 and 9), and
+/// `GET /tracker/mode`'s schema describes the `fitting` it returns.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_mode_reads_as_the_stream_spells_it_and_its_schema_has_fitting() {
+    let s = setup(true);
+    for mode in [json!(9), json!(15), json!("auto"), json!("9")] {
+        let (st, v) = call(&s.app, "PUT", "/api/v1/tracker/mode", Some(json!({"mode": mode})), Some(TOKEN)).await;
+        assert_eq!(st, StatusCode::OK, "{mode}: {v}");
+        assert!(v["fitting"].is_u64(), "{v}");
+    }
+    for mode in [json!(12), json!("12"), json!(9.5), json!(null)] {
+        let (st, v) = call(&s.app, "PUT", "/api/v1/tracker/mode", Some(json!({"mode": mode})), Some(TOKEN)).await;
+        assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "mode");
+    }
+    let (st, doc) = call(&s.app, "GET", "/api/openapi.json", None, None).await;
+    assert_eq!(st, StatusCode::OK);
+    let get = &doc["paths"]["/api/v1/tracker/mode"]["get"]["responses"]["200"]["content"]["application/json"]["schema"];
+    assert_eq!(get["$ref"], "#/components/schemas/ModeState", "{get}");
+    let props = &doc["components"]["schemas"]["ModeState"]["properties"];
+    assert!(props["fitting"].is_object() && props["mode"].is_object(), "{props}");
+}

@@ -76,7 +76,7 @@ async fn every_route_works_against_the_fakes() {
     let (st, v) = call(app, "GET", "/api/v1/calibration", None, None).await;
     assert_eq!((st, &v["id"]), (StatusCode::OK, &json!("refined")), "{v}");
     let (st, v) = call(app, "GET", "/api/v1/tracker/mode", None, None).await;
-    assert_eq!((st, v), (StatusCode::OK, json!({"mode": "9"})));
+    assert_eq!((st, v), (StatusCode::OK, json!({"mode": "9", "fitting": 15})));
     let (st, v) = call(app, "GET", "/api/v1/tracker/structure", None, None).await;
     assert_eq!((st, v["format"].as_str()), (StatusCode::OK, Some("magtrack-structure")));
 

@@ -10,7 +10,8 @@ use magtrack_physics::{
     Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
 };
 use magtrack_wire::control::{
-    ControlError, ErrorKind, Reply, RunningOperation, TrackMode, TrackerRequest, TrackerState, collect_limit_s,
+    ControlError, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest, TrackerState,
+    collect_limit_s,
 };
 use magtrack_wire::payload::{POSE_ACQUIRED, POSE_FILTERED, POSE_GAZE, POSE_LOCKED};
 use magtrack_wire::{Pose, Sample};
@@ -366,14 +367,14 @@ impl Engine {
         }
         match request {
             TrackerRequest::GetMode => {
-                Outcome::Now(Reply::done(json!({"mode": self.requested, "fitting": self.fitting()})))
+                Outcome::Now(Reply::done(ModeState { mode: self.requested, fitting: self.fitting() }))
             }
             TrackerRequest::SetMode { mode } => {
                 self.requested = mode;
                 if mode == TrackMode::Auto && self.structure.is_none() {
                     self.stability.clear();
                 }
-                Outcome::Now(Reply::done(json!({"mode": mode, "fitting": self.fitting()})))
+                Outcome::Now(Reply::done(ModeState { mode, fitting: self.fitting() }))
             }
             TrackerRequest::IdentifyStructure { samples } => {
                 if self.identify.is_some() {

@@ -141,8 +141,9 @@ pub struct AcquisitionConfig {
     pub streaming: bool,
 }
 
-/// The tracker's fit mode as the control messages spell it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// The tracker's fit mode as the control messages spell it ("15", "9", "auto"); read from the
+/// integers 15 and 9 too, as the pose stream's `mode` spells the fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum TrackMode {
     /// 15 parameters.
@@ -174,6 +175,35 @@ impl Display for TrackMode {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
     }
+}
+
+impl<'de> Deserialize<'de> for TrackMode {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Spelled {
+            Text(String),
+            Number(u64),
+        }
+        let text = match Spelled::deserialize(d)
+            .map_err(|_| serde::de::Error::custom(ControlError::mode("a value of another type").detail))?
+        {
+            Spelled::Text(t) => t,
+            Spelled::Number(n) => n.to_string(),
+        };
+        text.parse::<TrackMode>().map_err(|e| serde::de::Error::custom(e.detail))
+    }
+}
+
+/// The tracker's mode and the fit it runs now (`GetMode`, `SetMode` reply).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ModeState {
+    /// The requested mode.
+    pub mode: TrackMode,
+    /// The parameters being fitted now: 15 or 9 (auto fits 15 until ⟨R⟩ is known; an
+    /// identification fits 15).
+    pub fitting: u8,
 }
 
 impl std::str::FromStr for TrackMode {

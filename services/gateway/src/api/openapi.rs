@@ -8,7 +8,7 @@ use utoipa::openapi::schema::{KnownFormat, ObjectBuilder, OneOfBuilder, Schema, 
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::{Modify, OpenApi, ToSchema};
 
-use magtrack_wire::control::{AcquisitionStatus, RefineJob, TrackerStatus};
+use magtrack_wire::control::{AcquisitionStatus, ModeState, RefineJob, TrackMode, TrackerStatus};
 
 use super::{acquisition, calibration, recordings, status, tracker};
 use crate::error::ErrorBody;
@@ -32,6 +32,16 @@ pub(crate) fn integer_of(allowed: &[u32], what: &str) -> Schema {
         .item(ObjectBuilder::new().schema_type(Type::Null))
         .item(ObjectBuilder::new().schema_type(Type::Integer).enum_values(Some(allowed.iter().copied())))
         .description(Some(format!("{what}: {}.", listed.join(", "))))
+        .into()
+}
+
+/// The fit mode as a request may spell it: the names of `TrackMode` ("15", "9", "auto"), or the
+/// integers 15 and 9 (the pose stream's `mode`).
+pub(crate) fn mode_spelling() -> Schema {
+    OneOfBuilder::new()
+        .item(Ref::from_schema_name(<TrackMode as ToSchema>::name()))
+        .item(ObjectBuilder::new().schema_type(Type::Integer).enum_values(Some([15u32, 9])))
+        .description(Some("The mode: \"15\", \"9\" or \"auto\" (or the integers 15 and 9)."))
         .into()
 }
 
@@ -65,7 +75,7 @@ impl Modify for SecurityAddon {
           tracker::get_mode, tracker::put_mode, tracker::identify, tracker::cancel_identify, tracker::get_structure, tracker::put_structure,
           tracker::set_gaze, tracker::clear_gaze, tracker::reset, tracker::get_filter, tracker::put_filter,
           crate::ws::poses, crate::ws::samples),
-    components(schemas(ErrorBody, AcquisitionStatus, TrackerStatus, RefineJob)),
+    components(schemas(ErrorBody, AcquisitionStatus, TrackerStatus, RefineJob, ModeState, TrackMode)),
     modifiers(&SecurityAddon),
 )]
 #[derive(Debug)]

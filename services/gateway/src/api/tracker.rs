@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use axum::extract::State;
-use magtrack_wire::control::{ControlError, GAZE_SAMPLES, IDENTIFY_SAMPLES, TrackMode, TrackerRequest};
+use magtrack_wire::control::{ControlError, GAZE_SAMPLES, IDENTIFY_SAMPLES, ModeState, TrackMode, TrackerRequest};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use utoipa::ToSchema;
@@ -44,6 +44,7 @@ pub struct StructureDoc {
 pub struct ModeDoc {
     /// The mode.
     #[serde(deserialize_with = "mode")]
+    #[schema(schema_with = super::openapi::mode_spelling)]
     pub mode: TrackMode,
 }
 
@@ -102,14 +103,14 @@ fn collecting_deadline(s: &AppState, samples: u32) -> Duration {
 }
 
 /// The tracker's mode.
-#[utoipa::path(get, path = "/api/v1/tracker/mode", tag = "tracker", responses((status = 200, body = ModeDoc), Errors))]
+#[utoipa::path(get, path = "/api/v1/tracker/mode", tag = "tracker", responses((status = 200, body = ModeState), Errors))]
 pub async fn get_mode(State(s): State<AppState>) -> ApiResult {
     trk(&s, TrackerRequest::GetMode, None).await
 }
 
 /// Set the tracker's mode.
 #[utoipa::path(put, path = "/api/v1/tracker/mode", tag = "tracker", request_body = ModeDoc, security(("bearer" = [])),
-    responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
+    responses((status = 200, body = ModeState, description = "The mode and the fit it runs now"), Errors))]
 pub async fn put_mode(State(s): State<AppState>, ApiJson(m): ApiJson<ModeDoc>) -> ApiResult {
     trk(&s, TrackerRequest::SetMode { mode: m.mode }, None).await
 }

@@ -373,10 +373,10 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
             let reply = match request.payload().decode::<TrackerRequest>() {
                 Err(e) => Reply::Error(ControlError::new(ErrorKind::InvalidValue, format!("not a request: {e}"))),
                 Ok(r) => match r {
-                    TrackerRequest::GetMode => Reply::done(json!({"mode": mode})),
+                    TrackerRequest::GetMode => Reply::done(json!({"mode": mode, "fitting": 15})),
                     TrackerRequest::SetMode { mode: m } => {
                         mode = m;
-                        Reply::done(json!({"mode": mode}))
+                        Reply::done(json!({"mode": mode, "fitting": 15}))
                     }
                     TrackerRequest::IdentifyStructure { samples } => {
                         let doc = json!({"format": "magtrack-structure", "version": 1, "r11_mam2": 2.6, "r12_mm": 3.0,
