@@ -229,10 +229,14 @@ impl Engine {
         let usable = k == self.geometry.len() && sample.all_sensors_valid();
         let estimate = if usable {
             let field: Vec<Vec3> = sample.field_ut[..k].iter().map(|b| Vec3::from(*b)).collect();
-            // seq and device time let the tracker see a gap (loss, skipped samples, a restart)
-            // and lock afresh rather than warm-start from an unrelated pose.
+            // seq and device time let the tracker see a gap in the measurement (a board dropout,
+            // link losses, a restart) and lock afresh rather than warm-start from an unrelated
+            // pose. Samples the tracker itself did not fit (`skipped`: its latency bound, a full
+            // buffer) are no such gap: the board measured throughout, and only the jump rule
+            // judges the warm start. Counting them as gaps made a tracker that fell behind lock
+            // afresh at every pose and fall further behind (a debug build: 78 poses in 40 s).
             let at = SampleTime { seq: sample.seq, device_time_us: sample.device_time_us };
-            Some(self.tracker.update_at(&field, at))
+            Some(if skipped > 0 { self.tracker.update(&field) } else { self.tracker.update_at(&field, at) })
         } else {
             None
         };
