@@ -39,6 +39,7 @@ class Pose(ctypes.Structure):
         ("seq", ctypes.c_uint64),
         ("device_time_us", ctypes.c_uint64),
         ("sample_host_monotonic_ns", ctypes.c_uint64),
+        ("sample_host_utc_ns", ctypes.c_uint64),
         ("sample_published_monotonic_ns", ctypes.c_uint64),
         ("fit_done_monotonic_ns", ctypes.c_uint64),
         ("sample_stream_index", ctypes.c_uint64),
@@ -75,4 +76,4 @@ class Pose(ctypes.Structure):
 
 
 assert ctypes.sizeof(Sample) == 312, ctypes.sizeof(Sample)
-assert ctypes.sizeof(Pose) == 560, ctypes.sizeof(Pose)
+assert ctypes.sizeof(Pose) == 568, ctypes.sizeof(Pose)

@@ -24,15 +24,15 @@ if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv" || skip_or_fail "the Python clients" "apt-get install -y python3-venv"
 fi
 if [ -x "$venv/bin/python" ]; then
-  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis playwright \
-    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis playwright"
+  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis playwright python-osc \
+    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis playwright python-osc"
 fi
 
 # 1. Against the real system, `magtrack up` on the simulated board: Python's iceoryx2
 #    subscribes to samples and poses; Playwright drives the page in chromium, and a rate change
 #    made there must reach the simulated board (the acquisition then measures the new rate).
 if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/null; then
-  cargo build --quiet --locked -p magtrack
+  cargo build --quiet --locked --profile test -p magtrack
   work="$(mktemp -d)"
   ns="ext-up-$$"
   (cd "$work" && exec "$root/target/debug/magtrack" up --namespace "$ns" --listen 127.0.0.1:0 >"$work/up.out" 2>"$work/up.err") &
@@ -46,6 +46,17 @@ if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/n
   for _ in $(seq 100); do grep -q "^magtrack: token " "$work/up.out" && break; sleep 0.1; done
   url="$(sed -n 's|^magtrack: page \(http://[^/]*\)/.*|\1|p' "$work/up.out" | head -1)"
   token="$(sed -n 's/^magtrack: token //p' "$work/up.out" | head -1)"
+  # The outlets (before the page test, which lowers the rate): an OpenTrack-style UDP receiver
+  # and python-osc against the running system, values checked against the WebSocket stream.
+  if [ -n "$url" ] && "$venv/bin/python" -c "import pythonosc, websockets" 2>/dev/null; then
+    if (cd tests/external && "$venv/bin/python" outlets_test.py "$url" "$token"); then
+      passed=$((passed + 1))
+    else
+      echo "outlets test FAILED"; tail -20 "$work/up.err"; failed=$((failed + 1))
+    fi
+  else
+    skip_or_fail "the outlets test" "$venv/bin/pip install python-osc websockets"
+  fi
   if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null && [ -n "$url" ]; then
     mkdir -p target/artifacts
     if "$venv/bin/python" services/gateway/tests/external/page_test.py "$url" "$token" target/artifacts/page-live.png; then
@@ -74,7 +85,7 @@ fi
 
 # 2. The analysis report in headless chromium (a screenshot kept in target/artifacts).
 if [ -x /usr/bin/chromium ]; then
-  cargo build --quiet --locked -p magtrack -p magtrack-simulator
+  cargo build --quiet --locked --profile test -p magtrack -p magtrack-simulator
   work="$(mktemp -d)"
   mkdir -p target/artifacts
   target/debug/magtrack-simulator --scenario helical --csv "$work/samples.csv" --samples 3000 --rate 100 2>/dev/null

@@ -1,8 +1,8 @@
 //! iceoryx2 ↔ tokio: the IPC threads. iceoryx2 ports are not `Send`, so every port lives on
 //! a dedicated std thread: one per stream (poses, samples) that sleeps on the stream's wake
-//! event and hands each message to the stream's `Hub` (`fanout`); one for the two status
-//! services feeding latest-value `watch` channels; one per control service owning its client,
-//! fed by an mpsc of calls each with a oneshot for the reply and a deadline.
+//! event and hands each message to the stream's `Hub` (`fanout`); one for the status services
+//! (acquisition, tracker, outlets) feeding latest-value `watch` channels; one per control service
+//! owning its client, fed by an mpsc of calls each with a oneshot for the reply and a deadline.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,6 +15,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{AcquisitionStatus, Reply, TrackerStatus};
 use magtrack_wire::ipc::{IpcNode, StreamService};
+use magtrack_wire::outlets::OutletsStatus;
 use magtrack_wire::payload::stream_gap;
 use magtrack_wire::{JsonMessage, Names, Pose, Sample, WireError, ipc};
 use serde::de::DeserializeOwned;
@@ -53,6 +54,12 @@ impl Stamped for TrackerStatus {
     }
 }
 
+impl Stamped for OutletsStatus {
+    fn made_monotonic_ns(&self) -> u64 {
+        self.time_monotonic_ns
+    }
+}
+
 /// The latest status document of a service, if one was seen.
 pub type Latest<T> = Option<T>;
 
@@ -63,6 +70,8 @@ pub enum Target {
     Acquisition,
     /// magtrack-tracker.
     Tracker,
+    /// magtrack-outlets.
+    Outlets,
 }
 
 impl Target {
@@ -71,6 +80,7 @@ impl Target {
         match self {
             Target::Acquisition => "magtrack-acquisition",
             Target::Tracker => "magtrack-tracker",
+            Target::Outlets => "magtrack-outlets",
         }
     }
 }
@@ -101,8 +111,11 @@ pub struct Bridge {
     pub acquisition_status: watch::Receiver<Latest<AcquisitionStatus>>,
     /// Latest tracker status.
     pub tracker_status: watch::Receiver<Latest<TrackerStatus>>,
+    /// Latest outlets status.
+    pub outlets_status: watch::Receiver<Latest<OutletsStatus>>,
     acquisition: SyncSender<Call>,
     tracker: SyncSender<Call>,
+    outlets: SyncSender<Call>,
     stop: Arc<AtomicBool>,
     threads: Mutex<Vec<JoinHandle<()>>>,
     /// The default control deadline.
@@ -126,6 +139,7 @@ impl Bridge {
         let samples = Arc::new(Hub::default());
         let (acq_tx, acquisition_status) = watch::channel(None);
         let (trk_tx, tracker_status) = watch::channel(None);
+        let (out_tx, outlets_status) = watch::channel(None);
         let mut threads = Vec::new();
         // Each thread reports whether its ports opened before `start` returns.
         let (ready_tx, ready_rx) = std::sync::mpsc::channel::<anyhow::Result<()>>();
@@ -146,7 +160,8 @@ impl Bridge {
         }
         {
             let (names, stop, ready) = (names.clone(), stop.clone(), ready_tx.clone());
-            threads.push(spawn("gateway-status", move || status_thread(&names, acq_tx, trk_tx, &stop, ready))?);
+            let senders = StatusSenders { acquisition: acq_tx, tracker: trk_tx, outlets: out_tx };
+            threads.push(spawn("gateway-status", move || status_thread(&names, senders, &stop, ready))?);
         }
         let (acquisition, rx) = std::sync::mpsc::sync_channel(64);
         {
@@ -155,10 +170,15 @@ impl Bridge {
         }
         let (tracker, rx) = std::sync::mpsc::sync_channel(64);
         {
-            let (name, stop, ready) = (names.tracker_control(), stop.clone(), ready_tx);
+            let (name, stop, ready) = (names.tracker_control(), stop.clone(), ready_tx.clone());
             threads.push(spawn("gateway-trk-control", move || control_thread(&name, rx, &stop, ready))?);
         }
-        for _ in 0..5 {
+        let (outlets, rx) = std::sync::mpsc::sync_channel(64);
+        {
+            let (name, stop, ready) = (names.outlets_control(), stop.clone(), ready_tx);
+            threads.push(spawn("gateway-out-control", move || control_thread(&name, rx, &stop, ready))?);
+        }
+        for _ in 0..6 {
             ready_rx.recv_timeout(Duration::from_secs(10)).map_err(|_| anyhow::anyhow!("bridge did not start"))??;
         }
         Ok(Bridge {
@@ -166,8 +186,10 @@ impl Bridge {
             samples,
             acquisition_status,
             tracker_status,
+            outlets_status,
             acquisition,
             tracker,
+            outlets,
             stop,
             threads: Mutex::new(threads),
             timeout,
@@ -184,11 +206,17 @@ impl Bridge {
         self.tracker_status.borrow().clone().filter(|s| s.age() < ALIVE)
     }
 
+    /// The latest outlets status if it is alive.
+    pub fn outlets(&self) -> Option<OutletsStatus> {
+        self.outlets_status.borrow().clone().filter(|s| s.age() < ALIVE)
+    }
+
     /// `target` published a status younger than `ALIVE`.
     pub fn is_alive(&self, target: Target) -> bool {
         match target {
             Target::Acquisition => self.acquisition().is_some(),
             Target::Tracker => self.tracker().is_some(),
+            Target::Outlets => self.outlets().is_some(),
         }
     }
 
@@ -212,6 +240,7 @@ impl Bridge {
         let sender = match target {
             Target::Acquisition => &self.acquisition,
             Target::Tracker => &self.tracker,
+            Target::Outlets => &self.outlets,
         };
         match sender.try_send(Call { request, timeout, reply: tx }) {
             Ok(()) => {}
@@ -320,13 +349,14 @@ fn stream_thread<T: std::fmt::Debug + ZeroCopySend + 'static>(
     Ok(())
 }
 
-fn status_thread(
-    names: &Names,
+/// Where the status thread puts each service's latest status.
+struct StatusSenders {
     acquisition: watch::Sender<Latest<AcquisitionStatus>>,
     tracker: watch::Sender<Latest<TrackerStatus>>,
-    stop: &AtomicBool,
-    ready: Ready,
-) -> anyhow::Result<()> {
+    outlets: watch::Sender<Latest<OutletsStatus>>,
+}
+
+fn status_thread(names: &Names, senders: StatusSenders, stop: &AtomicBool, ready: Ready) -> anyhow::Result<()> {
     let opened = (|| -> anyhow::Result<_> {
         let node = ipc::node("magtrack-gateway")?;
         let sub = |name: &str| -> anyhow::Result<_> {
@@ -337,12 +367,14 @@ fn status_thread(
         };
         let a = sub(&names.acquisition_status())?;
         let t = sub(&names.tracker_status())?;
-        Ok((node, a, t))
+        let o = sub(&names.outlets_status())?;
+        Ok((node, a, t, o))
     })();
-    let (node, a, t) = announce(opened, &ready)?;
+    let (node, a, t, o) = announce(opened, &ready)?;
     while !stop.load(Ordering::Relaxed) {
-        take_latest(&a, &acquisition)?;
-        take_latest(&t, &tracker)?;
+        take_latest(&a, &senders.acquisition)?;
+        take_latest(&t, &senders.tracker)?;
+        take_latest(&o, &senders.outlets)?;
         if node.wait(Duration::from_millis(20)).is_err() {
             break;
         }

@@ -19,6 +19,9 @@ pub struct Config {
     /// The recordings folder (downloads are read from here).
     #[arg(long, default_value = "recordings")]
     pub recordings: PathBuf,
+    /// The poses files' folder (the outlets service's file outlet; downloads are read from here).
+    #[arg(long, default_value = "poses")]
+    pub poses: PathBuf,
     /// An allowed browser Origin (CORS and WebSocket); repeatable. Default: the gateway's own
     /// http://127.0.0.1:PORT and http://localhost:PORT.
     #[arg(long = "allow-origin")]
@@ -56,6 +59,7 @@ impl Default for Config {
             token: None,
             namespace: None,
             recordings: PathBuf::from("recordings"),
+            poses: PathBuf::from("poses"),
             allow_origins: Vec::new(),
             allowed_hosts: Vec::new(),
             control_timeout_ms: 2000,

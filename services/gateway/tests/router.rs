@@ -39,6 +39,14 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("POST", "/api/v1/tracker/gaze-reference", Some(json!({"samples": 5, "direction": [0, 0, 1]}))),
         ("DELETE", "/api/v1/tracker/gaze-reference", None),
         ("POST", "/api/v1/tracker/reset", None),
+        ("PUT", "/api/v1/outlets/opentrack", Some(json!({"enabled": true, "address": "127.0.0.1:4242"}))),
+        (
+            "PUT",
+            "/api/v1/outlets/osc",
+            Some(json!({"enabled": false, "pitch_yaw_address": "/tracking/eye/CenterPitchYaw"})),
+        ),
+        ("POST", "/api/v1/outlets/file/start", Some(json!({"name": "poses.csv"}))),
+        ("POST", "/api/v1/outlets/file/stop", None),
     ]
 }
 
@@ -123,6 +131,9 @@ async fn openapi_lists_every_route() {
         ("GET", "/api/v1/tracker/filter"),
         ("GET", "/api/v1/stream/poses"),
         ("GET", "/api/v1/stream/samples"),
+        ("GET", "/api/v1/outlets"),
+        ("GET", "/api/v1/outlets/file/files"),
+        ("GET", "/api/v1/outlets/file/files/{name}"),
     ]);
     for (method, path) in &expected {
         let op = &paths.get(*path).unwrap_or_else(|| panic!("{path} missing"))[method.to_lowercase()];
@@ -405,4 +416,51 @@ async fn websocket_handshake_checks() {
         let (st, v) = call(&s.app, "GET", path, None, None).await;
         assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "WebSocket");
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn outlets_are_set_checked_and_their_files_download() {
+    let s = setup(true);
+    let app = &s.app;
+    let (st, v) = call(app, "GET", "/api/v1/outlets", None, None).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let names: Vec<&str> = v["outlets"].as_array().unwrap().iter().map(|o| o["name"].as_str().unwrap()).collect();
+    assert_eq!(names, magtrack_wire::outlets::OUTLET_NAMES);
+    // A bad address names the field and what is allowed, and changes nothing.
+    let (st, v) = call(app, "PUT", "/api/v1/outlets/osc", Some(json!({"address": "nowhere"})), Some(TOKEN)).await;
+    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "HOST:PORT");
+    let (st, v) = call(app, "PUT", "/api/v1/outlets/osc", Some(json!({"port": 9000})), Some(TOKEN)).await;
+    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "unknown field `port`");
+    let (st, v) =
+        call(app, "PUT", "/api/v1/outlets/osc", Some(json!({"enabled": true, "address": "[::1]:9001"})), Some(TOKEN))
+            .await;
+    assert_eq!((st, &v["enabled"], &v["target"]), (StatusCode::OK, &json!(true), &json!("[::1]:9001")), "{v}");
+    // A poses file: started, stopped, listed, downloaded; a second start of the same name conflicts.
+    let (st, v) = call(app, "POST", "/api/v1/outlets/file/start", Some(json!({"name": "p.csv"})), Some(TOKEN)).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (st, v) = call(app, "POST", "/api/v1/outlets/file/start", None, Some(TOKEN)).await;
+    assert_error(st, &v, StatusCode::CONFLICT, "conflict", "stop it first");
+    let (st, v) = call(app, "POST", "/api/v1/outlets/file/stop", None, Some(TOKEN)).await;
+    assert_eq!((st, &v["rows"]), (StatusCode::OK, &json!(0)), "{v}");
+    let (st, v) = call(app, "POST", "/api/v1/outlets/file/start", Some(json!({"name": "p.csv"})), Some(TOKEN)).await;
+    assert_error(st, &v, StatusCode::CONFLICT, "conflict", "exists");
+    let (st, v) = call(app, "GET", "/api/v1/outlets/file/files", None, None).await;
+    assert_eq!((st, &v["files"][0]["name"]), (StatusCode::OK, &json!("p.csv")), "{v}");
+    let (st, body, _) = raw(app, Request::get("/api/v1/outlets/file/files/p.csv").body(Body::empty()).unwrap()).await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(String::from_utf8(body).unwrap().starts_with("seq,t_s,rx_mm"));
+    let (st, v) = call(app, "GET", "/api/v1/outlets/file/files/..%2Fx", None, None).await;
+    assert_eq!(st, StatusCode::BAD_REQUEST, "{v}");
+    // The OpenAPI patterns are the contract's.
+    let (_, doc) = call(app, "GET", "/api/openapi.json", None, None).await;
+    let schemas = &doc["components"]["schemas"];
+    assert_eq!(
+        schemas["OpenTrackSettings"]["properties"]["address"]["pattern"],
+        magtrack_wire::outlets::ADDRESS_PATTERN
+    );
+    assert_eq!(schemas["OscSettings"]["properties"]["address"]["pattern"], magtrack_wire::outlets::ADDRESS_PATTERN);
+    assert_eq!(
+        schemas["OscSettings"]["properties"]["pitch_yaw_address"]["pattern"],
+        magtrack_wire::outlets::OSC_ADDRESS_PATTERN
+    );
 }

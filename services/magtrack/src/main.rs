@@ -17,7 +17,7 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Start the whole system: (simulated) board, acquisition, tracker, gateway.
+    /// Start the whole system: (simulated) board, acquisition, tracker, outlets, gateway.
     Up(up::UpArgs),
     /// Track every sample of a samples CSV and write a poses CSV.
     Track(track::TrackArgs),
@@ -30,7 +30,7 @@ enum Command {
     /// Run one service with its own arguments (what `up` starts).
     #[command(name = "__service", hide = true)]
     Service {
-        /// simulator, acquisition, tracker or gateway.
+        /// simulator, acquisition, tracker, outlets or gateway.
         name: String,
         /// The service's arguments.
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
@@ -54,9 +54,10 @@ fn service(name: &str, args: Vec<std::ffi::OsString>) -> std::process::ExitCode 
         "tracker" => magtrack_tracker::cli::main(argv("magtrack-tracker")),
         "acquisition" => magtrack_acquisition::cli::main(argv("magtrack-acquisition")),
         "gateway" => magtrack_gateway::cli::main(argv("magtrack-gateway")),
+        "outlets" => magtrack_outlets::cli::main(argv("magtrack-outlets")),
         other => {
             eprintln!(
-                "magtrack: error: no service {other:?}; the services are simulator, acquisition, tracker, gateway"
+                "magtrack: error: no service {other:?}; the services are simulator, acquisition, tracker, outlets, gateway"
             );
             std::process::ExitCode::FAILURE
         }

@@ -54,6 +54,11 @@ pub struct UpConfig {
     pub tracker: TrackerSection,
     pub gateway: GatewaySection,
     pub supervisor: SupervisorSection,
+    /// The outlets (the outlets service reads this table from the same file).
+    pub outlets: magtrack_wire::outlets::OutletsSettings,
+    /// The file this was read from.
+    #[serde(skip)]
+    pub file: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -107,6 +112,8 @@ impl Default for UpConfig {
             tracker: TrackerSection::default(),
             gateway: GatewaySection::default(),
             supervisor: SupervisorSection::default(),
+            outlets: magtrack_wire::outlets::OutletsSettings::default(),
+            file: None,
         }
     }
 }
@@ -151,7 +158,10 @@ impl UpConfig {
         let mut config = match &args.config {
             Some(path) => {
                 let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-                toml::from_str(&text).with_context(|| format!("in {}", path.display()))?
+                UpConfig {
+                    file: Some(path.clone()),
+                    ..toml::from_str(&text).with_context(|| format!("in {}", path.display()))?
+                }
             }
             None => UpConfig::default(),
         };
@@ -183,6 +193,9 @@ impl UpConfig {
             || config.supervisor.restart_backoff_max_ms < config.supervisor.restart_backoff_ms
         {
             bail!("supervisor: need 0 < restart_backoff_ms <= restart_backoff_max_ms");
+        }
+        if let Err(e) = config.outlets.validate() {
+            bail!("outlets.{}: {}", e.field.unwrap_or_default(), e.detail);
         }
         if config.supervisor.give_up_after == 0 {
             bail!("supervisor.give_up_after = 0; must be at least 1");
@@ -258,11 +271,19 @@ impl UpConfig {
         }
         geometry(&mut args);
         out.push(("tracker", args));
+        // The outlets read their table of the same file (none: every outlet off).
+        let args = match &self.file {
+            Some(file) => vec!["--config".into(), file.display().to_string()],
+            None => Vec::new(),
+        };
+        out.push(("outlets", args));
         let mut args = vec![
             "--listen".into(),
             self.gateway.listen.clone(),
             "--recordings".into(),
             self.acquisition.recordings.display().to_string(),
+            "--poses".into(),
+            self.outlets.file.folder.clone(),
         ];
         for host in &self.gateway.allowed_hosts {
             args.extend(["--allowed-host".into(), host.clone()]);

@@ -18,7 +18,7 @@ use magtrack_wire::{Pose, Sample};
 use nalgebra::{Quaternion, UnitQuaternion};
 use serde_json::json;
 
-use crate::pose::{pose_of, unfitted_pose};
+use crate::pose::pose_of;
 
 /// Samples of the auto mode's stability windows, and their tolerance.
 pub const AUTO_WINDOW: usize = 200;
@@ -322,12 +322,13 @@ impl Engine {
                     .flatten();
                 pose_of(e, precision.as_ref(), self.gaze.as_ref())
             }
-            None => unfitted_pose(self.fitting()),
+            None => Pose::unfitted(self.fitting()),
         };
         Pose {
             seq: sample.seq,
             device_time_us: sample.device_time_us,
             sample_host_monotonic_ns: sample.host_monotonic_ns,
+            sample_host_utc_ns: sample.host_utc_ns,
             sample_published_monotonic_ns: sample.published_monotonic_ns,
             sample_stream_index: sample.stream_index,
             skipped,

@@ -10,49 +10,10 @@ use magtrack_wire::payload::{
     POSE_ACQUIRED, POSE_GAZE, POSE_INVALID_SAMPLE, POSE_LOCKED, POSE_NO_LOCK, POSE_PRECISION, POSE_TWIN_SWAPPED,
 };
 
-/// The pose of a sample that was not fitted (`mode`: the fit that would have run, 15 or 9).
-/// The sample's sequence and clocks are the caller's to fill.
-pub fn unfitted_pose(mode: u8) -> Pose {
-    let nan3 = [f64::NAN; 3];
-    Pose {
-        seq: 0,
-        device_time_us: 0,
-        sample_host_monotonic_ns: 0,
-        sample_published_monotonic_ns: 0,
-        fit_done_monotonic_ns: 0,
-        sample_stream_index: 0,
-        skipped: 0,
-        r_mm: nan3,
-        r2_mm: nan3,
-        d_mm: nan3,
-        m1_mam2: nan3,
-        m2_mam2: nan3,
-        b_geo_ut: nan3,
-        quaternion_wxyz: [f64::NAN; 4],
-        euler_zxz_mrad: nan3,
-        sd: [f64::NAN; 15],
-        rms_nt: f64::NAN,
-        e: f64::NAN,
-        f: f64::NAN,
-        gaze: nan3,
-        torsion_deg: f64::NAN,
-        head_tilt_deg: [f64::NAN; 2],
-        gaze_vs_field_deg: [f64::NAN; 2],
-        filtered_r_mm: nan3,
-        filtered_quaternion_wxyz: [f64::NAN; 4],
-        filtered_gaze: nan3,
-        filtered_torsion_deg: f64::NAN,
-        iterations: 0,
-        status: POSE_INVALID_SAMPLE,
-        mode,
-        flags: 0,
-    }
-}
-
 /// The pose of a fit: `precision` is e/f against a known structure, `gaze` the reference in
 /// effect (both only where the caller has them). Values a pose without a lock lacks stay NaN.
 pub fn pose_of(e: &Estimate, precision: Option<&Precision>, gaze: Option<&GazeReference>) -> Pose {
-    let mut pose = unfitted_pose(e.parameters);
+    let mut pose = Pose::unfitted(e.parameters);
     pose.iterations = e.report.iterations;
     pose.rms_nt = e.report.rms_ut * 1e3;
     if e.status != Status::Locked {

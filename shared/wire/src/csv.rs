@@ -38,7 +38,7 @@ pub const POSE_COLUMNS: [&str; 23] = [
 ];
 
 /// Further columns, after the fixed ones.
-pub const EXTRA_COLUMNS: [&str; 22] = [
+pub const EXTRA_COLUMNS: [&str; 23] = [
     "mode",
     "acquired",
     "iterations",
@@ -61,6 +61,7 @@ pub const EXTRA_COLUMNS: [&str; 22] = [
     "gaze_z",
     "torsion_deg",
     "field_model",
+    "host_utc_ns",
 ];
 
 /// The poses CSV's header: `POSE_COLUMNS` then `EXTRA_COLUMNS`.
@@ -68,8 +69,9 @@ pub fn poses_header() -> Vec<&'static str> {
     POSE_COLUMNS.iter().chain(&EXTRA_COLUMNS).copied().collect()
 }
 
-/// A pose as a poses-CSV record: `t_s` is the sample's time as its source gave it (the CSV
-/// carries no host clocks) and `field_model` names the fit's model. A value the pose does not
+/// A pose as a poses-CSV record: `t_s` is the sample's time as its source gave it and
+/// `field_model` names the fit's model; `host_utc_ns` is the sample's UTC receive time (empty
+/// where the source had none, e.g. a samples CSV). A value the pose does not
 /// have (not locked, no gaze reference, no e/f, no rotation uncertainty in 15 mode) is empty.
 pub fn pose_record(pose: &Pose, t_s: f64, field_model: &str) -> Vec<String> {
     let locked = pose.status == POSE_LOCKED;
@@ -95,5 +97,10 @@ pub fn pose_record(pose: &Pose, t_s: f64, field_model: &str) -> Vec<String> {
     rec.extend(pose.gaze.iter().map(|g| when(gaze, *g)));
     rec.push(when(gaze, pose.torsion_deg));
     rec.push(field_model.to_owned());
+    rec.push(when_u64(pose.sample_host_utc_ns != 0, pose.sample_host_utc_ns));
     rec
+}
+
+fn when_u64(ok: bool, v: u64) -> String {
+    if ok { v.to_string() } else { String::new() }
 }

@@ -1,7 +1,7 @@
 //! magtrack-wire: the IPC contract between magtrack's processes and any local consumer —
 //! iceoryx2 service names and settings, the zero-copy payloads (`#[repr(C)]`, explicit type
 //! names so Python and C++ can open them), the JSON control and status messages with the limits
-//! of their values, and the samples and poses CSV formats.
+//! of their values (the outlets' among them), and the samples and poses CSV formats.
 // The ZeroCopySend derive emits `unsafe impl`s: the one place this workspace allows unsafe.
 #![allow(unsafe_code)]
 
@@ -17,6 +17,8 @@ pub mod error;
 pub mod ipc;
 /// The services' names under a namespace.
 pub mod names;
+/// The outlets' settings, control requests and status.
+pub mod outlets;
 /// The zero-copy payloads: `Sample`, `Pose`, `JsonMessage`.
 pub mod payload;
 

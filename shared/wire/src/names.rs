@@ -58,6 +58,14 @@ impl Names {
     pub fn tracker_status(&self) -> String {
         self.name("tracker/status")
     }
+    /// Outlets control (request–response).
+    pub fn outlets_control(&self) -> String {
+        self.name("outlets/control")
+    }
+    /// Outlets status (publish–subscribe, JSON).
+    pub fn outlets_status(&self) -> String {
+        self.name("outlets/status")
+    }
 }
 
 #[cfg(test)]

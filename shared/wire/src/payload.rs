@@ -112,6 +112,10 @@ pub struct Pose {
     pub device_time_us: u64,
     /// Acquisition's receive time of the sample, CLOCK_MONOTONIC ns.
     pub sample_host_monotonic_ns: u64,
+    /// Acquisition's receive time of the sample, UTC ns since the Unix epoch (the sample's
+    /// `host_utc_ns`: to align with other devices; 0 where the source had no host clock, e.g.
+    /// a samples CSV tracked offline).
+    pub sample_host_utc_ns: u64,
     /// When acquisition published the sample, CLOCK_MONOTONIC ns.
     pub sample_published_monotonic_ns: u64,
     /// When the fit finished (just before publication), CLOCK_MONOTONIC ns.
@@ -173,6 +177,48 @@ pub struct Pose {
     pub flags: u16,
 }
 
+impl Pose {
+    /// The pose of a sample that was not fitted (`mode`: the fit that would have run, 15 or 9).
+    /// The sample's sequence and clocks are the caller's to fill.
+    pub fn unfitted(mode: u8) -> Self {
+        let nan3 = [f64::NAN; 3];
+        Self {
+            seq: 0,
+            device_time_us: 0,
+            sample_host_monotonic_ns: 0,
+            sample_host_utc_ns: 0,
+            sample_published_monotonic_ns: 0,
+            fit_done_monotonic_ns: 0,
+            sample_stream_index: 0,
+            skipped: 0,
+            r_mm: nan3,
+            r2_mm: nan3,
+            d_mm: nan3,
+            m1_mam2: nan3,
+            m2_mam2: nan3,
+            b_geo_ut: nan3,
+            quaternion_wxyz: [f64::NAN; 4],
+            euler_zxz_mrad: nan3,
+            sd: [f64::NAN; 15],
+            rms_nt: f64::NAN,
+            e: f64::NAN,
+            f: f64::NAN,
+            gaze: nan3,
+            torsion_deg: f64::NAN,
+            head_tilt_deg: [f64::NAN; 2],
+            gaze_vs_field_deg: [f64::NAN; 2],
+            filtered_r_mm: nan3,
+            filtered_quaternion_wxyz: [f64::NAN; 4],
+            filtered_gaze: nan3,
+            filtered_torsion_deg: f64::NAN,
+            iterations: 0,
+            status: POSE_INVALID_SAMPLE,
+            mode,
+            flags: 0,
+        }
+    }
+}
+
 /// Capacity of a JSON message, bytes.
 pub const JSON_CAPACITY: usize = 16 * 1024;
 
@@ -229,8 +275,9 @@ mod tests {
         assert_eq!(offset_of!(Sample, field_ut), 48);
         assert_eq!(offset_of!(Sample, raw_counts), 240);
         assert_eq!(offset_of!(Sample, rate_hz), 304);
-        assert_eq!(size_of::<Pose>(), 472 + 11 * 8);
-        assert_eq!(offset_of!(Pose, iterations), 464 + 11 * 8);
+        assert_eq!(size_of::<Pose>(), 472 + 12 * 8);
+        assert_eq!(offset_of!(Pose, sample_host_utc_ns), 24);
+        assert_eq!(offset_of!(Pose, iterations), 464 + 12 * 8);
         assert_eq!(size_of::<JsonMessage>(), 8 + JSON_CAPACITY);
     }
 

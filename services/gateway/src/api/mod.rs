@@ -5,6 +5,7 @@
 pub mod acquisition;
 pub mod calibration;
 pub mod openapi;
+pub mod outlets;
 pub mod recordings;
 pub mod status;
 pub mod tracker;
@@ -20,6 +21,7 @@ use axum::extract::{FromRequest, Request};
 use axum::http::StatusCode;
 use axum::routing::{MethodRouter, get, post};
 use magtrack_wire::control::{AcquisitionRequest, TrackerRequest};
+use magtrack_wire::outlets::OutletsRequest;
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use serde_json::Value;
@@ -59,11 +61,18 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
         ("/api/v1/tracker/structure", get(tracker::get_structure).put(tracker::put_structure)),
         ("/api/v1/tracker/reset", post(tracker::reset)),
         ("/api/v1/tracker/filter", get(tracker::get_filter).put(tracker::put_filter)),
+        ("/api/v1/outlets", get(outlets::get_outlets)),
+        ("/api/v1/outlets/opentrack", axum::routing::put(outlets::put_opentrack)),
+        ("/api/v1/outlets/osc", axum::routing::put(outlets::put_osc)),
+        ("/api/v1/outlets/file/start", post(outlets::file_start)),
+        ("/api/v1/outlets/file/stop", post(outlets::file_stop)),
+        ("/api/v1/outlets/file/files", get(outlets::files)),
         ("/api/v1/stream/poses", get(crate::ws::poses)),
         ("/api/v1/stream/samples", get(crate::ws::samples)),
     ];
     let long = [
         ("/api/v1/recordings/{name}", get(recordings::recording_download)),
+        ("/api/v1/outlets/file/files/{name}", get(outlets::download)),
         ("/api/v1/tracker/identify", post(tracker::identify).delete(tracker::cancel_identify)),
         ("/api/v1/tracker/gaze-reference", post(tracker::set_gaze).delete(tracker::clear_gaze)),
     ];
@@ -88,6 +97,12 @@ pub(crate) async fn acq(s: &AppState, r: AcquisitionRequest) -> ApiResult {
 pub(crate) async fn trk(s: &AppState, r: TrackerRequest, timeout: Option<Duration>) -> ApiResult {
     r.validate().map_err(ApiError::from).map_err(in_routes)?;
     Ok(Json(s.bridge.call(Target::Tracker, &r, timeout).await.map_err(in_routes)?))
+}
+
+/// Checks `r` against the contract's limits, then asks the outlets service.
+pub(crate) async fn out(s: &AppState, r: OutletsRequest) -> ApiResult {
+    r.validate().map_err(ApiError::from).map_err(in_routes)?;
+    Ok(Json(s.bridge.call(Target::Outlets, &r, None).await.map_err(in_routes)?))
 }
 
 /// The control operations a service's message may name (e.g. "send calibration_start first"),

@@ -82,34 +82,27 @@ pub async fn recording_stop(State(s): State<AppState>) -> ApiResult {
 #[utoipa::path(get, path = "/api/v1/recordings", tag = "recordings", responses((status = 200, body = RecordingList), Errors))]
 pub async fn recordings(State(s): State<AppState>) -> Result<Json<RecordingList>, ApiError> {
     let dir = s.config.recordings.clone();
-    let mut list = Vec::new();
-    if let Ok(mut entries) = tokio::fs::read_dir(&dir).await {
-        while let Ok(Some(e)) = entries.next_entry().await {
-            if let (Ok(meta), Some(name)) = (e.metadata().await, e.file_name().to_str())
-                && meta.is_file()
-                && check_recording_name(name).is_ok()
-            {
-                let (recording, segment) = segment_of(name);
-                list.push(RecordingFile { name: name.to_owned(), bytes: meta.len(), recording, segment });
-            }
-        }
-    }
+    let mut list: Vec<RecordingFile> = served_files(&dir)
+        .await
+        .into_iter()
+        .map(|(name, bytes)| {
+            let (recording, segment) = segment_of(&name);
+            RecordingFile { name, bytes, recording, segment }
+        })
+        .collect();
     list.sort_by(|a, b| (&a.recording, a.segment).cmp(&(&b.recording, b.segment)));
     let state = s.bridge.acquisition().map(|a| a.recording);
     Ok(Json(RecordingList { folder: dir.display().to_string(), recordings: list, state }))
 }
 
-/// Opens the recording `name` (a checked name: no directories) of `folder`: a regular file
-/// inside it, never a symbolic link or what one points to. The file opened is the one looked
-/// at (same device and inode), so a link swapped in between is refused as well.
-async fn open_recording(
-    folder: &std::path::Path,
-    name: &str,
-) -> Result<(tokio::fs::File, std::fs::Metadata), ApiError> {
+/// Opens the file `name` (a checked name: no directories) of `folder`: a regular file inside
+/// it, never a symbolic link or what one points to. The file opened is the one looked at (same
+/// device and inode), so a link swapped in between is refused as well.
+async fn open_served(folder: &std::path::Path, name: &str) -> Result<(tokio::fs::File, std::fs::Metadata), ApiError> {
     use std::os::unix::fs::MetadataExt;
     let absent = || {
         ApiError::not_found(format!(
-            "name: no recording {name:?} (only regular files of the folder are served, no symbolic links)"
+            "name: no file {name:?} in the folder (only regular files of the folder are served, no symbolic links)"
         ))
     };
     let failed = |e: std::io::Error| ApiError::internal(format!("{name}: {e}"));
@@ -141,8 +134,34 @@ pub async fn recording_download(
     name: Result<Path<String>, axum::extract::rejection::PathRejection>,
 ) -> Result<Response, ApiError> {
     let Path(name) = name.map_err(|e| ApiError::bad_request(format!("name: {}", e.body_text())))?;
-    check_name(&name)?;
-    let (file, meta) = open_recording(&s.config.recordings, &name).await?;
+    serve_file(&s.config.recordings, &name).await
+}
+
+/// The files of `folder` whose names are recording names, regular files only (`DirEntry::metadata`
+/// does not follow symbolic links, and links are not served): (name, bytes).
+pub(crate) async fn served_files(folder: &std::path::Path) -> Vec<(String, u64)> {
+    let mut list = Vec::new();
+    if let Ok(mut entries) = tokio::fs::read_dir(folder).await {
+        while let Ok(Some(e)) = entries.next_entry().await {
+            if let (Ok(meta), Some(name)) = (e.metadata().await, e.file_name().to_str())
+                && meta.is_file()
+                && check_recording_name(name).is_ok()
+            {
+                list.push((name.to_owned(), meta.len()));
+            }
+        }
+    }
+    list.sort();
+    list
+}
+
+/// The file `name` of `folder` as a download (a checked name; `open_served`'s rules).
+pub(crate) async fn serve_file(folder: &std::path::Path, name: &str) -> Result<Response, ApiError> {
+    check_name(name)?;
+    let (file, meta) = open_served(folder, name).await?;
+    // The length looked at, even if the file grows meanwhile (one being written): the body
+    // matches its Content-Length.
+    let file = tokio::io::AsyncReadExt::take(file, meta.len());
     let stream = futures_util::stream::unfold(file, |mut file| async move {
         use tokio::io::AsyncReadExt;
         let mut buf = vec![0u8; 64 * 1024];

@@ -6,6 +6,7 @@ use std::sync::atomic::Ordering;
 use axum::Json;
 use axum::extract::State;
 use magtrack_wire::control::{AcquisitionStatus, TrackerStatus};
+use magtrack_wire::outlets::OutletsStatus;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -71,6 +72,8 @@ pub struct StatusDoc {
     pub acquisition: ServiceState<AcquisitionStatus>,
     /// magtrack-tracker.
     pub tracker: ServiceState<TrackerStatus>,
+    /// magtrack-outlets.
+    pub outlets: ServiceState<OutletsStatus>,
 }
 
 /// Every service's status and the gateway's counters.
@@ -94,5 +97,6 @@ pub async fn status(State(s): State<AppState>) -> Json<StatusDoc> {
         },
         acquisition: ServiceState::of(s.bridge.acquisition_status.borrow().clone()),
         tracker: ServiceState::of(s.bridge.tracker_status.borrow().clone()),
+        outlets: ServiceState::of(s.bridge.outlets_status.borrow().clone()),
     })
 }

@@ -1,5 +1,7 @@
 //! In-test fakes of magtrack-acquisition and magtrack-tracker: control servers answering per
-//! the contract (magtrack-wire `control`), status publishers, and pose/sample publishers.
+//! the contract (magtrack-wire `control`), status publishers, and pose/sample publishers; and
+//! magtrack-outlets' real engine behind its control server, fed no poses (so that whatever
+//! address a test sets, nothing is sent anywhere).
 #![allow(dead_code)]
 
 use std::path::PathBuf;
@@ -22,6 +24,7 @@ use serde_json::{Value, json};
 pub struct Options {
     pub acquisition: bool,
     pub tracker: bool,
+    pub outlets: bool,
     /// Poses per second (0: none).
     pub pose_hz: f64,
     /// Samples per second (0: none).
@@ -37,6 +40,7 @@ impl Default for Options {
         Self {
             acquisition: true,
             tracker: true,
+            outlets: true,
             pose_hz: 0.0,
             sample_hz: 0.0,
             recordings: std::env::temp_dir(),
@@ -101,6 +105,13 @@ pub fn start(namespace: &str, options: Options) -> Fakes {
         let (names, stop, shared, ready, options) =
             (names.clone(), stop.clone(), shared.clone(), ready_tx.clone(), options.clone());
         threads.push(std::thread::spawn(move || tracker(&names, &stop, &shared, &options, ready)));
+        expected += 1;
+    }
+    if options.outlets {
+        // The poses files: a folder of their own inside the recordings folder.
+        let folder = options.recordings.join("poses");
+        let (names, stop, ready) = (names.clone(), stop.clone(), ready_tx.clone());
+        threads.push(std::thread::spawn(move || outlets(&names, &stop, folder, ready)));
         expected += 1;
     }
     if options.pose_hz > 0.0 {
@@ -468,6 +479,32 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
     }
 }
 
+fn outlets(names: &Names, stop: &AtomicBool, folder: PathBuf, ready: std::sync::mpsc::Sender<()>) {
+    use magtrack_wire::outlets::{OutletsRequest, OutletsSettings};
+    let node = ipc::node("fake-outlets").unwrap();
+    let server = ipc::control(&node, &names.outlets_control()).unwrap().server_builder().create().unwrap();
+    let status = ipc::status(&node, &names.outlets_status()).unwrap().publisher_builder().create().unwrap();
+    ready.send(()).unwrap();
+    let mut settings = OutletsSettings::default();
+    settings.file.folder = folder.display().to_string();
+    let mut engine = magtrack_outlets::outlets::Outlets::new(settings);
+    let mut next_status = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        while let Some(request) = server.receive().unwrap() {
+            let reply = match request.payload().decode::<OutletsRequest>() {
+                Ok(r) => engine.request(r, Instant::now()),
+                Err(e) => Reply::Error(ControlError::new(ErrorKind::InvalidValue, e.to_string())),
+            };
+            ipc::reply(&request, &reply).unwrap();
+        }
+        if Instant::now() >= next_status {
+            next_status += Duration::from_millis(200);
+            let _ = status.send_copy(JsonMessage::encode(&engine.status()).unwrap());
+        }
+        let _ = node.wait(Duration::from_millis(1));
+    }
+}
+
 /// A plausible pose at time `t` s.
 pub fn pose_at(seq: u64, t: f64) -> Pose {
     let (s, c) = (t * 1.3).sin_cos();
@@ -477,6 +514,7 @@ pub fn pose_at(seq: u64, t: f64) -> Pose {
         seq,
         device_time_us: (t * 1e6) as u64,
         sample_host_monotonic_ns: monotonic_ns(),
+        sample_host_utc_ns: magtrack_wire::clock::utc_ns(),
         sample_published_monotonic_ns: monotonic_ns(),
         fit_done_monotonic_ns: 0,
         sample_stream_index: seq,

@@ -16,7 +16,7 @@ if [ ! -x "$venv/bin/schemathesis" ] || [ ! -x "$venv/bin/playwright" ]; then
     python3 -m venv "$venv"
     "$venv/bin/pip" install -q websockets schemathesis playwright
 fi
-cargo build -q -p magtrack-gateway --bin magtrack-gateway --example fake_services
+cargo build -q --locked --profile test -p magtrack-gateway --bin magtrack-gateway --example fake_services
 ns="gw-external-$$"
 work="$(mktemp -d)"
 port="${GATEWAY_PORT:-18750}"
@@ -32,7 +32,7 @@ trap cleanup EXIT
 pids+=($!)
 for _ in $(seq 100); do grep -q "fakes ready" "$work/fakes.log" && break; sleep 0.1; done
 MAGTRACK_TOKEN="$token" RUST_LOG=warn "$target/debug/magtrack-gateway" --listen "127.0.0.1:$port" \
-    --namespace "$ns" --recordings "$work/recordings" > "$work/gateway.log" 2>&1 &
+    --namespace "$ns" --recordings "$work/recordings" --poses "$work/recordings/poses" > "$work/gateway.log" 2>&1 &
 gateway=$!
 pids+=($gateway)
 for _ in $(seq 100); do grep -q "listening http://" "$work/gateway.log" && break; sleep 0.1; done

@@ -1,0 +1,382 @@
+//! The outlets together, free of IPC: each pose is offered to every enabled outlet, a failing
+//! outlet counts its drops and names its last error without touching the others, and the
+//! control requests change them at run time.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use magtrack_wire::Pose;
+use magtrack_wire::clock::{monotonic_ns, rfc3339, utc_ns};
+use magtrack_wire::control::{ControlError, ErrorKind, Reply};
+use magtrack_wire::outlets::{
+    OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsSettings, OutletsStatus,
+};
+use magtrack_wire::payload::stream_gap;
+use rosc::{OscMessage, OscPacket, OscType};
+
+use crate::mapping::{opentrack_datagram, opentrack_values, vrchat_pitch_yaw_deg};
+use crate::pose_file::PoseFile;
+use crate::udp::UdpTarget;
+
+/// What an outlet did with the poses since it was (re)configured.
+#[derive(Debug, Default, Clone)]
+struct Counters {
+    sent: u64,
+    dropped: u64,
+    not_applicable: u64,
+    /// The last failure and when: kept, since a UDP destination with no receiver fails only
+    /// every other send (the kernel reports the refusal once per datagram it bounced).
+    last_error: Option<(String, Instant)>,
+}
+
+impl Counters {
+    fn count(&mut self, outcome: Option<Result<(), String>>) {
+        match outcome {
+            None => self.not_applicable += 1,
+            Some(Ok(())) => self.sent += 1,
+            Some(Err(e)) => self.failed(e),
+        }
+    }
+
+    fn failed(&mut self, error: String) {
+        self.dropped += 1;
+        self.last_error = Some((error, Instant::now()));
+    }
+
+    fn state(&self, name: &str, enabled: bool, target: String) -> OutletState {
+        OutletState {
+            name: name.into(),
+            enabled,
+            target,
+            sent: self.sent,
+            dropped: self.dropped,
+            not_applicable: self.not_applicable,
+            last_error: self.last_error.as_ref().map(|(e, _)| e.clone()),
+            last_error_age_s: self.last_error.as_ref().map(|(_, at)| at.elapsed().as_secs_f64()),
+        }
+    }
+}
+
+#[derive(Debug)]
+struct OpenTrack {
+    settings: OpenTrackSettings,
+    udp: UdpTarget,
+    counters: Counters,
+}
+
+impl OpenTrack {
+    fn new(settings: OpenTrackSettings) -> Self {
+        Self { udp: UdpTarget::new(&settings.address), settings, counters: Counters::default() }
+    }
+
+    fn offer(&mut self, pose: &Pose, now: Instant) {
+        let outcome = opentrack_values(pose, self.settings.source, self.settings.filtered)
+            .map(|v| self.udp.send(&opentrack_datagram(&v), now));
+        self.counters.count(outcome);
+    }
+}
+
+#[derive(Debug)]
+struct Osc {
+    settings: OscSettings,
+    udp: UdpTarget,
+    counters: Counters,
+}
+
+/// One OSC message of floats, encoded.
+fn osc_message(address: &str, values: &[f64]) -> Result<Vec<u8>, String> {
+    let message =
+        OscMessage { addr: address.to_owned(), args: values.iter().map(|v| OscType::Float(*v as f32)).collect() };
+    rosc::encoder::encode(&OscPacket::Message(message)).map_err(|e| format!("OSC encoding: {e}"))
+}
+
+impl Osc {
+    fn new(settings: OscSettings) -> Self {
+        Self { udp: UdpTarget::new(&settings.address), settings, counters: Counters::default() }
+    }
+
+    fn offer(&mut self, pose: &Pose, now: Instant) {
+        let outcome = vrchat_pitch_yaw_deg(pose, self.settings.filtered).map(|pitch_yaw| {
+            self.udp.send(&osc_message(&self.settings.pitch_yaw_address, &pitch_yaw)?, now)?;
+            if !self.settings.eyes_closed_address.is_empty() {
+                self.udp.send(&osc_message(&self.settings.eyes_closed_address, &[0.0])?, now)?;
+            }
+            Ok(())
+        });
+        self.counters.count(outcome);
+    }
+}
+
+#[derive(Debug)]
+struct FileOutlet {
+    folder: PathBuf,
+    open: Option<PoseFile>,
+    counters: Counters,
+}
+
+/// Every outlet and the settings in effect.
+#[derive(Debug)]
+pub struct Outlets {
+    settings: OutletsSettings,
+    received: u64,
+    missed: u64,
+    last_index: Option<u64>,
+    opentrack: OpenTrack,
+    osc: Osc,
+    file: FileOutlet,
+}
+
+impl Outlets {
+    /// The outlets of `settings` (already validated).
+    pub fn new(settings: OutletsSettings) -> Self {
+        Self {
+            opentrack: OpenTrack::new(settings.opentrack.clone()),
+            osc: Osc::new(settings.osc.clone()),
+            file: FileOutlet {
+                folder: PathBuf::from(&settings.file.folder),
+                open: None,
+                counters: Counters::default(),
+            },
+            settings,
+            received: 0,
+            missed: 0,
+            last_index: None,
+        }
+    }
+
+    /// Offers `pose` to every enabled outlet (`field_model`: the tracker's, for the file).
+    pub fn offer(&mut self, pose: &Pose, field_model: &str, now: Instant) {
+        self.received += 1;
+        if let Some(last) = self.last_index {
+            // The samples between the last pose and this one, less those the tracker itself
+            // did not fit: poses this service did not receive.
+            self.missed += stream_gap(last, pose.sample_stream_index).saturating_sub(pose.skipped);
+        }
+        self.last_index = Some(pose.sample_stream_index);
+        if self.settings.opentrack.enabled {
+            self.opentrack.offer(pose, now);
+        }
+        if self.settings.osc.enabled {
+            self.osc.offer(pose, now);
+        }
+        if let Some(file) = &mut self.file.open {
+            match file.push(pose, field_model, now) {
+                Ok(()) => self.file.counters.count(Some(Ok(()))),
+                Err(e) => self.file_failed(&e, now),
+            }
+        }
+    }
+
+    /// Writes what is due (the file's pending rows).
+    pub fn tick(&mut self, now: Instant) {
+        if let Some(file) = &mut self.file.open
+            && let Err(e) = file.write_if_due(now)
+        {
+            self.file_failed(&e, now);
+        }
+    }
+
+    /// A write failed (a full disk): the file is closed with what it has, and the error shown.
+    fn file_failed(&mut self, e: &std::io::Error, now: Instant) {
+        let Some(file) = self.file.open.take() else { return };
+        let path = file.path().display().to_string();
+        let _ = file.close(now);
+        self.file.counters.failed(format!("{path}: {e}; the file was closed"));
+        tracing::error!("poses file {path}: {e}; closed");
+    }
+
+    /// Closes the open file, if any (at shutdown).
+    pub fn close(&mut self, now: Instant) {
+        if let Some(file) = self.file.open.take() {
+            let path = file.path().display().to_string();
+            match file.close(now) {
+                Ok(rows) => tracing::info!(rows, "poses file {path} closed"),
+                Err(e) => tracing::error!("poses file {path}: {e}"),
+            }
+        }
+    }
+
+    /// Every outlet's state, in `OUTLET_NAMES` order.
+    pub fn states(&self) -> Vec<OutletState> {
+        let file_target = match &self.file.open {
+            Some(f) => f.path().display().to_string(),
+            None => self.file.folder.display().to_string(),
+        };
+        vec![
+            self.opentrack.counters.state(
+                "opentrack",
+                self.settings.opentrack.enabled,
+                self.opentrack.udp.address().into(),
+            ),
+            self.osc.counters.state("osc", self.settings.osc.enabled, self.osc.udp.address().into()),
+            self.file.counters.state("file", self.file.open.is_some(), file_target),
+        ]
+    }
+
+    /// The status document.
+    pub fn status(&self) -> OutletsStatus {
+        OutletsStatus {
+            time_monotonic_ns: monotonic_ns(),
+            pid: std::process::id(),
+            poses_received: self.received,
+            poses_missed: self.missed,
+            outlets: self.states(),
+            settings: self.settings.clone(),
+        }
+    }
+
+    /// Carries out a control request; the reply's value is the status (`Get`), the outlet's
+    /// state after it (`Put…`, `FileStart`), or the closed file (`FileStop`).
+    pub fn request(&mut self, request: OutletsRequest, now: Instant) -> Reply {
+        if let Err(e) = request.validate() {
+            return Reply::Error(e);
+        }
+        let state = |outlets: &Self, i: usize| Reply::done(&outlets.states()[i]);
+        match request {
+            OutletsRequest::Get => Reply::done(self.status()),
+            OutletsRequest::PutOpentrack { settings } => {
+                // New settings start afresh: new address, new counters.
+                self.opentrack = OpenTrack::new(settings.clone());
+                self.settings.opentrack = settings;
+                state(self, 0)
+            }
+            OutletsRequest::PutOsc { settings } => {
+                self.osc = Osc::new(settings.clone());
+                self.settings.osc = settings;
+                state(self, 1)
+            }
+            OutletsRequest::FileStart { name } => {
+                if let Some(open) = &self.file.open {
+                    return Reply::Error(ControlError::new(
+                        ErrorKind::Conflict,
+                        format!("already writing {}; stop it first", open.path().display()),
+                    ));
+                }
+                let name = name.unwrap_or_else(|| {
+                    let stamp = rfc3339(utc_ns()).replace([':', '-'], "").replace('.', "_");
+                    format!("poses-{stamp}.csv")
+                });
+                match PoseFile::create(&self.file.folder, &name, now) {
+                    Ok(f) => {
+                        tracing::info!("poses file {} started", f.path().display());
+                        self.file.open = Some(f);
+                        self.file.counters = Counters::default();
+                        state(self, 2)
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Reply::Error(ControlError::new(
+                        ErrorKind::Conflict,
+                        format!("{name} exists in {}; choose another name", self.file.folder.display()),
+                    )),
+                    Err(e) => Reply::Error(ControlError::new(
+                        ErrorKind::Internal,
+                        format!("cannot create {name} in {}: {e}", self.file.folder.display()),
+                    )),
+                }
+            }
+            OutletsRequest::FileStop => match self.file.open.take() {
+                None => Reply::Error(ControlError::new(ErrorKind::Conflict, "no poses file is being written")),
+                Some(f) => {
+                    let path = f.path().display().to_string();
+                    match f.close(now) {
+                        Ok(rows) => Reply::done(serde_json::json!({"path": path, "rows": rows})),
+                        Err(e) => Reply::Error(ControlError::new(ErrorKind::Internal, format!("{path}: {e}"))),
+                    }
+                }
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::net::UdpSocket;
+    use std::time::Duration;
+
+    use magtrack_wire::payload::{POSE_GAZE, POSE_LOCKED};
+
+    use super::*;
+
+    /// A locked pose with a gaze 10° up, at sample index `i`.
+    fn pose(i: u64) -> Pose {
+        Pose {
+            seq: i,
+            device_time_us: i * 5000,
+            sample_stream_index: i,
+            r_mm: [1.0, 2.0, -25.0],
+            quaternion_wxyz: [1.0, 0.0, 0.0, 0.0],
+            rms_nt: 30.0,
+            gaze: [10f64.to_radians().sin(), 0.0, -10f64.to_radians().cos()],
+            torsion_deg: 2.0,
+            iterations: 3,
+            status: POSE_LOCKED,
+            flags: POSE_GAZE,
+            ..Pose::unfitted(9)
+        }
+    }
+
+    #[test]
+    fn a_failing_outlet_is_shown_and_the_others_carry_on() {
+        let osc_rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        osc_rx.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        // A port nothing listens on: bound then closed.
+        let closed = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut settings = OutletsSettings::default();
+        settings.opentrack.enabled = true;
+        settings.opentrack.address = closed.to_string();
+        settings.osc.enabled = true;
+        settings.osc.address = osc_rx.local_addr().unwrap().to_string();
+        settings.osc.eyes_closed_address = String::new();
+        settings.file.folder = dir.path().display().to_string();
+        let mut outlets = Outlets::new(settings);
+        let t0 = Instant::now();
+        let started = outlets.request(OutletsRequest::FileStart { name: Some("p.csv".into()) }, t0);
+        assert!(matches!(started, Reply::Done { .. }), "{started:?}");
+        for i in 0..20 {
+            // Index 10 is missing: one pose this consumer did not receive.
+            if i != 10 {
+                outlets.offer(&pose(i), "finite", t0);
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let mut buf = [0u8; 256];
+        for _ in 0..19 {
+            let n = osc_rx.recv(&mut buf).unwrap();
+            let (_, packet) = rosc::decoder::decode_udp(&buf[..n]).unwrap();
+            let OscPacket::Message(m) = packet else { panic!("not a message") };
+            assert_eq!(m.addr, "/tracking/eye/CenterPitchYaw");
+            let [OscType::Float(pitch), OscType::Float(yaw)] = m.args[..] else { panic!("{:?}", m.args) };
+            assert!((pitch + 10.0).abs() < 1e-4 && yaw.abs() < 1e-4, "{pitch} {yaw}");
+        }
+        let status = outlets.status();
+        let [opentrack, osc, file] = &status.outlets[..] else { panic!() };
+        assert_eq!((osc.sent, osc.dropped, osc.last_error.as_deref()), (19, 0, None));
+        assert!(opentrack.dropped > 0, "{opentrack:?}");
+        assert!(opentrack.last_error.as_deref().unwrap().contains("nothing listens"), "{opentrack:?}");
+        assert_eq!(opentrack.sent + opentrack.dropped, 19);
+        assert_eq!((file.sent, file.enabled), (19, true));
+        assert_eq!((status.poses_received, status.poses_missed), (19, 1));
+        let stopped = outlets.request(OutletsRequest::FileStop, t0);
+        assert!(matches!(&stopped, Reply::Done { value } if value["rows"] == 19), "{stopped:?}");
+        let text = std::fs::read_to_string(dir.path().join("p.csv")).unwrap();
+        assert_eq!(text.lines().count(), 20);
+    }
+
+    #[test]
+    fn requests_are_checked_and_a_second_file_conflicts() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut settings = OutletsSettings::default();
+        settings.file.folder = dir.path().display().to_string();
+        let mut outlets = Outlets::new(settings);
+        let now = Instant::now();
+        let osc = OscSettings { pitch_yaw_address: "no-slash".into(), ..OscSettings::default() };
+        let Reply::Error(e) = outlets.request(OutletsRequest::PutOsc { settings: osc }, now) else { panic!() };
+        assert_eq!(e.field.as_deref(), Some("pitch_yaw_address"));
+        assert!(matches!(outlets.request(OutletsRequest::FileStart { name: None }, now), Reply::Done { .. }));
+        let Reply::Error(e) = outlets.request(OutletsRequest::FileStart { name: None }, now) else { panic!() };
+        assert_eq!(e.kind, ErrorKind::Conflict);
+        assert!(matches!(outlets.request(OutletsRequest::FileStop, now), Reply::Done { .. }));
+        let Reply::Error(e) = outlets.request(OutletsRequest::FileStop, now) else { panic!() };
+        assert_eq!(e.kind, ErrorKind::Conflict);
+    }
+}
