@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The external-client suite: third-party clients against the real system.
-#  1. Python's iceoryx2 (PyPI) subscribes to magtrack/samples and magtrack/poses of a running
-#     `magtrack up` (simulated board) and checks the values.
+#  1. Against a running `magtrack up` (simulated board): Python's iceoryx2 (PyPI) subscribes to
+#     magtrack/samples and magtrack/poses and checks the values; an OpenTrack-style UDP receiver
+#     and python-osc receive the outlets' poses (checked against the WebSocket stream) and the
+#     file outlet's CSV downloads; pylsl reads the LSL streams; Playwright drives the page.
 #  2. The gateway's suite (services/gateway/tests/external/run.sh): Python websockets,
 #     schemathesis against /api/openapi.json, Playwright driving Debian's chromium.
 # It installs what it needs: a Python virtual environment under target/pyenv, and chromium
@@ -24,17 +26,25 @@ if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv" || skip_or_fail "the Python clients" "apt-get install -y python3-venv"
 fi
 if [ -x "$venv/bin/python" ]; then
-  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis playwright python-osc \
-    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis playwright python-osc"
+  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis playwright python-osc pylsl \
+    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis playwright python-osc pylsl"
 fi
 
 # 1. Against the real system, `magtrack up` on the simulated board: Python's iceoryx2
 #    subscribes to samples and poses; Playwright drives the page in chromium, and a rate change
 #    made there must reach the simulated board (the acquisition then measures the new rate).
 if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/null; then
-  cargo build --quiet --locked --profile test -p magtrack
+  # The workspace's test build (the one tests/run.sh made, so nothing is rebuilt: a narrower
+  # build would resolve other features and compile much of the workspace again).
+  cargo test --quiet --locked --workspace --no-run 2>/dev/null
   work="$(mktemp -d)"
   ns="ext-up-$$"
+  # LSL: the liblsl that the pylsl wheel ships, for magtrack's outlet and the inlet alike, both
+  # resolving on this machine only (no multicast or broadcast beyond it).
+  printf '[multicast]\nResolveScope = machine\n[ports]\nIPv6 = disable\n' > "$work/lsl_api.cfg"
+  export LSLAPICFG="$work/lsl_api.cfg"
+  MAGTRACK_LIBLSL="$("$venv/bin/python" -c 'import os, pylsl; print(os.path.join(os.path.dirname(pylsl.__file__), "lib", "liblsl.so"))' 2>/dev/null || true)"
+  export MAGTRACK_LIBLSL
   (cd "$work" && exec "$root/target/debug/magtrack" up --namespace "$ns" --listen 127.0.0.1:0 >"$work/up.out" 2>"$work/up.err") &
   up_pid=$!
   trap 'kill -INT $up_pid 2>/dev/null || true; wait $up_pid 2>/dev/null || true' EXIT
@@ -56,6 +66,17 @@ if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/n
     fi
   else
     skip_or_fail "the outlets test" "$venv/bin/pip install python-osc websockets"
+  fi
+  # Lab Streaming Layer: pylsl resolves both streams and reads 10 s of poses (after the outlets
+  # test, which set the gaze reference the gaze stream needs).
+  if [ -n "$url" ] && [ -f "$MAGTRACK_LIBLSL" ] && "$venv/bin/python" -c "import pylsl" 2>/dev/null; then
+    if (cd tests/external && "$venv/bin/python" lsl_test.py "$url" "$token"); then
+      passed=$((passed + 1))
+    else
+      echo "LSL test FAILED"; tail -20 "$work/up.err"; failed=$((failed + 1))
+    fi
+  else
+    skip_or_fail "the LSL test" "$venv/bin/pip install pylsl"
   fi
   if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null && [ -n "$url" ]; then
     mkdir -p target/artifacts
@@ -85,7 +106,7 @@ fi
 
 # 2. The analysis report in headless chromium (a screenshot kept in target/artifacts).
 if [ -x /usr/bin/chromium ]; then
-  cargo build --quiet --locked --profile test -p magtrack -p magtrack-simulator
+  cargo test --quiet --locked --workspace --no-run 2>/dev/null
   work="$(mktemp -d)"
   mkdir -p target/artifacts
   target/debug/magtrack-simulator --scenario helical --csv "$work/samples.csv" --samples 3000 --rate 100 2>/dev/null

@@ -39,6 +39,7 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("POST", "/api/v1/tracker/gaze-reference", Some(json!({"samples": 5, "direction": [0, 0, 1]}))),
         ("DELETE", "/api/v1/tracker/gaze-reference", None),
         ("POST", "/api/v1/tracker/reset", None),
+        ("PUT", "/api/v1/outlets/lsl", Some(json!({"enabled": false}))),
         ("PUT", "/api/v1/outlets/opentrack", Some(json!({"enabled": true, "address": "127.0.0.1:4242"}))),
         (
             "PUT",
@@ -435,6 +436,11 @@ async fn outlets_are_set_checked_and_their_files_download() {
         call(app, "PUT", "/api/v1/outlets/osc", Some(json!({"enabled": true, "address": "[::1]:9001"})), Some(TOKEN))
             .await;
     assert_eq!((st, &v["enabled"], &v["target"]), (StatusCode::OK, &json!(true), &json!("[::1]:9001")), "{v}");
+    // liblsl is chosen by the configuration file only.
+    let (st, v) =
+        call(app, "PUT", "/api/v1/outlets/lsl", Some(json!({"enabled": true, "library": "/tmp/x.so"})), Some(TOKEN))
+            .await;
+    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "configuration file");
     // A poses file: started, stopped, listed, downloaded; a second start of the same name conflicts.
     let (st, v) = call(app, "POST", "/api/v1/outlets/file/start", Some(json!({"name": "p.csv"})), Some(TOKEN)).await;
     assert_eq!(st, StatusCode::OK, "{v}");

@@ -1,10 +1,12 @@
 //! magtrack-outlets: subscribes to `magtrack/poses` and feeds the outlets that are enabled —
-//! OpenTrack UDP, OSC, poses CSV files — serves `magtrack/outlets/control` and publishes
+//! Lab Streaming Layer, OpenTrack UDP, OSC, poses CSV files — serves `magtrack/outlets/control` and publishes
 //! `magtrack/outlets/status`. An outlet that fails is counted and shown, never stops the others.
 
 /// The command line.
 pub mod cli;
-/// From a pose to OpenTrack's six values and VRChat's gaze angles.
+/// Lab Streaming Layer through liblsl, loaded at run time.
+pub mod lsl;
+/// From a pose to OpenTrack's six values, VRChat's gaze angles and the LSL streams' samples.
 pub mod mapping;
 /// The outlets together, free of IPC.
 pub mod outlets;
@@ -18,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use magtrack_process::{ConfigError, Shutdown};
-use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackerStatus};
+use magtrack_wire::control::{AcquisitionStatus, ControlError, ErrorKind, Reply, TrackerStatus};
 use magtrack_wire::outlets::{OutletsRequest, OutletsSettings};
 use magtrack_wire::{JsonMessage, Names, ipc};
 
@@ -87,6 +89,10 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("tracker status subscriber: {e:?}"))?;
+    let acquisition_status = ipc::status(&node, &names.acquisition_status())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("acquisition status subscriber: {e:?}"))?;
     let status = ipc::status(&node, &names.outlets_status())?
         .publisher_builder()
         .create()
@@ -97,7 +103,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
     tracing::info!(service = %names.outlets_control(), "outlets running");
 
-    let mut outlets = Outlets::new(settings);
+    let mut outlets = Outlets::new(settings, &names.id_prefix());
     let mut field_model = String::new();
     let status_period = Duration::from_secs_f64(1.0 / config.status_hz.clamp(0.1, 10.0));
     let mut next_status = Instant::now();
@@ -110,6 +116,11 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         while let Some(m) = tracker_status.receive().map_err(|e| anyhow::anyhow!("tracker status: {e:?}"))? {
             if let Ok(s) = m.payload().decode::<TrackerStatus>() {
                 field_model = s.field_model;
+            }
+        }
+        while let Some(m) = acquisition_status.receive().map_err(|e| anyhow::anyhow!("acquisition status: {e:?}"))? {
+            if let Ok(s) = m.payload().decode::<AcquisitionStatus>() {
+                outlets.set_rate_hz(f64::from(s.config.rate_hz));
             }
         }
         let now = Instant::now();

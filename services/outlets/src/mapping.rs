@@ -99,6 +99,31 @@ pub fn opentrack_datagram(values: &[f64; 6]) -> [u8; 48] {
     out
 }
 
+/// The LSL pose stream's sample: m1's position (mm) and the orientation quaternion (w, x, y, z),
+/// array frame; NaN without a lock.
+pub fn lsl_pose_values(pose: &Pose, filtered: bool) -> [f64; 7] {
+    match chosen(pose, filtered) {
+        Some(c) => {
+            let ([x, y, z], [w, qx, qy, qz]) = (c.r_mm, c.quaternion_wxyz);
+            [x, y, z, w, qx, qy, qz]
+        }
+        None => [f64::NAN; 7],
+    }
+}
+
+/// The LSL gaze stream's sample: the gaze direction (unit vector, array frame), the torsion
+/// (degrees), the head's tilt against the ambient field (pitch, roll, degrees) and a
+/// confidence (1: a locked pose with a gaze reference; else 0 and NaN values).
+pub fn lsl_gaze_values(pose: &Pose, filtered: bool) -> [f64; 7] {
+    match chosen(pose, filtered).and_then(|c| c.gaze) {
+        Some(([x, y, z], torsion_deg)) => {
+            let [pitch, roll] = pose.head_tilt_deg;
+            [x, y, z, torsion_deg, pitch, roll, 1.0]
+        }
+        None => [f64::NAN, f64::NAN, f64::NAN, f64::NAN, f64::NAN, f64::NAN, 0.0],
+    }
+}
+
 /// VRChat's `CenterPitchYaw`: the gaze's (pitch, yaw), degrees, positive down and right. None
 /// without a lock or a gaze reference.
 pub fn vrchat_pitch_yaw_deg(pose: &Pose, filtered: bool) -> Option<[f64; 2]> {

@@ -3,18 +3,20 @@
 //! control requests change them at run time.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 use magtrack_wire::Pose;
 use magtrack_wire::clock::{monotonic_ns, rfc3339, utc_ns};
 use magtrack_wire::control::{ControlError, ErrorKind, Reply};
 use magtrack_wire::outlets::{
-    OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsSettings, OutletsStatus,
+    LslSettings, OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsSettings, OutletsStatus,
 };
 use magtrack_wire::payload::stream_gap;
 use rosc::{OscMessage, OscPacket, OscType};
 
-use crate::mapping::{opentrack_datagram, opentrack_values, vrchat_pitch_yaw_deg};
+use crate::lsl::{Channel, Liblsl, LslOutlet, StreamSpec};
+use crate::mapping::{lsl_gaze_values, lsl_pose_values, opentrack_datagram, opentrack_values, vrchat_pitch_yaw_deg};
 use crate::pose_file::PoseFile;
 use crate::udp::UdpTarget;
 
@@ -107,6 +109,153 @@ impl Osc {
     }
 }
 
+/// The LSL outlet: its two streams, opened once liblsl is loaded and the sample rate known.
+#[derive(Debug)]
+struct Lsl {
+    settings: LslSettings,
+    source_prefix: String,
+    counters: Counters,
+    streams: Option<LslStreams>,
+    /// No new attempt to load liblsl or open the streams before this.
+    retry_at: Option<Instant>,
+}
+
+#[derive(Debug)]
+struct LslStreams {
+    lib: Arc<Liblsl>,
+    pose: LslOutlet,
+    gaze: LslOutlet,
+    rate_hz: f64,
+    /// LSL's clock minus CLOCK_MONOTONIC, s (0 on Linux, where LSL's clock is the monotonic one).
+    clock_offset_s: f64,
+}
+
+const fn ch(label: &'static str, unit: &'static str, kind: &'static str) -> Channel {
+    Channel { label, unit, kind }
+}
+
+/// The pose stream's channels (XDF MoCap conventions).
+const POSE_CHANNELS: [Channel; 7] = [
+    ch("r_x", "millimeters", "PositionX"),
+    ch("r_y", "millimeters", "PositionY"),
+    ch("r_z", "millimeters", "PositionZ"),
+    ch("q_w", "quaternion", "OrientationW"),
+    ch("q_x", "quaternion", "OrientationX"),
+    ch("q_y", "quaternion", "OrientationY"),
+    ch("q_z", "quaternion", "OrientationZ"),
+];
+
+/// The gaze stream's channels.
+const GAZE_CHANNELS: [Channel; 7] = [
+    ch("gaze_x", "normalized", "DirectionX"),
+    ch("gaze_y", "normalized", "DirectionY"),
+    ch("gaze_z", "normalized", "DirectionZ"),
+    ch("torsion", "degrees", "Torsion"),
+    ch("head_tilt_pitch", "degrees", "HeadPitch"),
+    ch("head_tilt_roll", "degrees", "HeadRoll"),
+    ch("confidence", "normalized", "Confidence"),
+];
+
+/// How long after a failure to load liblsl or open the streams the LSL outlet tries again.
+const LSL_RETRY: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Closes `streams` on a thread of its own: liblsl waits for a connected consumer's transmission
+/// to end (seconds), which must not hold up the poses or a control reply.
+fn retire(streams: Option<LslStreams>) {
+    if let Some(s) = streams {
+        let _ = std::thread::Builder::new().name("lsl-close".into()).spawn(move || drop(s));
+    }
+}
+
+impl Drop for Lsl {
+    fn drop(&mut self) {
+        retire(self.streams.take());
+    }
+}
+
+impl Lsl {
+    fn new(settings: LslSettings, source_prefix: &str) -> Self {
+        Self {
+            settings,
+            source_prefix: source_prefix.to_owned(),
+            counters: Counters::default(),
+            streams: None,
+            retry_at: None,
+        }
+    }
+
+    fn open(&self, rate_hz: f64) -> Result<LslStreams, String> {
+        let lib = Liblsl::load(&self.settings.library)?;
+        let spec = |what: &str, kind: &'static str, channels: &[Channel]| StreamSpec {
+            name: format!("magtrack {what}"),
+            kind,
+            source_id: format!("{}-{what}", self.source_prefix),
+            rate_hz,
+            channels: channels.to_vec(),
+        };
+        let pose = LslOutlet::open(&lib, &spec("pose", "MoCap", &POSE_CHANNELS))?;
+        let gaze = LslOutlet::open(&lib, &spec("gaze", "Gaze", &GAZE_CHANNELS))?;
+        let clock_offset_s = lib.local_clock() - monotonic_ns() as f64 * 1e-9;
+        tracing::info!(library = %lib.path, version = lib.version(), rate_hz, "LSL streams open");
+        Ok(LslStreams { lib, pose, gaze, rate_hz, clock_offset_s })
+    }
+
+    /// Opens the streams if enabled and not open at `rate_hz` (none before the rate is known).
+    fn ensure_open(&mut self, rate_hz: Option<f64>, now: Instant) {
+        if !self.settings.enabled {
+            retire(self.streams.take());
+            return;
+        }
+        let Some(rate_hz) = rate_hz else { return };
+        if self.streams.as_ref().is_some_and(|s| s.rate_hz == rate_hz) {
+            return;
+        }
+        // A new rate: the streams are opened again (same source ids: a recorder reconnects).
+        retire(self.streams.take());
+        if self.retry_at.is_some_and(|t| now < t) {
+            return;
+        }
+        match self.open(rate_hz) {
+            Ok(s) => {
+                self.streams = Some(s);
+                self.retry_at = None;
+            }
+            Err(e) => {
+                tracing::warn!("LSL: {e}");
+                self.counters.failed(e);
+                self.retry_at = Some(now + LSL_RETRY);
+            }
+        }
+    }
+
+    fn offer(&mut self, pose: &Pose) {
+        let Some(s) = &self.streams else {
+            self.counters.dropped += 1;
+            return;
+        };
+        let t = pose.sample_host_monotonic_ns as f64 * 1e-9 + s.clock_offset_s;
+        let sent = s
+            .pose
+            .push(&lsl_pose_values(pose, self.settings.filtered), t)
+            .and_then(|()| s.gaze.push(&lsl_gaze_values(pose, self.settings.filtered), t));
+        self.counters.count(Some(sent));
+    }
+
+    fn target(&self) -> String {
+        match &self.streams {
+            Some(s) => format!(
+                "{} (streams {}-pose, {}-gaze at {} Hz; {})",
+                s.lib.path,
+                self.source_prefix,
+                self.source_prefix,
+                s.rate_hz,
+                if s.pose.has_consumers() || s.gaze.has_consumers() { "consumers connected" } else { "no consumer" }
+            ),
+            None => format!("{}-pose, {}-gaze (not open)", self.source_prefix, self.source_prefix),
+        }
+    }
+}
+
 #[derive(Debug)]
 struct FileOutlet {
     folder: PathBuf,
@@ -118,6 +267,9 @@ struct FileOutlet {
 #[derive(Debug)]
 pub struct Outlets {
     settings: OutletsSettings,
+    /// The sample rate in effect (the acquisition's), for the LSL streams' nominal rate.
+    rate_hz: Option<f64>,
+    lsl: Lsl,
     received: u64,
     missed: u64,
     last_index: Option<u64>,
@@ -127,9 +279,12 @@ pub struct Outlets {
 }
 
 impl Outlets {
-    /// The outlets of `settings` (already validated).
-    pub fn new(settings: OutletsSettings) -> Self {
+    /// The outlets of `settings` (already validated); `source_prefix` starts the LSL streams'
+    /// source ids (stable across restarts: a recorder reconnects by them).
+    pub fn new(settings: OutletsSettings, source_prefix: &str) -> Self {
         Self {
+            rate_hz: None,
+            lsl: Lsl::new(settings.lsl.clone(), source_prefix),
             opentrack: OpenTrack::new(settings.opentrack.clone()),
             osc: Osc::new(settings.osc.clone()),
             file: FileOutlet {
@@ -153,6 +308,10 @@ impl Outlets {
             self.missed += stream_gap(last, pose.sample_stream_index).saturating_sub(pose.skipped);
         }
         self.last_index = Some(pose.sample_stream_index);
+        if self.settings.lsl.enabled {
+            self.lsl.ensure_open(self.rate_hz, now);
+            self.lsl.offer(pose);
+        }
         if self.settings.opentrack.enabled {
             self.opentrack.offer(pose, now);
         }
@@ -167,8 +326,16 @@ impl Outlets {
         }
     }
 
-    /// Writes what is due (the file's pending rows).
+    /// The sample rate in effect (from the acquisition's status).
+    pub fn set_rate_hz(&mut self, rate_hz: f64) {
+        if rate_hz > 0.0 && rate_hz.is_finite() {
+            self.rate_hz = Some(rate_hz);
+        }
+    }
+
+    /// Writes what is due (the file's pending rows), opens what waits for its time.
     pub fn tick(&mut self, now: Instant) {
+        self.lsl.ensure_open(self.rate_hz, now);
         if let Some(file) = &mut self.file.open
             && let Err(e) = file.write_if_due(now)
         {
@@ -203,6 +370,7 @@ impl Outlets {
             None => self.file.folder.display().to_string(),
         };
         vec![
+            self.lsl.counters.state("lsl", self.lsl.streams.is_some(), self.lsl.target()),
             self.opentrack.counters.state(
                 "opentrack",
                 self.settings.opentrack.enabled,
@@ -234,16 +402,31 @@ impl Outlets {
         let state = |outlets: &Self, i: usize| Reply::done(&outlets.states()[i]);
         match request {
             OutletsRequest::Get => Reply::done(self.status()),
+            OutletsRequest::PutLsl { mut settings } => {
+                if settings.library.is_empty() {
+                    settings.library = self.settings.lsl.library.clone();
+                } else if settings.library != self.settings.lsl.library {
+                    return Reply::Error(ControlError::invalid(
+                        "library",
+                        "only the configuration file ([outlets.lsl] library) chooses liblsl; leave it out",
+                    ));
+                }
+                let prefix = self.lsl.source_prefix.clone();
+                self.lsl = Lsl::new(settings.clone(), &prefix);
+                self.settings.lsl = settings;
+                self.lsl.ensure_open(self.rate_hz, now);
+                state(self, 0)
+            }
             OutletsRequest::PutOpentrack { settings } => {
                 // New settings start afresh: new address, new counters.
                 self.opentrack = OpenTrack::new(settings.clone());
                 self.settings.opentrack = settings;
-                state(self, 0)
+                state(self, 1)
             }
             OutletsRequest::PutOsc { settings } => {
                 self.osc = Osc::new(settings.clone());
                 self.settings.osc = settings;
-                state(self, 1)
+                state(self, 2)
             }
             OutletsRequest::FileStart { name } => {
                 if let Some(open) = &self.file.open {
@@ -261,7 +444,7 @@ impl Outlets {
                         tracing::info!("poses file {} started", f.path().display());
                         self.file.open = Some(f);
                         self.file.counters = Counters::default();
-                        state(self, 2)
+                        state(self, 3)
                     }
                     Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Reply::Error(ControlError::new(
                         ErrorKind::Conflict,
@@ -328,7 +511,7 @@ mod tests {
         settings.osc.address = osc_rx.local_addr().unwrap().to_string();
         settings.osc.eyes_closed_address = String::new();
         settings.file.folder = dir.path().display().to_string();
-        let mut outlets = Outlets::new(settings);
+        let mut outlets = Outlets::new(settings, "magtrack-test");
         let t0 = Instant::now();
         let started = outlets.request(OutletsRequest::FileStart { name: Some("p.csv".into()) }, t0);
         assert!(matches!(started, Reply::Done { .. }), "{started:?}");
@@ -349,7 +532,8 @@ mod tests {
             assert!((pitch + 10.0).abs() < 1e-4 && yaw.abs() < 1e-4, "{pitch} {yaw}");
         }
         let status = outlets.status();
-        let [opentrack, osc, file] = &status.outlets[..] else { panic!() };
+        let [lsl, opentrack, osc, file] = &status.outlets[..] else { panic!() };
+        assert_eq!((lsl.enabled, lsl.sent), (false, 0));
         assert_eq!((osc.sent, osc.dropped, osc.last_error.as_deref()), (19, 0, None));
         assert!(opentrack.dropped > 0, "{opentrack:?}");
         assert!(opentrack.last_error.as_deref().unwrap().contains("nothing listens"), "{opentrack:?}");
@@ -367,7 +551,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut settings = OutletsSettings::default();
         settings.file.folder = dir.path().display().to_string();
-        let mut outlets = Outlets::new(settings);
+        let mut outlets = Outlets::new(settings, "magtrack-test");
         let now = Instant::now();
         let osc = OscSettings { pitch_yaw_address: "no-slash".into(), ..OscSettings::default() };
         let Reply::Error(e) = outlets.request(OutletsRequest::PutOsc { settings: osc }, now) else { panic!() };

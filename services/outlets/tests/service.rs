@@ -167,7 +167,7 @@ fn every_locked_pose_reaches_opentrack_and_osc_and_a_killed_file_keeps_its_rows(
     }
     assert_eq!(osc.take().len(), 180);
     let status: OutletsStatus = serde_json::from_value(call(&node, &client, &OutletsRequest::Get)).unwrap();
-    let (ot, os) = (&status.outlets[0], &status.outlets[1]);
+    let (ot, os) = (&status.outlets[1], &status.outlets[2]);
     assert!(ot.dropped > 0 && ot.last_error.as_deref().unwrap_or("").contains("nothing listens"), "{ot:?}");
     assert_eq!(ot.sent + ot.dropped, 180, "{ot:?}");
     assert_eq!((os.sent, os.dropped, os.last_error.as_deref()), (540, 0, None), "{os:?}");

@@ -26,6 +26,12 @@ impl Names {
         format!("{}magtrack/{tail}", self.prefix)
     }
 
+    /// The names without slashes, for ids outside iceoryx2 (e.g. LSL's source ids):
+    /// "magtrack", or "<namespace>-magtrack".
+    pub fn id_prefix(&self) -> String {
+        self.name("").trim_end_matches('/').replace('/', "-")
+    }
+
     /// Calibrated samples, published by acquisition.
     pub fn samples(&self) -> String {
         self.name("samples")
@@ -76,5 +82,7 @@ mod tests {
     fn namespaces_prefix_every_name() {
         assert_eq!(Names::new("").samples(), "magtrack/samples");
         assert_eq!(Names::new("/test-7/").tracker_control(), "test-7/magtrack/tracker/control");
+        assert_eq!(Names::new("").id_prefix(), "magtrack");
+        assert_eq!(Names::new("lab/a").id_prefix(), "lab-a-magtrack");
     }
 }

@@ -7,7 +7,28 @@ use serde::{Deserialize, Serialize};
 use crate::control::{ControlError, check_new_recording_name};
 
 /// The outlets, by the names the API and the status use.
-pub const OUTLET_NAMES: [&str; 3] = ["opentrack", "osc", "file"];
+pub const OUTLET_NAMES: [&str; 4] = ["lsl", "opentrack", "osc", "file"];
+
+/// The Lab Streaming Layer outlet: a pose stream (type MoCap) and a gaze stream (type Gaze),
+/// one sample per pose (NaN without a lock), stamped with the sample's acquisition time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(default, deny_unknown_fields)]
+pub struct LslSettings {
+    /// Streaming.
+    pub enabled: bool,
+    /// liblsl's file ("" = $MAGTRACK_LIBLSL, else the system's liblsl.so). Only the
+    /// configuration file sets it: a remote client cannot make the service load a library.
+    pub library: String,
+    /// Stream the pose filter's values where the pose has them (else the raw fit's).
+    pub filtered: bool,
+}
+
+impl Default for LslSettings {
+    fn default() -> Self {
+        Self { enabled: false, library: String::new(), filtered: true }
+    }
+}
 
 /// What OpenTrack's six values describe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -107,6 +128,8 @@ impl Default for FileSettings {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct OutletsSettings {
+    /// Lab Streaming Layer.
+    pub lsl: LslSettings,
     /// OpenTrack UDP.
     pub opentrack: OpenTrackSettings,
     /// OSC.
@@ -204,6 +227,11 @@ impl OutletsSettings {
 pub enum OutletsRequest {
     /// The status.
     Get,
+    /// New LSL settings (enable, disable, filtered); `library` must be the configured one.
+    PutLsl {
+        /// The settings.
+        settings: LslSettings,
+    },
     /// New OpenTrack settings (enable, disable, re-address).
     PutOpentrack {
         /// The settings.

@@ -62,6 +62,7 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
         ("/api/v1/tracker/reset", post(tracker::reset)),
         ("/api/v1/tracker/filter", get(tracker::get_filter).put(tracker::put_filter)),
         ("/api/v1/outlets", get(outlets::get_outlets)),
+        ("/api/v1/outlets/lsl", axum::routing::put(outlets::put_lsl)),
         ("/api/v1/outlets/opentrack", axum::routing::put(outlets::put_opentrack)),
         ("/api/v1/outlets/osc", axum::routing::put(outlets::put_osc)),
         ("/api/v1/outlets/file/start", post(outlets::file_start)),

@@ -76,7 +76,7 @@ impl Modify for SecurityAddon {
           recordings::recording_stop, recordings::recordings, recordings::recording_download,
           tracker::get_mode, tracker::put_mode, tracker::identify, tracker::cancel_identify, tracker::get_structure, tracker::put_structure,
           tracker::set_gaze, tracker::clear_gaze, tracker::reset, tracker::get_filter, tracker::put_filter,
-          outlets::get_outlets, outlets::put_opentrack, outlets::put_osc, outlets::file_start, outlets::file_stop,
+          outlets::get_outlets, outlets::put_lsl, outlets::put_opentrack, outlets::put_osc, outlets::file_start, outlets::file_stop,
           outlets::files, outlets::download,
           crate::ws::poses, crate::ws::samples),
     components(schemas(ErrorBody, AcquisitionStatus, TrackerStatus, RefineJob, ModeState, TrackMode, OutletsStatus,

@@ -6,7 +6,7 @@ use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{Path, State};
 use axum::response::Response;
-use magtrack_wire::outlets::{OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsStatus};
+use magtrack_wire::outlets::{LslSettings, OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsStatus};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -48,6 +48,14 @@ pub struct PosesFileList {
 #[utoipa::path(get, path = "/api/v1/outlets", tag = "outlets", responses((status = 200, body = OutletsStatus), Errors))]
 pub async fn get_outlets(State(s): State<AppState>) -> ApiResult {
     out(&s, OutletsRequest::Get).await
+}
+
+/// Set the Lab Streaming Layer outlet (enable, disable, filtered; liblsl's file only from the
+/// configuration file); its counters start afresh.
+#[utoipa::path(put, path = "/api/v1/outlets/lsl", tag = "outlets", request_body = LslSettings,
+    security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
+pub async fn put_lsl(State(s): State<AppState>, ApiJson(settings): ApiJson<LslSettings>) -> ApiResult {
+    out(&s, OutletsRequest::PutLsl { settings }).await
 }
 
 /// Set the OpenTrack UDP outlet (enable, disable, address, source); its counters start afresh.

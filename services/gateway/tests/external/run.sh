@@ -16,7 +16,9 @@ if [ ! -x "$venv/bin/schemathesis" ] || [ ! -x "$venv/bin/playwright" ]; then
     python3 -m venv "$venv"
     "$venv/bin/pip" install -q websockets schemathesis playwright
 fi
-cargo build -q --locked --profile test -p magtrack-gateway --bin magtrack-gateway --example fake_services
+# The workspace's test build (as tests/run.sh made it: nothing is rebuilt), which has the
+# gateway binary and the fake_services example.
+cargo test -q --locked --workspace --no-run 2>/dev/null
 ns="gw-external-$$"
 work="$(mktemp -d)"
 port="${GATEWAY_PORT:-18750}"

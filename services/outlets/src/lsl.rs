@@ -1,0 +1,228 @@
+//! Lab Streaming Layer through liblsl's C API, loaded at run time: magtrack builds and runs on a
+//! machine without liblsl, and the LSL outlet says what is missing when it is enabled there.
+//! (The PyPI `pylsl` wheel ships a liblsl: point `library` or $MAGTRACK_LIBLSL at it.)
+// The one FFI of the outlets: liblsl's functions, called as its header (lsl_c.h) declares them.
+#![allow(unsafe_code)]
+
+use std::ffi::{CString, c_char, c_double, c_void};
+use std::sync::Arc;
+
+/// The environment variable naming liblsl's file when the settings do not.
+pub const LIBLSL_ENV: &str = "MAGTRACK_LIBLSL";
+/// liblsl's channel format `cft_double64` (lsl_c.h).
+const CFT_DOUBLE64: i32 = 2;
+
+type Handle = *mut c_void;
+
+/// liblsl's functions we use.
+#[derive(Debug)]
+struct Functions {
+    create_streaminfo: unsafe extern "C" fn(*const c_char, *const c_char, i32, c_double, i32, *const c_char) -> Handle,
+    destroy_streaminfo: unsafe extern "C" fn(Handle),
+    get_desc: unsafe extern "C" fn(Handle) -> Handle,
+    append_child: unsafe extern "C" fn(Handle, *const c_char) -> Handle,
+    append_child_value: unsafe extern "C" fn(Handle, *const c_char, *const c_char) -> Handle,
+    create_outlet: unsafe extern "C" fn(Handle, i32, i32) -> Handle,
+    destroy_outlet: unsafe extern "C" fn(Handle),
+    push_sample_dtp: unsafe extern "C" fn(Handle, *const c_double, c_double, i32) -> i32,
+    have_consumers: unsafe extern "C" fn(Handle) -> i32,
+    local_clock: unsafe extern "C" fn() -> c_double,
+    library_version: unsafe extern "C" fn() -> i32,
+}
+
+/// A loaded liblsl.
+#[derive(Debug)]
+pub struct Liblsl {
+    functions: Functions,
+    /// Where it was loaded from.
+    pub path: String,
+    // Last: the functions above point into it.
+    _library: libloading::Library,
+}
+
+/// The files tried for `library` ("" = $MAGTRACK_LIBLSL, else the system's liblsl).
+pub fn candidates(library: &str) -> Vec<String> {
+    if !library.is_empty() {
+        return vec![library.to_owned()];
+    }
+    match std::env::var(LIBLSL_ENV) {
+        Ok(p) if !p.is_empty() => vec![p],
+        _ => vec!["liblsl.so".into(), "liblsl.so.2".into(), "liblsl64.so".into()],
+    }
+}
+
+impl Liblsl {
+    /// Loads liblsl from the first of `candidates(library)` that loads; the error names every
+    /// file tried and how to get one.
+    pub fn load(library: &str) -> Result<Arc<Self>, String> {
+        let mut tried = Vec::new();
+        for path in candidates(library) {
+            // SAFETY: loading a library runs its initialisers; liblsl's are its own set-up.
+            match unsafe { libloading::Library::new(&path) } {
+                Ok(lib) => return Self::bind(lib, path).map(Arc::new),
+                Err(e) => tried.push(format!("{path}: {e}")),
+            }
+        }
+        Err(format!(
+            "liblsl not found ({}); install it (pip install pylsl ships one, in site-packages/pylsl/lib/liblsl.so) \
+             and name it in [outlets.lsl] library or ${LIBLSL_ENV}",
+            tried.join("; ")
+        ))
+    }
+
+    fn bind(library: libloading::Library, path: String) -> Result<Self, String> {
+        macro_rules! function {
+            ($name:literal) => {
+                // SAFETY: the symbol is liblsl's function of that name, whose C signature is the
+                // field's type (lsl_c.h); the library outlives the pointer (both in `Self`).
+                *unsafe { library.get($name) }.map_err(|e| format!("{path}: not a liblsl ({e})"))?
+            };
+        }
+        let functions = Functions {
+            create_streaminfo: function!(b"lsl_create_streaminfo\0"),
+            destroy_streaminfo: function!(b"lsl_destroy_streaminfo\0"),
+            get_desc: function!(b"lsl_get_desc\0"),
+            append_child: function!(b"lsl_append_child\0"),
+            append_child_value: function!(b"lsl_append_child_value\0"),
+            create_outlet: function!(b"lsl_create_outlet\0"),
+            destroy_outlet: function!(b"lsl_destroy_outlet\0"),
+            push_sample_dtp: function!(b"lsl_push_sample_dtp\0"),
+            have_consumers: function!(b"lsl_have_consumers\0"),
+            local_clock: function!(b"lsl_local_clock\0"),
+            library_version: function!(b"lsl_library_version\0"),
+        };
+        Ok(Self { functions, path, _library: library })
+    }
+
+    /// LSL's clock, s (CLOCK_MONOTONIC on Linux).
+    pub fn local_clock(&self) -> f64 {
+        // SAFETY: no arguments, no state.
+        unsafe { (self.functions.local_clock)() }
+    }
+
+    /// liblsl's version, e.g. 118 for 1.18.
+    pub fn version(&self) -> i32 {
+        // SAFETY: no arguments, no state.
+        unsafe { (self.functions.library_version)() }
+    }
+}
+
+/// One channel: its label, unit and type as the XDF meta-data conventions name them.
+#[derive(Debug, Clone)]
+pub struct Channel {
+    /// e.g. "r_x".
+    pub label: &'static str,
+    /// e.g. "millimeters".
+    pub unit: &'static str,
+    /// e.g. "PositionX".
+    pub kind: &'static str,
+}
+
+/// A stream to open.
+#[derive(Debug, Clone)]
+pub struct StreamSpec {
+    /// The stream's name.
+    pub name: String,
+    /// Its content type ("MoCap", "Gaze").
+    pub kind: &'static str,
+    /// The stable id a recorder reconnects by.
+    pub source_id: String,
+    /// The nominal rate, Hz.
+    pub rate_hz: f64,
+    /// Its channels.
+    pub channels: Vec<Channel>,
+}
+
+/// An open LSL outlet of f64 samples.
+#[derive(Debug)]
+pub struct LslOutlet {
+    lib: Arc<Liblsl>,
+    outlet: Handle,
+    channels: usize,
+}
+
+fn c(text: &str) -> CString {
+    CString::new(text.replace('\0', "")).unwrap_or_default()
+}
+
+impl LslOutlet {
+    /// Opens the stream `spec` (channel labels, units and types in its description).
+    pub fn open(lib: &Arc<Liblsl>, spec: &StreamSpec) -> Result<Self, String> {
+        let f = &lib.functions;
+        let (name, kind, source_id) = (c(&spec.name), c(spec.kind), c(&spec.source_id));
+        let count = i32::try_from(spec.channels.len()).map_err(|_| "too many channels".to_owned())?;
+        // SAFETY: every pointer is a NUL-terminated string alive for the call; liblsl copies
+        // what it keeps. The info is destroyed once the outlet (which copies it) exists.
+        unsafe {
+            let info = (f.create_streaminfo)(
+                name.as_ptr(),
+                kind.as_ptr(),
+                count,
+                spec.rate_hz,
+                CFT_DOUBLE64,
+                source_id.as_ptr(),
+            );
+            if info.is_null() {
+                return Err(format!("liblsl refused the stream {:?}", spec.name));
+            }
+            let desc = (f.get_desc)(info);
+            let channels = (f.append_child)(desc, c("channels").as_ptr());
+            for ch in &spec.channels {
+                let e = (f.append_child)(channels, c("channel").as_ptr());
+                (f.append_child_value)(e, c("label").as_ptr(), c(ch.label).as_ptr());
+                (f.append_child_value)(e, c("unit").as_ptr(), c(ch.unit).as_ptr());
+                (f.append_child_value)(e, c("type").as_ptr(), c(ch.kind).as_ptr());
+            }
+            let acquisition = (f.append_child)(desc, c("acquisition").as_ptr());
+            (f.append_child_value)(acquisition, c("manufacturer").as_ptr(), c("magtrack").as_ptr());
+            (f.append_child_value)(acquisition, c("model").as_ptr(), c("two-magnet assembly tracker").as_ptr());
+            (f.append_child_value)(acquisition, c("version").as_ptr(), c(env!("CARGO_PKG_VERSION")).as_ptr());
+            // Chunk size 0 (the sender's), buffer 10 s: a consumer that stalls that long loses the oldest.
+            let outlet = (f.create_outlet)(info, 0, 10);
+            (f.destroy_streaminfo)(info);
+            if outlet.is_null() {
+                return Err(format!("liblsl could not open the stream {:?}", spec.name));
+            }
+            Ok(Self { lib: lib.clone(), outlet, channels: spec.channels.len() })
+        }
+    }
+
+    /// Pushes one sample stamped `timestamp_s` (LSL's clock).
+    pub fn push(&self, values: &[f64], timestamp_s: f64) -> Result<(), String> {
+        if values.len() != self.channels {
+            return Err(format!("{} values for {} channels", values.len(), self.channels));
+        }
+        // SAFETY: `values` holds the outlet's channel count of f64; liblsl copies them.
+        let code = unsafe { (self.lib.functions.push_sample_dtp)(self.outlet, values.as_ptr(), timestamp_s, 1) };
+        if code == 0 { Ok(()) } else { Err(format!("liblsl push failed (error {code})")) }
+    }
+
+    /// Someone is connected.
+    pub fn has_consumers(&self) -> bool {
+        // SAFETY: a live outlet.
+        unsafe { (self.lib.functions.have_consumers)(self.outlet) != 0 }
+    }
+}
+
+// SAFETY: liblsl's outlets may be used and destroyed from any thread (its C API is thread-safe);
+// the outlets service destroys them on a thread of their own, since destroying one that has a
+// consumer waits for its transmission to end (seconds).
+unsafe impl Send for LslOutlet {}
+
+impl Drop for LslOutlet {
+    fn drop(&mut self) {
+        // SAFETY: the outlet is ours and used no more.
+        unsafe { (self.lib.functions.destroy_outlet)(self.outlet) }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_library_is_named_with_how_to_get_one() {
+        let e = Liblsl::load("/nonexistent/liblsl.so").unwrap_err();
+        assert!(e.contains("/nonexistent/liblsl.so") && e.contains("pip install pylsl"), "{e}");
+    }
+}

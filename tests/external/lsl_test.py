@@ -1,0 +1,106 @@
+"""A Lab Streaming Layer consumer (pylsl, whose wheel ships liblsl) against a running `magtrack up`
+with the LSL outlet enabled: both streams resolve by type, the channel metadata is as documented,
+and the pose stream gives >= 2,000 samples at the nominal rate with no gap, timestamps monotonic
+and within 10 ms of local_clock() at arrival. Prints one line per check; exit 1 on failure.
+LSLAPICFG must name a configuration with ResolveScope = machine (no traffic off this machine).
+
+usage: lsl_test.py URL TOKEN
+"""
+
+import json
+import sys
+import urllib.request
+
+import pylsl
+
+
+def api(url, token, method, path, body=None):
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url + "/api/v1" + path, data=data, method=method)
+    req.add_header("Authorization", f"Bearer {token}")
+    if data is not None:
+        req.add_header("Content-Type", "application/json")
+    with urllib.request.urlopen(req, timeout=30) as r:
+        return json.loads(r.read())
+
+
+def channels(info):
+    out = []
+    ch = info.desc().child("channels").child("channel")
+    while not ch.empty():
+        out.append((ch.child_value("label"), ch.child_value("unit"), ch.child_value("type")))
+        ch = ch.next_sibling("channel")
+    return out
+
+
+def main():
+    url, token = sys.argv[1], sys.argv[2]
+    failures = []
+    state = api(url, token, "PUT", "/outlets/lsl", {"enabled": True})
+    print(f"lsl outlet: {state['target']}")
+    infos = {}
+    for kind in ("MoCap", "Gaze"):
+        found = pylsl.resolve_byprop("type", kind, minimum=1, timeout=10)
+        if not found:
+            failures.append(f"no {kind} stream resolved")
+            continue
+        infos[kind] = found[0]
+    if failures:
+        print("FAILED:", failures, api(url, token, "GET", "/outlets")["outlets"][0])
+        return 1
+    mocap, gaze = infos["MoCap"], infos["Gaze"]
+    want_pose = [("r_x", "millimeters", "PositionX"), ("r_y", "millimeters", "PositionY"), ("r_z", "millimeters", "PositionZ"),
+                 ("q_w", "quaternion", "OrientationW"), ("q_x", "quaternion", "OrientationX"),
+                 ("q_y", "quaternion", "OrientationY"), ("q_z", "quaternion", "OrientationZ")]
+    inlet = pylsl.StreamInlet(mocap, max_buflen=30)
+    gaze_inlet = pylsl.StreamInlet(gaze, max_buflen=30)
+    full_pose, full_gaze = inlet.info(timeout=5), gaze_inlet.info(timeout=5)
+    got_pose, got_gaze = channels(full_pose), channels(full_gaze)
+    rate = full_pose.nominal_srate()
+    print(f"streams: {full_pose.name()} ({full_pose.source_id()}, {rate} Hz, {full_pose.channel_count()} ch), "
+          f"{full_gaze.name()} ({full_gaze.source_id()}, {full_gaze.channel_count()} ch: {[c[0] for c in got_gaze]})")
+    if got_pose != want_pose:
+        failures.append(f"pose channels {got_pose}")
+    if [c[0] for c in got_gaze] != ["gaze_x", "gaze_y", "gaze_z", "torsion", "head_tilt_pitch", "head_tilt_roll", "confidence"]:
+        failures.append(f"gaze channels {got_gaze}")
+    if rate <= 0:
+        failures.append(f"nominal rate {rate}")
+    want = max(2000, int(rate * 10))
+    stamps, lags = [], []
+    deadline = pylsl.local_clock() + want / max(rate, 1) + 20
+    inlet.open_stream(timeout=5)
+    # The first samples may be the outlet's buffer: read from the live edge on.
+    inlet.pull_chunk(timeout=0.5, max_samples=100000)
+    while len(stamps) < want and pylsl.local_clock() < deadline:
+        sample, ts = inlet.pull_sample(timeout=1.0)
+        if sample is None:
+            continue
+        lags.append(pylsl.local_clock() - ts)
+        stamps.append(ts)
+    gsample, _ = gaze_inlet.pull_sample(timeout=2.0)
+    steps = [b - a for a, b in zip(stamps, stamps[1:])]
+    # Timestamps are host receive times, which jitter by a few ms: a lost sample shows as a count
+    # short of span × rate and as a step of two periods or more.
+    expected = (stamps[-1] - stamps[0]) * rate + 1 if len(stamps) > 1 else 0
+    gaps = sum(1 for d in steps if d > 2.5 / rate) + (1 if len(stamps) < expected * 0.995 - 2 else 0)
+    monotonic = all(d > 0 for d in steps)
+    span = stamps[-1] - stamps[0] if len(stamps) > 1 else 0
+    lags.sort()
+    p99 = lags[int(0.99 * (len(lags) - 1))] if lags else float("inf")
+    print(f"pose stream: {len(stamps)} samples over {span:.2f} s ({(len(stamps) - 1) / span if span else 0:.1f} Sa/s), "
+          f"{gaps} gaps, monotonic {monotonic}, arrival − timestamp median {lags[len(lags) // 2] * 1e3:.2f} ms, "
+          f"p99 {p99 * 1e3:.2f} ms, max {lags[-1] * 1e3:.2f} ms; a gaze sample {gsample}")
+    if len(stamps) < want or gaps or not monotonic:
+        failures.append(f"{len(stamps)} samples, {gaps} gaps, monotonic {monotonic}")
+    if lags[-1] > 0.010:
+        failures.append(f"a sample arrived {lags[-1] * 1e3:.1f} ms after its timestamp")
+    if gsample is None or len(gsample) != 7:
+        failures.append(f"gaze sample {gsample}")
+    api(url, token, "PUT", "/outlets/lsl", {"enabled": False})
+    for f in failures:
+        print("FAILED:", f)
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
