@@ -440,7 +440,7 @@ async fn outlets_are_set_checked_and_their_files_download() {
     let (st, v) =
         call(app, "PUT", "/api/v1/outlets/lsl", Some(json!({"enabled": true, "library": "/tmp/x.so"})), Some(TOKEN))
             .await;
-    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "configuration file");
+    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "unknown field `library`");
     // A poses file: started, stopped, listed, downloaded; a second start of the same name conflicts.
     let (st, v) = call(app, "POST", "/api/v1/outlets/file/start", Some(json!({"name": "p.csv"})), Some(TOKEN)).await;
     assert_eq!(st, StatusCode::OK, "{v}");

@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use magtrack_process::{ConfigError, Shutdown};
-use magtrack_wire::control::{AcquisitionStatus, ControlError, ErrorKind, Reply, TrackerStatus};
+use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackerStatus};
 use magtrack_wire::outlets::{OutletsRequest, OutletsSettings};
 use magtrack_wire::{JsonMessage, Names, ipc};
 
@@ -71,6 +71,18 @@ impl Config {
     }
 }
 
+/// What the outlets read of the acquisition's status (`AcquisitionStatus`): the sample rate in
+/// effect, the LSL streams' nominal rate.
+#[derive(serde::Deserialize)]
+struct RateInEffect {
+    config: RateConfig,
+}
+
+#[derive(serde::Deserialize)]
+struct RateConfig {
+    rate_hz: u32,
+}
+
 /// Runs the outlets until `shutdown` is set.
 pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
     let settings = config.settings().map_err(|e| ConfigError::new(format!("{e:#}")))?;
@@ -119,7 +131,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             }
         }
         while let Some(m) = acquisition_status.receive().map_err(|e| anyhow::anyhow!("acquisition status: {e:?}"))? {
-            if let Ok(s) = m.payload().decode::<AcquisitionStatus>() {
+            if let Ok(s) = m.payload().decode::<RateInEffect>() {
                 outlets.set_rate_hz(f64::from(s.config.rate_hz));
             }
         }

@@ -19,9 +19,9 @@ use crate::error::ApiError;
 #[derive(Debug, Default, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FileStart {
-    /// File name in the poses folder: 1–128 of A–Z a–z 0–9 . _ -, not starting with a dot.
-    /// Default: poses-<UTC time>.csv.
-    #[schema(pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")]
+    /// File name in the poses folder: 1–121 of A–Z a–z 0–9 . _ -, not starting with a dot
+    /// (the recording-name rule, `check_new_recording_name`). Default: poses-<UTC time>.csv.
+    #[schema(pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,120}$")]
     pub name: Option<String>,
 }
 
@@ -50,11 +50,30 @@ pub async fn get_outlets(State(s): State<AppState>) -> ApiResult {
     out(&s, OutletsRequest::Get).await
 }
 
-/// Set the Lab Streaming Layer outlet (enable, disable, filtered; liblsl's file only from the
-/// configuration file); its counters start afresh.
-#[utoipa::path(put, path = "/api/v1/outlets/lsl", tag = "outlets", request_body = LslSettings,
+/// What a client may set of the LSL outlet: liblsl's file is the configuration file's alone
+/// (`LslSettings::library`), since a client choosing a library to load would run code.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct LslBody {
+    /// Streaming.
+    pub enabled: bool,
+    /// Stream the pose filter's values where the pose has them (else the raw fit's).
+    pub filtered: bool,
+}
+
+impl Default for LslBody {
+    fn default() -> Self {
+        let LslSettings { enabled, filtered, .. } = LslSettings::default();
+        Self { enabled, filtered }
+    }
+}
+
+/// Set the Lab Streaming Layer outlet (enable, disable, filtered); its counters start afresh.
+#[utoipa::path(put, path = "/api/v1/outlets/lsl", tag = "outlets", request_body = LslBody,
     security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
-pub async fn put_lsl(State(s): State<AppState>, ApiJson(settings): ApiJson<LslSettings>) -> ApiResult {
+pub async fn put_lsl(State(s): State<AppState>, ApiJson(body): ApiJson<LslBody>) -> ApiResult {
+    // An empty library keeps the configured one.
+    let settings = LslSettings { enabled: body.enabled, filtered: body.filtered, library: String::new() };
     out(&s, OutletsRequest::PutLsl { settings }).await
 }
 
