@@ -56,6 +56,13 @@ fn every_child_killed_ten_times_with_a_recording_active() {
     // Waits for a locked pose that `fresh` accepts; returns the last `sample_stream_index` seen.
     let mut last_index = 0u64;
     let mut locked_within = |timeout: Duration, fresh: &dyn Fn(u64, u64) -> bool| {
+        // What the subscriber holds now was published before this call: its newest index is
+        // what a restarted acquisition's new run (which counts from 0 again) is told apart by.
+        // (Taking the index of the last call instead made the test fail whenever the previous
+        // restart's wait had ended within its first few samples.)
+        while let Some(p) = poses.receive().unwrap() {
+            last_index = p.payload().sample_stream_index;
+        }
         let before = last_index;
         wait_for(timeout, || {
             let mut locked = None;
