@@ -9,19 +9,10 @@ usage: lsl_test.py URL TOKEN
 
 import json
 import sys
-import urllib.request
 
 import pylsl
 
-
-def api(url, token, method, path, body=None):
-    data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(url + "/api/v1" + path, data=data, method=method)
-    req.add_header("Authorization", f"Bearer {token}")
-    if data is not None:
-        req.add_header("Content-Type", "application/json")
-    with urllib.request.urlopen(req, timeout=30) as r:
-        return json.loads(r.read())
+from magtrack_api import api
 
 
 def channels(info):
@@ -79,8 +70,7 @@ def main():
         stamps.append(ts)
     gsample, _ = gaze_inlet.pull_sample(timeout=2.0)
     steps = [b - a for a, b in zip(stamps, stamps[1:])]
-    # Timestamps are host receive times, which jitter by a few ms: a lost sample shows as a count
-    # short of span × rate and as a step of two periods or more.
+    # A lost sample shows as a count short of span × rate and as a step of two periods or more.
     expected = (stamps[-1] - stamps[0]) * rate + 1 if len(stamps) > 1 else 0
     gaps = sum(1 for d in steps if d > 2.5 / rate) + (1 if len(stamps) < expected * 0.995 - 2 else 0)
     backward = [d for d in steps if d <= 0]
@@ -92,10 +82,9 @@ def main():
           f"{gaps} gaps, monotonic {monotonic} ({len(backward)} steps not forward, worst {min(backward, default=0) * 1e3:.3f} ms), "
           f"arrival − timestamp median {lags[len(lags) // 2] * 1e3:.2f} ms, "
           f"p99 {p99 * 1e3:.2f} ms, max {lags[-1] * 1e3:.2f} ms; a gaze sample {gsample}")
-    # Seen once in five runs on this 2-core VM: 2 steps not forward and 2 "gaps" next to them
-    # in 2000 samples (the stamps are the acquisition's host receive times; the cause is open,
-    # see issue 13's note). More than that fails; any is printed above.
-    if len(stamps) < want or gaps > 2 or len(backward) > 2:
+    # The stamps are the board's measurement times on the host clock (receive times bunched
+    # after a stall gave equal stamps and false gaps before): any step not forward, any gap fails.
+    if len(stamps) < want or gaps or backward:
         failures.append(f"{len(stamps)} samples, {gaps} gaps, {len(backward)} steps not forward")
     if p99 > 0.010:
         failures.append(f"1 % of the samples arrived more than {p99 * 1e3:.1f} ms after their timestamps")

@@ -18,22 +18,12 @@ import struct
 import sys
 import threading
 import time
-import urllib.request
 
 import websockets
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import ThreadingOSCUDPServer
 
-
-def api(url, token, method, path, body=None):
-    data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(url + "/api/v1" + path, data=data, method=method)
-    req.add_header("Authorization", f"Bearer {token}")
-    if data is not None:
-        req.add_header("Content-Type", "application/json")
-    with urllib.request.urlopen(req, timeout=30) as r:
-        raw = r.read()
-        return json.loads(raw) if r.headers.get_content_type() == "application/json" else raw
+from magtrack_api import api
 
 
 def free_udp_port():

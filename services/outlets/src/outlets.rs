@@ -118,6 +118,37 @@ struct Lsl {
     streams: Option<LslStreams>,
     /// No new attempt to load liblsl or open the streams before this.
     retry_at: Option<Instant>,
+    clock: DeviceClock,
+}
+
+/// The board's measurement times on the host's monotonic clock: host receive time minus the
+/// smallest delay seen (a frame is never received before it is measured, and the least-delayed
+/// frames show the link's fixed latency). Receive times alone jitter and bunch: frames read
+/// together after a stall share a receive time, which made LSL timestamps stand still.
+#[derive(Debug, Default)]
+struct DeviceClock {
+    /// (host ns − device ns) of the least-delayed frame, and the device time it was updated at.
+    offset: Option<(i128, u64)>,
+}
+
+impl DeviceClock {
+    /// The host-clock time (ns) at which the sample of `device_time_us` received at `host_ns`
+    /// was measured. The offset follows the smallest delay at once, and may rise by 100 ppm of
+    /// device time (a board clock slower than the host's); a device clock that went backwards
+    /// (a restarted board or acquisition) starts it afresh.
+    fn host_ns(&mut self, device_time_us: u64, host_ns: u64) -> f64 {
+        let device_ns = i128::from(device_time_us) * 1000;
+        let seen = i128::from(host_ns) - device_ns;
+        let offset = match self.offset {
+            Some((offset, since_us)) if device_time_us >= since_us => {
+                let allowance = i128::from(device_time_us - since_us) * 1000 / 10_000;
+                seen.min(offset + allowance)
+            }
+            _ => seen,
+        };
+        self.offset = Some((offset, device_time_us));
+        (device_ns + offset) as f64
+    }
 }
 
 #[derive(Debug)]
@@ -181,6 +212,7 @@ impl Lsl {
             counters: Counters::default(),
             streams: None,
             retry_at: None,
+            clock: DeviceClock::default(),
         }
     }
 
@@ -233,7 +265,7 @@ impl Lsl {
             self.counters.dropped += 1;
             return;
         };
-        let t = pose.sample_host_monotonic_ns as f64 * 1e-9 + s.clock_offset_s;
+        let t = self.clock.host_ns(pose.device_time_us, pose.sample_host_monotonic_ns) * 1e-9 + s.clock_offset_s;
         let sent = s
             .pose
             .push(&lsl_pose_values(pose, self.settings.filtered), t)
@@ -544,6 +576,21 @@ mod tests {
         assert!(matches!(&stopped, Reply::Done { value } if value["rows"] == 19), "{stopped:?}");
         let text = std::fs::read_to_string(dir.path().join("p.csv")).unwrap();
         assert_eq!(text.lines().count(), 20);
+    }
+
+    #[test]
+    fn measurement_times_follow_the_device_clock_not_the_bunched_receive_times() {
+        let mut clock = DeviceClock::default();
+        // 5 ms frames with 1 ms link latency; frames 3 and 4 arrive together 9 ms late.
+        let received = [1_000_000, 6_000_000, 11_000_000, 25_000_000, 25_000_000, 26_000_000];
+        let times: Vec<f64> = received.iter().enumerate().map(|(i, h)| clock.host_ns(i as u64 * 5000, *h)).collect();
+        // Within the 100 ppm the offset may rise by while frames come late.
+        for (i, t) in times.iter().enumerate() {
+            assert!((t - (i as f64 * 5e6 + 1e6)).abs() < 5e3, "{i}: {t}");
+        }
+        assert!(times.windows(2).all(|w| w[1] - w[0] > 4.9e6), "{times:?}");
+        // A restarted board (device time back at 0) starts the offset afresh.
+        assert!((clock.host_ns(0, 100_000_000) - 100_000_000.0).abs() < 1.0);
     }
 
     #[test]
