@@ -7,7 +7,6 @@ LSLAPICFG must name a configuration with ResolveScope = machine (no traffic off 
 usage: lsl_test.py URL TOKEN
 """
 
-import json
 import sys
 
 import pylsl

@@ -40,8 +40,14 @@ impl Counters {
         }
     }
 
+    /// A pose the outlet had to send and could not.
     fn failed(&mut self, error: String) {
         self.dropped += 1;
+        self.error(error);
+    }
+
+    /// A failure that is no pose's (an outlet that cannot open): shown, not counted as a drop.
+    fn error(&mut self, error: String) {
         self.last_error = Some((error, Instant::now()));
     }
 
@@ -254,7 +260,8 @@ impl Lsl {
             }
             Err(e) => {
                 tracing::warn!("LSL: {e}");
-                self.counters.failed(e);
+                // The poses it misses meanwhile are counted by `offer`.
+                self.counters.error(e);
                 self.retry_at = Some(now + LSL_RETRY);
             }
         }
