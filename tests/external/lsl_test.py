@@ -1,5 +1,5 @@
 """A Lab Streaming Layer consumer (pylsl, whose wheel ships liblsl) against a running `magtrack up`
-with the LSL outlet enabled: both streams resolve by type, the channel metadata is as documented,
+with the LSL outlet enabled (and its raw-field stream): the three streams resolve by type, the channel metadata is as documented,
 and the pose stream gives >= 2,000 samples at the nominal rate with no gap, timestamps monotonic
 and within 10 ms of local_clock() at arrival (p99; the maximum is printed). Prints one line per check; exit 1 on failure.
 LSLAPICFG must name a configuration with ResolveScope = machine (no traffic off this machine).
@@ -26,10 +26,10 @@ def channels(info):
 def main():
     url, token = sys.argv[1], sys.argv[2]
     failures = []
-    state = api(url, token, "PUT", "/outlets/lsl", {"enabled": True})
+    state = api(url, token, "PUT", "/outlets/lsl", {"enabled": True, "field": True})
     print(f"lsl outlet: {state['target']}")
     infos = {}
-    for kind in ("MoCap", "Gaze"):
+    for kind in ("MoCap", "Gaze", "MagneticField"):
         found = pylsl.resolve_byprop("type", kind, minimum=1, timeout=10)
         if not found:
             failures.append(f"no {kind} stream resolved")
@@ -68,6 +68,30 @@ def main():
         lags.append(pylsl.local_clock() - ts)
         stamps.append(ts)
     gsample, _ = gaze_inlet.pull_sample(timeout=2.0)
+    # The raw field: 3 channels a sensor in µT, at the pose stream's rate.
+    field_inlet = pylsl.StreamInlet(infos["MagneticField"], max_buflen=30)
+    full_field = field_inlet.info(timeout=5)
+    got_field = channels(full_field)
+    field_inlet.open_stream(timeout=5)
+    field_inlet.pull_chunk(timeout=0.5, max_samples=100000)
+    fsamples, fstamps = [], []
+    fdeadline = pylsl.local_clock() + 3
+    while pylsl.local_clock() < fdeadline:
+        chunk, ts = field_inlet.pull_chunk(timeout=0.2, max_samples=1000)
+        fsamples += chunk
+        fstamps += ts
+    fsteps = [b - a for a, b in zip(fstamps, fstamps[1:])]
+    fgaps = sum(1 for d in fsteps if d > 2.5 / rate or d <= 0)
+    sensors = full_field.channel_count() // 3
+    want_field = [(f"s{k}_{a}", "microtesla", "MagneticField") for k in range(1, sensors + 1) for a in "xyz"]
+    magnitudes = [sum(v * v for v in s[:3]) ** 0.5 for s in fsamples]
+    print(f"field stream: {full_field.name()} ({full_field.source_id()}, {full_field.channel_count()} ch, "
+          f"{full_field.nominal_srate()} Hz): {len(fsamples)} samples in 3 s, {fgaps} gaps or steps not forward, "
+          f"|B| of sensor 1 {min(magnitudes, default=0):.1f}–{max(magnitudes, default=0):.1f} µT")
+    if full_field.channel_count() != 24 or got_field != want_field:
+        failures.append(f"field channels {got_field}")
+    if len(fsamples) < 2.5 * rate or fgaps or not all(10 < m < 1000 for m in magnitudes):
+        failures.append(f"field stream: {len(fsamples)} samples, {fgaps} gaps, |B| {magnitudes[:3]}")
     steps = [b - a for a, b in zip(stamps, stamps[1:])]
     # A lost sample shows as a count short of span × rate and as a step of two periods or more.
     expected = (stamps[-1] - stamps[0]) * rate + 1 if len(stamps) > 1 else 0

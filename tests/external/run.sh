@@ -3,7 +3,8 @@
 #  1. Against a running `magtrack up` (simulated board): Python's iceoryx2 (PyPI) subscribes to
 #     magtrack/samples and magtrack/poses and checks the values; an OpenTrack-style UDP receiver
 #     and python-osc receive the outlets' poses (checked against the WebSocket stream) and the
-#     file outlet's CSV downloads; pylsl reads the LSL streams; Playwright drives the page.
+#     file outlet's CSV downloads; pylsl reads the LSL streams; eclipse-zenoh subscribes to the
+#     Zenoh outlet; Playwright drives the page.
 #  2. The gateway's suite (services/gateway/tests/external/run.sh): Python websockets,
 #     schemathesis against /api/openapi.json, Playwright driving Debian's chromium.
 # It installs what it needs: a Python virtual environment under target/pyenv, and chromium
@@ -26,8 +27,8 @@ if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv" || skip_or_fail "the Python clients" "apt-get install -y python3-venv"
 fi
 if [ -x "$venv/bin/python" ]; then
-  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis playwright python-osc pylsl \
-    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis playwright python-osc pylsl"
+  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis playwright python-osc pylsl eclipse-zenoh==1.10.2 \
+    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis playwright python-osc pylsl eclipse-zenoh==1.10.2"
 fi
 
 # 1. Against the real system, `magtrack up` on the simulated board: Python's iceoryx2
@@ -77,6 +78,16 @@ if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/n
     fi
   else
     skip_or_fail "the LSL test" "$venv/bin/pip install pylsl"
+  fi
+  # Zenoh: a subscriber of eclipse-zenoh (PyPI) in this process receives the poses and samples.
+  if [ -n "$url" ] && "$venv/bin/python" -c "import zenoh" 2>/dev/null; then
+    if (cd tests/external && "$venv/bin/python" zenoh_test.py "$url" "$token" "$ns"); then
+      passed=$((passed + 1))
+    else
+      echo "Zenoh test FAILED"; tail -20 "$work/up.err"; failed=$((failed + 1))
+    fi
+  else
+    skip_or_fail "the Zenoh test" "$venv/bin/pip install eclipse-zenoh==1.10.2"
   fi
   if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null && [ -n "$url" ]; then
     mkdir -p target/artifacts

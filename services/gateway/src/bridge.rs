@@ -24,7 +24,7 @@ use tokio::sync::{oneshot, watch};
 
 use crate::error::ApiError;
 use crate::fanout::Hub;
-use crate::ws::{pose_json, sample_json};
+use magtrack_wire::stream_json::{pose_json, sample_json};
 
 /// A status is "alive" when younger than this.
 pub const ALIVE: Duration = Duration::from_secs(3);

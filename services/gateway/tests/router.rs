@@ -41,6 +41,7 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("POST", "/api/v1/tracker/reset", None),
         ("PUT", "/api/v1/outlets/lsl", Some(json!({"enabled": false}))),
         ("PUT", "/api/v1/outlets/opentrack", Some(json!({"enabled": true, "address": "127.0.0.1:4242"}))),
+        ("PUT", "/api/v1/outlets/zenoh", Some(json!({"enabled": false, "connect": ["tcp/127.0.0.1:7447"]}))),
         (
             "PUT",
             "/api/v1/outlets/osc",
@@ -465,6 +466,10 @@ async fn outlets_are_set_checked_and_their_files_download() {
         magtrack_wire::outlets::ADDRESS_PATTERN
     );
     assert_eq!(schemas["OscSettings"]["properties"]["address"]["pattern"], magtrack_wire::outlets::ADDRESS_PATTERN);
+    // A list's pattern is its items'.
+    let connect = &schemas["ZenohSettings"]["properties"]["connect"];
+    assert_eq!(connect["items"]["pattern"], magtrack_wire::outlets::ENDPOINT_PATTERN, "{connect}");
+    assert_eq!(connect["maxItems"], magtrack_wire::outlets::MAX_ENDPOINTS, "{connect}");
     assert_eq!(
         schemas["OscSettings"]["properties"]["pitch_yaw_address"]["pattern"],
         magtrack_wire::outlets::OSC_ADDRESS_PATTERN

@@ -1,7 +1,9 @@
-//! The outlets process with every outlet on (OpenTrack, OSC, a poses file; LSL too when
-//! $MAGTRACK_LIBLSL names a liblsl) at 200 poses/s for 15 s: its CPU (% of one core, from
-//! /proc) and the latency from a pose's publication to its OpenTrack datagram's arrival
-//! (loopback; median, p99, max). `cargo bench -p magtrack-outlets --bench outlets`.
+//! The outlets process with every outlet on (OpenTrack, OSC, Zenoh with a subscriber of poses
+//! and samples, a poses file; LSL too when $MAGTRACK_LIBLSL names a liblsl) at 200 poses and
+//! samples/s for 15 s: its CPU (% of one core, from /proc) and the latency from a pose's
+//! publication to its OpenTrack datagram's arrival (loopback; median, p99, max).
+//! `cargo bench -p magtrack-outlets --bench outlets`; BENCH_ZENOH=off|poses|all (default all) sets the
+//! Zenoh outlet, to tell its share.
 
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
@@ -9,8 +11,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use magtrack_wire::clock::monotonic_ns;
-use magtrack_wire::payload::{POSE_GAZE, POSE_LOCKED};
-use magtrack_wire::{Names, Pose, ipc};
+use magtrack_wire::payload::{POSE_GAZE, POSE_LOCKED, SAMPLE_CALIBRATED};
+use magtrack_wire::{MAX_SENSORS, Names, Pose, Sample, ipc};
+use zenoh::Wait;
 
 const RATE_HZ: f64 = 200.0;
 const SECONDS: f64 = 15.0;
@@ -38,11 +41,16 @@ fn main() {
     osc.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
     let lsl = std::env::var("MAGTRACK_LIBLSL").is_ok_and(|p| !p.is_empty());
     let config = dir.path().join("outlets.toml");
+    let zenoh_port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    // BENCH_ZENOH=off|poses|all (default all): the Zenoh outlet's share of the cost.
+    let zenoh_mode = std::env::var("BENCH_ZENOH").unwrap_or_else(|_| "all".into());
+    let (zenoh_on, zenoh_samples) = (zenoh_mode != "off", zenoh_mode == "all");
     std::fs::write(
         &config,
         format!(
             "[outlets.lsl]\nenabled = {lsl}\n[outlets.opentrack]\nenabled = true\naddress = \"{}\"\n\
-             [outlets.osc]\nenabled = true\naddress = \"{}\"\n[outlets.file]\nfolder = \"{}\"\n",
+             [outlets.osc]\nenabled = true\naddress = \"{}\"\n[outlets.file]\nfolder = \"{}\"\n\
+             [outlets.zenoh]\nenabled = {zenoh_on}\nsamples = {zenoh_samples}\nlisten = [\"tcp/127.0.0.1:{zenoh_port}\"]\nmulticast_scouting = false\n",
             opentrack.local_addr().unwrap(),
             osc.local_addr().unwrap(),
             dir.path().join("poses").display()
@@ -53,6 +61,11 @@ fn main() {
     let publisher = ipc::StreamPublisher::new(
         &ipc::poses(&node, &names.poses()).unwrap(),
         &ipc::wake(&node, &names.poses_wake()).unwrap(),
+    )
+    .unwrap();
+    let samples = ipc::StreamPublisher::new(
+        &ipc::samples(&node, &names.samples()).unwrap(),
+        &ipc::wake(&node, &names.samples_wake()).unwrap(),
     )
     .unwrap();
     let client: ipc::ControlClient =
@@ -78,6 +91,39 @@ fn main() {
         let _ = status.send_copy(magtrack_wire::JsonMessage::encode(&doc).unwrap());
         std::mem::forget(status);
     }
+
+    // A Zenoh subscriber (another session, in this process) of the poses and samples.
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"peer\"").unwrap();
+    zc.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{zenoh_port}\"]")).unwrap();
+    zc.insert_json5("listen/endpoints", "[]").unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    let zenoh_got = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let subscriber = zenoh_on.then(|| {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let session = loop {
+            match zenoh::open(zc.clone()).wait() {
+                Ok(s) => break s,
+                Err(e) => assert!(Instant::now() < deadline, "no Zenoh session: {e}"),
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        };
+        let subscribers: Vec<_> = ["poses", "samples"]
+            .into_iter()
+            .map(|tail| {
+                let got = zenoh_got.clone();
+                session
+                    .declare_subscriber(names.zenoh_key(tail))
+                    .callback(move |_| {
+                        got.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    })
+                    .wait()
+                    .unwrap()
+            })
+            .collect();
+        (session, subscribers)
+    });
+    std::thread::sleep(Duration::from_secs(1));
 
     // Arrival times of the OpenTrack datagrams, in order; the OSC socket is drained.
     let arrivals = Arc::new(Mutex::new(Vec::new()));
@@ -126,6 +172,26 @@ fn main() {
             flags: POSE_GAZE,
             ..Pose::unfitted(9)
         };
+        let mut field_ut = [[0.0; 3]; MAX_SENSORS];
+        field_ut[..8].iter_mut().enumerate().for_each(|(k, f)| *f = [20.0 + k as f64, -3.0, t.sin()]);
+        let sample = Sample {
+            seq: i as u64,
+            device_time_us: (t * 1e6) as u64,
+            host_monotonic_ns: now,
+            host_utc_ns: magtrack_wire::clock::utc_ns(),
+            published_monotonic_ns: now,
+            stream_index: i as u64,
+            field_ut,
+            raw_counts: [[0; 3]; MAX_SENSORS],
+            sensor_status: [0; MAX_SENSORS],
+            config_epoch: 1,
+            flags: SAMPLE_CALIBRATED,
+            rate_hz: RATE_HZ as u16,
+            range_ut: 800,
+            averaging: 1,
+            sensor_count: 8,
+        };
+        samples.send(sample).unwrap();
         published.push(monotonic_ns());
         publisher.send(pose).unwrap();
     }
@@ -135,16 +201,20 @@ fn main() {
     let arrivals = arrivals.lock().unwrap().clone();
     let _ = child.kill();
     let _ = child.wait();
+    drop(subscriber);
+    let zenoh_messages = zenoh_got.load(std::sync::atomic::Ordering::Relaxed);
     let mut latency_ms: Vec<f64> =
         published.iter().zip(&arrivals).map(|(p, a)| a.saturating_sub(*p) as f64 / 1e6).collect();
     latency_ms.sort_by(f64::total_cmp);
     println!(
-        "outlets bench ({} outlets on: opentrack, osc, file{}): {total} poses in {elapsed:.1} s; CPU {:.2} % of one core; \
-         {} datagrams; publication → datagram arrival median {:.3} ms, p99 {:.3} ms, max {:.3} ms",
-        if lsl { 4 } else { 3 },
+        "outlets bench ({} outlets on: opentrack, osc, file{}, zenoh {zenoh_mode}): {total} poses and samples in {elapsed:.1} s; \
+         CPU {:.2} % of one core; {} datagrams, {zenoh_messages} Zenoh messages of {}; publication → datagram \
+         arrival median {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+        if lsl { 4 } else { 3 } + usize::from(zenoh_on),
         if lsl { ", lsl" } else { "" },
         100.0 * cpu / elapsed,
         arrivals.len(),
+        2 * total,
         percentile(&latency_ms, 0.5),
         percentile(&latency_ms, 0.99),
         latency_ms.last().copied().unwrap_or(f64::NAN),

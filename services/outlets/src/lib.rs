@@ -1,6 +1,6 @@
-//! magtrack-outlets: subscribes to `magtrack/poses` and feeds the outlets that are enabled —
-//! Lab Streaming Layer, OpenTrack UDP, OSC, poses CSV files — serves `magtrack/outlets/control` and publishes
-//! `magtrack/outlets/status`. An outlet that fails is counted and shown, never stops the others.
+//! magtrack-outlets: subscribes to `magtrack/poses` (and `magtrack/samples`) and feeds the outlets
+//! that are enabled — Lab Streaming Layer, OpenTrack UDP, OSC, Zenoh, poses CSV files — serves
+//! `magtrack/outlets/control` and publishes `magtrack/outlets/status`. A failing outlet is shown, never stops the others.
 
 /// The command line.
 pub mod cli;
@@ -14,6 +14,8 @@ pub mod outlets;
 pub mod pose_file;
 /// A UDP destination that survives its faults.
 pub mod udp;
+/// A Zenoh session publishing the poses and samples, with a status queryable.
+pub mod zenoh_link;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -93,6 +95,12 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         .buffer_size(ipc::STREAM_BUFFER)
         .create()
         .map_err(|e| anyhow::anyhow!("poses subscriber: {e:?}"))?;
+    // Drained always (a few µs a sample); published only by the Zenoh outlet.
+    let samples = ipc::samples(&node, &names.samples())?
+        .subscriber_builder()
+        .buffer_size(ipc::STREAM_BUFFER)
+        .create()
+        .map_err(|e| anyhow::anyhow!("samples subscriber: {e:?}"))?;
     let wake = ipc::wake(&node, &names.poses_wake())?
         .listener_builder()
         .create()
@@ -115,24 +123,38 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("control server: {e:?}"))?;
     tracing::info!(service = %names.outlets_control(), "outlets running");
 
-    let mut outlets = Outlets::new(settings, &names.id_prefix());
+    let mut outlets = Outlets::new(settings, &names);
     let mut field_model = String::new();
+    // The other services' last status documents, for the Zenoh status queryable.
+    let (mut acquisition_doc, mut tracker_doc) = (serde_json::Value::Null, serde_json::Value::Null);
     let status_period = Duration::from_secs_f64(1.0 / config.status_hz.clamp(0.1, 10.0));
     let mut next_status = Instant::now();
     while !shutdown.is_requested() {
         let mut busy = false;
+        // Poses first: their datagrams are the latency-bound ones; the samples (for Zenoh and
+        // LSL's field stream) follow in the same wake.
         while let Some(sample) = poses.receive().map_err(|e| anyhow::anyhow!("receive: {e:?}"))? {
             busy = true;
             outlets.offer(sample.payload(), &field_model, Instant::now());
         }
+        while let Some(sample) = samples.receive().map_err(|e| anyhow::anyhow!("receive samples: {e:?}"))? {
+            busy = true;
+            outlets.offer_sample(sample.payload(), Instant::now());
+        }
         while let Some(m) = tracker_status.receive().map_err(|e| anyhow::anyhow!("tracker status: {e:?}"))? {
-            if let Ok(s) = m.payload().decode::<TrackerStatus>() {
-                field_model = s.field_model;
+            if let Ok(doc) = m.payload().decode::<serde_json::Value>() {
+                if let Ok(s) = serde_json::from_value::<TrackerStatus>(doc.clone()) {
+                    field_model = s.field_model;
+                }
+                tracker_doc = doc;
             }
         }
         while let Some(m) = acquisition_status.receive().map_err(|e| anyhow::anyhow!("acquisition status: {e:?}"))? {
-            if let Ok(s) = m.payload().decode::<RateInEffect>() {
-                outlets.set_rate_hz(f64::from(s.config.rate_hz));
+            if let Ok(doc) = m.payload().decode::<serde_json::Value>() {
+                if let Ok(s) = serde_json::from_value::<RateInEffect>(doc.clone()) {
+                    outlets.set_rate_hz(f64::from(s.config.rate_hz));
+                }
+                acquisition_doc = doc;
             }
         }
         let now = Instant::now();
@@ -154,7 +176,11 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             if next_status < now {
                 next_status = now + status_period;
             }
-            if let Ok(message) = JsonMessage::encode(&outlets.status()) {
+            let document = outlets.status();
+            let system =
+                serde_json::json!({"acquisition": acquisition_doc, "tracker": tracker_doc, "outlets": document});
+            outlets.set_queryable_status(system.to_string());
+            if let Ok(message) = JsonMessage::encode(&document) {
                 let _ = status.send_copy(message);
             }
         }

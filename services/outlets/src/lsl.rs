@@ -111,7 +111,7 @@ impl Liblsl {
 #[derive(Debug, Clone)]
 pub struct Channel {
     /// e.g. "r_x".
-    pub label: &'static str,
+    pub label: std::borrow::Cow<'static, str>,
     /// e.g. "millimeters".
     pub unit: &'static str,
     /// e.g. "PositionX".
@@ -169,7 +169,7 @@ impl LslOutlet {
             let channels = (f.append_child)(desc, c("channels").as_ptr());
             for ch in &spec.channels {
                 let e = (f.append_child)(channels, c("channel").as_ptr());
-                (f.append_child_value)(e, c("label").as_ptr(), c(ch.label).as_ptr());
+                (f.append_child_value)(e, c("label").as_ptr(), c(&ch.label).as_ptr());
                 (f.append_child_value)(e, c("unit").as_ptr(), c(ch.unit).as_ptr());
                 (f.append_child_value)(e, c("type").as_ptr(), c(ch.kind).as_ptr());
             }

@@ -3,22 +3,25 @@
 //! control requests change them at run time.
 
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::Instant;
 
-use magtrack_wire::Pose;
 use magtrack_wire::clock::{monotonic_ns, rfc3339, utc_ns};
 use magtrack_wire::control::{ControlError, ErrorKind, Reply};
 use magtrack_wire::outlets::{
     LslSettings, OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsSettings, OutletsStatus,
+    ZenohMode, ZenohSettings,
 };
 use magtrack_wire::payload::stream_gap;
+use magtrack_wire::stream_json::{pose_json, sample_json};
+use magtrack_wire::{Names, Pose, Sample};
 use rosc::{OscMessage, OscPacket, OscType};
 
 use crate::lsl::{Channel, Liblsl, LslOutlet, StreamSpec};
 use crate::mapping::{lsl_gaze_values, lsl_pose_values, opentrack_datagram, opentrack_values, vrchat_pitch_yaw_deg};
 use crate::pose_file::PoseFile;
 use crate::udp::UdpTarget;
+use crate::zenoh_link::{StatusCell, ZenohKeys, ZenohLink};
 
 /// What an outlet did with the poses since it was (re)configured.
 #[derive(Debug, Default, Clone)]
@@ -26,6 +29,8 @@ struct Counters {
     sent: u64,
     dropped: u64,
     not_applicable: u64,
+    samples_sent: u64,
+    samples_dropped: u64,
     /// The last failure and when: kept, since a UDP destination with no receiver fails only
     /// every other send (the kernel reports the refusal once per datagram it bounced).
     last_error: Option<(String, Instant)>,
@@ -59,6 +64,8 @@ impl Counters {
             sent: self.sent,
             dropped: self.dropped,
             not_applicable: self.not_applicable,
+            samples_sent: self.samples_sent,
+            samples_dropped: self.samples_dropped,
             last_error: self.last_error.as_ref().map(|(e, _)| e.clone()),
             last_error_age_s: self.last_error.as_ref().map(|(_, at)| at.elapsed().as_secs_f64()),
         }
@@ -162,13 +169,46 @@ struct LslStreams {
     lib: Arc<Liblsl>,
     pose: LslOutlet,
     gaze: LslOutlet,
+    /// The field stream and its sensor count, opened at the first sample (which tells the count).
+    field: Option<(LslOutlet, usize)>,
     rate_hz: f64,
     /// LSL's clock minus CLOCK_MONOTONIC, s (0 on Linux, where LSL's clock is the monotonic one).
     clock_offset_s: f64,
 }
 
 const fn ch(label: &'static str, unit: &'static str, kind: &'static str) -> Channel {
-    Channel { label, unit, kind }
+    Channel { label: std::borrow::Cow::Borrowed(label), unit, kind }
+}
+
+/// The stream `what` ("pose", "gaze", "field") of `kind` with `channels`: named "magtrack
+/// <what>", its source id "<source_prefix>-<what>".
+fn stream_spec(
+    source_prefix: &str,
+    what: &str,
+    kind: &'static str,
+    rate_hz: f64,
+    channels: Vec<Channel>,
+) -> StreamSpec {
+    StreamSpec {
+        name: format!("magtrack {what}"),
+        kind,
+        source_id: format!("{source_prefix}-{what}"),
+        rate_hz,
+        channels,
+    }
+}
+
+/// The field stream's channels for `sensors` sensors: s1_x, s1_y, s1_z, s2_x, …
+fn field_channels(sensors: usize) -> Vec<Channel> {
+    (1..=sensors)
+        .flat_map(|k| {
+            ["x", "y", "z"].map(|axis| Channel {
+                label: format!("s{k}_{axis}").into(),
+                unit: "microtesla",
+                kind: "MagneticField",
+            })
+        })
+        .collect()
 }
 
 /// The pose stream's channels (XDF MoCap conventions).
@@ -224,18 +264,48 @@ impl Lsl {
 
     fn open(&self, rate_hz: f64) -> Result<LslStreams, String> {
         let lib = Liblsl::load(&self.settings.library)?;
-        let spec = |what: &str, kind: &'static str, channels: &[Channel]| StreamSpec {
-            name: format!("magtrack {what}"),
-            kind,
-            source_id: format!("{}-{what}", self.source_prefix),
-            rate_hz,
-            channels: channels.to_vec(),
-        };
-        let pose = LslOutlet::open(&lib, &spec("pose", "MoCap", &POSE_CHANNELS))?;
-        let gaze = LslOutlet::open(&lib, &spec("gaze", "Gaze", &GAZE_CHANNELS))?;
+        let pose =
+            LslOutlet::open(&lib, &stream_spec(&self.source_prefix, "pose", "MoCap", rate_hz, POSE_CHANNELS.to_vec()))?;
+        let gaze =
+            LslOutlet::open(&lib, &stream_spec(&self.source_prefix, "gaze", "Gaze", rate_hz, GAZE_CHANNELS.to_vec()))?;
         let clock_offset_s = lib.local_clock() - monotonic_ns() as f64 * 1e-9;
         tracing::info!(library = %lib.path, version = lib.version(), rate_hz, "LSL streams open");
-        Ok(LslStreams { lib, pose, gaze, rate_hz, clock_offset_s })
+        Ok(LslStreams { lib, pose, gaze, field: None, rate_hz, clock_offset_s })
+    }
+
+    /// Pushes `sample`'s field to the field stream (if asked for), opening it for the sample's
+    /// sensor count first (again when the count changes).
+    fn offer_sample(&mut self, sample: &Sample) {
+        if !self.settings.field {
+            return;
+        }
+        let Some(s) = &mut self.streams else {
+            self.counters.samples_dropped += 1;
+            return;
+        };
+        let fields = sample.fields_ut();
+        if s.field.as_ref().is_none_or(|(_, n)| *n != fields.len()) {
+            let spec =
+                stream_spec(&self.source_prefix, "field", "MagneticField", s.rate_hz, field_channels(fields.len()));
+            match LslOutlet::open(&s.lib, &spec) {
+                Ok(outlet) => s.field = Some((outlet, fields.len())),
+                Err(e) => {
+                    self.counters.samples_dropped += 1;
+                    self.counters.error(e);
+                    return;
+                }
+            }
+        }
+        let Some((outlet, _)) = &s.field else { return };
+        let t = self.clock.host_ns(sample.device_time_us, sample.host_monotonic_ns) * 1e-9 + s.clock_offset_s;
+        let values: Vec<f64> = fields.iter().flatten().copied().collect();
+        match outlet.push(&values, t) {
+            Ok(()) => self.counters.samples_sent += 1,
+            Err(e) => {
+                self.counters.samples_dropped += 1;
+                self.counters.error(e);
+            }
+        }
     }
 
     /// Opens the streams if enabled and not open at `rate_hz` (none before the rate is known).
@@ -281,17 +351,169 @@ impl Lsl {
     }
 
     fn target(&self) -> String {
+        let p = &self.source_prefix;
         match &self.streams {
             Some(s) => format!(
-                "{} (streams {}-pose, {}-gaze at {} Hz; {})",
+                "{} (streams {p}-pose, {p}-gaze{} at {} Hz; {})",
                 s.lib.path,
-                self.source_prefix,
-                self.source_prefix,
+                match &s.field {
+                    Some((_, n)) => format!(", {p}-field ({n} sensors)"),
+                    None if self.settings.field => format!(", {p}-field (at the first sample)"),
+                    None => String::new(),
+                },
                 s.rate_hz,
-                if s.pose.has_consumers() || s.gaze.has_consumers() { "consumers connected" } else { "no consumer" }
+                if s.pose.has_consumers()
+                    || s.gaze.has_consumers()
+                    || s.field.as_ref().is_some_and(|f| f.0.has_consumers())
+                {
+                    "consumers connected"
+                } else {
+                    "no consumer"
+                },
             ),
             None => format!("{}-pose, {}-gaze (not open)", self.source_prefix, self.source_prefix),
         }
+    }
+}
+
+/// How long after a failure to open a Zenoh session the outlet tries again.
+const ZENOH_RETRY: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// The Zenoh outlet: its session is opened on a thread of its own (a peer waits for scouting, a
+/// client for its router) and closed on one (closing waits for the network).
+#[derive(Debug)]
+struct Zenoh {
+    settings: ZenohSettings,
+    keys: ZenohKeys,
+    status: StatusCell,
+    counters: Counters,
+    link: Option<ZenohLink>,
+    opening: Option<mpsc::Receiver<Result<ZenohLink, String>>>,
+    /// No new attempt to open before this.
+    retry_at: Option<Instant>,
+    /// (a subscriber matches the poses, peers, routers), as of the last `refresh_reach`.
+    reach: (bool, usize, usize),
+}
+
+fn retire_link(link: Option<ZenohLink>) {
+    if let Some(l) = link {
+        let _ = std::thread::Builder::new().name("zenoh-close".into()).spawn(move || drop(l));
+    }
+}
+
+impl Drop for Zenoh {
+    fn drop(&mut self) {
+        retire_link(self.link.take());
+    }
+}
+
+impl Zenoh {
+    fn new(settings: ZenohSettings, keys: ZenohKeys, status: StatusCell) -> Self {
+        Self {
+            settings,
+            keys,
+            status,
+            counters: Counters::default(),
+            link: None,
+            opening: None,
+            retry_at: None,
+            reach: (false, 0, 0),
+        }
+    }
+
+    /// Takes the session the opening thread made, or starts one if enabled and none is open.
+    fn ensure_open(&mut self, now: Instant) {
+        if !self.settings.enabled {
+            retire_link(self.link.take());
+            self.opening = None;
+            return;
+        }
+        if let Some(rx) = &self.opening {
+            match rx.try_recv() {
+                Err(mpsc::TryRecvError::Empty) => return,
+                Ok(Ok(link)) => {
+                    tracing::info!(key = %self.keys.poses, "zenoh session open");
+                    self.link = Some(link);
+                    self.retry_at = None;
+                }
+                Ok(Err(e)) => {
+                    tracing::warn!("{e}");
+                    self.counters.error(e);
+                    self.retry_at = Some(now + ZENOH_RETRY);
+                }
+                Err(mpsc::TryRecvError::Disconnected) => {
+                    self.counters.error("zenoh: the session's opening thread ended without a session".into());
+                    self.retry_at = Some(now + ZENOH_RETRY);
+                }
+            }
+            self.opening = None;
+        }
+        if self.link.is_some() || self.retry_at.is_some_and(|t| now < t) {
+            return;
+        }
+        let (tx, rx) = mpsc::channel();
+        let (settings, keys, status) = (self.settings.clone(), self.keys.clone(), self.status.clone());
+        let spawned = std::thread::Builder::new().name("zenoh-open".into()).spawn(move || {
+            // A receiver gone (the outlet reconfigured meanwhile) drops the session here.
+            let _ = tx.send(ZenohLink::open(&settings, &keys, status));
+        });
+        match spawned {
+            Ok(_) => self.opening = Some(rx),
+            Err(e) => {
+                self.counters.error(format!("zenoh: no thread to open the session: {e}"));
+                self.retry_at = Some(now + ZENOH_RETRY);
+            }
+        }
+    }
+
+    fn offer(&mut self, pose: &Pose) {
+        match &self.link {
+            // Enabled and not (yet) open: a pose it had to send.
+            None => self.counters.dropped += 1,
+            Some(link) => self.counters.count(Some(link.put_pose(pose_json(pose)))),
+        }
+    }
+
+    fn offer_sample(&mut self, sample: &Sample) {
+        if !self.settings.samples {
+            return;
+        }
+        match self.link.as_ref().map(|l| l.put_sample(sample_json(sample))) {
+            None => self.counters.samples_dropped += 1,
+            Some(None) => {}
+            Some(Some(Ok(()))) => self.counters.samples_sent += 1,
+            Some(Some(Err(e))) => {
+                self.counters.samples_dropped += 1;
+                self.counters.error(e);
+            }
+        }
+    }
+
+    fn refresh_reach(&mut self) {
+        if let Some(link) = &self.link {
+            self.reach = link.reach();
+        }
+    }
+
+    fn target(&self) -> String {
+        let mode = match self.settings.mode {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+        };
+        let listen =
+            if self.settings.listen.is_empty() { "Zenoh's default".into() } else { self.settings.listen.join(", ") };
+        let state = match (&self.link, &self.opening) {
+            (Some(_), _) => {
+                let (matching, peers, routers) = self.reach;
+                format!(
+                    "open; {peers} peers, {routers} routers; {}",
+                    if matching { "subscribers matched" } else { "no subscriber" }
+                )
+            }
+            (None, Some(_)) => "opening".into(),
+            (None, None) => "not open".into(),
+        };
+        format!("{mode} {} (listen {listen}; {state})", self.keys.poses)
     }
 }
 
@@ -312,18 +534,23 @@ pub struct Outlets {
     received: u64,
     missed: u64,
     last_index: Option<u64>,
+    samples_received: u64,
+    samples_missed: u64,
+    last_sample_index: Option<u64>,
     opentrack: OpenTrack,
     osc: Osc,
+    zenoh: Zenoh,
     file: FileOutlet,
 }
 
 impl Outlets {
-    /// The outlets of `settings` (already validated); `source_prefix` starts the LSL streams'
-    /// source ids (stable across restarts: a recorder reconnects by them).
-    pub fn new(settings: OutletsSettings, source_prefix: &str) -> Self {
+    /// The outlets of `settings` (already validated) for the system of `names`: its LSL source
+    /// ids (stable across restarts: a recorder reconnects by them) and Zenoh keys.
+    pub fn new(settings: OutletsSettings, names: &Names) -> Self {
         Self {
+            zenoh: Zenoh::new(settings.zenoh.clone(), ZenohKeys::of(names), Arc::new(Mutex::new("{}".into()))),
             rate_hz: None,
-            lsl: Lsl::new(settings.lsl.clone(), source_prefix),
+            lsl: Lsl::new(settings.lsl.clone(), &names.id_prefix()),
             opentrack: OpenTrack::new(settings.opentrack.clone()),
             osc: Osc::new(settings.osc.clone()),
             file: FileOutlet {
@@ -335,6 +562,9 @@ impl Outlets {
             received: 0,
             missed: 0,
             last_index: None,
+            samples_received: 0,
+            samples_missed: 0,
+            last_sample_index: None,
         }
     }
 
@@ -357,11 +587,39 @@ impl Outlets {
         if self.settings.osc.enabled {
             self.osc.offer(pose, now);
         }
+        if self.settings.zenoh.enabled {
+            self.zenoh.ensure_open(now);
+            self.zenoh.offer(pose);
+        }
         if let Some(file) = &mut self.file.open {
             match file.push(pose, field_model, now) {
                 Ok(()) => self.file.counters.count(Some(Ok(()))),
                 Err(e) => self.file_failed(&e, now),
             }
+        }
+    }
+
+    /// Offers `sample` to the outlets that take samples (Zenoh, LSL's field stream).
+    pub fn offer_sample(&mut self, sample: &Sample, now: Instant) {
+        self.samples_received += 1;
+        if let Some(last) = self.last_sample_index {
+            self.samples_missed += stream_gap(last, sample.stream_index);
+        }
+        self.last_sample_index = Some(sample.stream_index);
+        if self.settings.zenoh.enabled {
+            self.zenoh.ensure_open(now);
+            self.zenoh.offer_sample(sample);
+        }
+        if self.settings.lsl.enabled {
+            self.lsl.ensure_open(self.rate_hz, now);
+            self.lsl.offer_sample(sample);
+        }
+    }
+
+    /// The document the Zenoh status queryable replies with from now on.
+    pub fn set_queryable_status(&mut self, text: String) {
+        if let Ok(mut s) = self.zenoh.status.lock() {
+            *s = text;
         }
     }
 
@@ -375,6 +633,7 @@ impl Outlets {
     /// Writes what is due (the file's pending rows), opens what waits for its time.
     pub fn tick(&mut self, now: Instant) {
         self.lsl.ensure_open(self.rate_hz, now);
+        self.zenoh.ensure_open(now);
         if let Some(file) = &mut self.file.open
             && let Err(e) = file.write_if_due(now)
         {
@@ -416,17 +675,21 @@ impl Outlets {
                 self.opentrack.udp.address().into(),
             ),
             self.osc.counters.state("osc", self.settings.osc.enabled, self.osc.udp.address().into()),
+            self.zenoh.counters.state("zenoh", self.zenoh.link.is_some(), self.zenoh.target()),
             self.file.counters.state("file", self.file.open.is_some(), file_target),
         ]
     }
 
-    /// The status document.
-    pub fn status(&self) -> OutletsStatus {
+    /// The status document (refreshing what the Zenoh session sees of its network).
+    pub fn status(&mut self) -> OutletsStatus {
+        self.zenoh.refresh_reach();
         OutletsStatus {
             time_monotonic_ns: monotonic_ns(),
             pid: std::process::id(),
             poses_received: self.received,
             poses_missed: self.missed,
+            samples_received: self.samples_received,
+            samples_missed: self.samples_missed,
             outlets: self.states(),
             settings: self.settings.clone(),
         }
@@ -467,6 +730,13 @@ impl Outlets {
                 self.settings.osc = settings;
                 state(self, 2)
             }
+            OutletsRequest::PutZenoh { settings } => {
+                let (keys, status) = (self.zenoh.keys.clone(), self.zenoh.status.clone());
+                self.zenoh = Zenoh::new(settings.clone(), keys, status);
+                self.settings.zenoh = settings;
+                self.zenoh.ensure_open(now);
+                state(self, 3)
+            }
             OutletsRequest::FileStart { name } => {
                 if let Some(open) = &self.file.open {
                     return Reply::Error(ControlError::new(
@@ -483,7 +753,7 @@ impl Outlets {
                         tracing::info!("poses file {} started", f.path().display());
                         self.file.open = Some(f);
                         self.file.counters = Counters::default();
-                        state(self, 3)
+                        state(self, 4)
                     }
                     Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Reply::Error(ControlError::new(
                         ErrorKind::Conflict,
@@ -550,7 +820,7 @@ mod tests {
         settings.osc.address = osc_rx.local_addr().unwrap().to_string();
         settings.osc.eyes_closed_address = String::new();
         settings.file.folder = dir.path().display().to_string();
-        let mut outlets = Outlets::new(settings, "magtrack-test");
+        let mut outlets = Outlets::new(settings, &Names::new("outlets-unit"));
         let t0 = Instant::now();
         let started = outlets.request(OutletsRequest::FileStart { name: Some("p.csv".into()) }, t0);
         assert!(matches!(started, Reply::Done { .. }), "{started:?}");
@@ -571,7 +841,8 @@ mod tests {
             assert!((pitch + 10.0).abs() < 1e-4 && yaw.abs() < 1e-4, "{pitch} {yaw}");
         }
         let status = outlets.status();
-        let [lsl, opentrack, osc, file] = &status.outlets[..] else { panic!() };
+        let [lsl, opentrack, osc, zenoh, file] = &status.outlets[..] else { panic!() };
+        assert_eq!((zenoh.enabled, zenoh.sent, zenoh.dropped), (false, 0, 0));
         assert_eq!((lsl.enabled, lsl.sent), (false, 0));
         assert_eq!((osc.sent, osc.dropped, osc.last_error.as_deref()), (19, 0, None));
         assert!(opentrack.dropped > 0, "{opentrack:?}");
@@ -605,7 +876,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut settings = OutletsSettings::default();
         settings.file.folder = dir.path().display().to_string();
-        let mut outlets = Outlets::new(settings, "magtrack-test");
+        let mut outlets = Outlets::new(settings, &Names::new("outlets-unit"));
         let now = Instant::now();
         let osc = OscSettings { pitch_yaw_address: "no-slash".into(), ..OscSettings::default() };
         let Reply::Error(e) = outlets.request(OutletsRequest::PutOsc { settings: osc }, now) else { panic!() };

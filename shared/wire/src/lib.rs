@@ -21,6 +21,8 @@ pub mod names;
 pub mod outlets;
 /// The zero-copy payloads: `Sample`, `Pose`, `JsonMessage`.
 pub mod payload;
+/// A pose and a sample as the stream clients' JSON (WebSocket, Zenoh).
+pub mod stream_json;
 
 pub use error::WireError;
 pub use names::Names;

@@ -72,11 +72,27 @@ impl Names {
     pub fn outlets_status(&self) -> String {
         self.name("outlets/status")
     }
+
+    /// The Zenoh key of `tail` ("poses", "samples", "status"): `magtrack/<namespace>/<tail>`,
+    /// the namespace "default" when there is none, so every system on a network has the same
+    /// depth (`magtrack/*/poses` finds them all). Characters a key chunk cannot hold (/ * $ ? #)
+    /// become "-".
+    pub fn zenoh_key(&self, tail: &str) -> String {
+        let ns = self.prefix.trim_end_matches('/');
+        let ns: String = if ns.is_empty() { "default".into() } else { ns.replace(['/', '*', '$', '?', '#'], "-") };
+        format!("magtrack/{ns}/{tail}")
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn zenoh_keys_have_one_namespace_chunk() {
+        assert_eq!(Names::new("").zenoh_key("poses"), "magtrack/default/poses");
+        assert_eq!(Names::new("lab/a*").zenoh_key("samples"), "magtrack/lab-a-/samples");
+    }
 
     #[test]
     fn namespaces_prefix_every_name() {

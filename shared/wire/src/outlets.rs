@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::control::{ControlError, check_new_recording_name};
 
 /// The outlets, by the names the API and the status use.
-pub const OUTLET_NAMES: [&str; 4] = ["lsl", "opentrack", "osc", "file"];
+pub const OUTLET_NAMES: [&str; 5] = ["lsl", "opentrack", "osc", "zenoh", "file"];
 
 /// The Lab Streaming Layer outlet: a pose stream (type MoCap) and a gaze stream (type Gaze),
 /// one sample per pose (NaN without a lock), stamped with the sample's acquisition time.
@@ -22,11 +22,14 @@ pub struct LslSettings {
     pub library: String,
     /// Stream the pose filter's values where the pose has them (else the raw fit's).
     pub filtered: bool,
+    /// A third stream, `magtrack field` (type MagneticField): every sample's calibrated field,
+    /// 3 channels a sensor (µT), at the sample rate.
+    pub field: bool,
 }
 
 impl Default for LslSettings {
     fn default() -> Self {
-        Self { enabled: false, library: String::new(), filtered: true }
+        Self { enabled: false, library: String::new(), filtered: true, field: false }
     }
 }
 
@@ -107,6 +110,67 @@ impl Default for OscSettings {
     }
 }
 
+/// How the Zenoh outlet's session joins the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum ZenohMode {
+    /// A peer: subscribers connect to it directly (found by multicast scouting, or by `listen`).
+    #[default]
+    Peer,
+    /// A client of the routers in `connect`: every consumer reaches it through them.
+    Client,
+}
+
+/// The Zenoh outlet: every pose (and sample) as the WebSocket's JSON under
+/// `magtrack/<namespace>/poses` (`…/samples`), and a `…/status` queryable.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohSettings {
+    /// Publishing.
+    pub enabled: bool,
+    /// Peer (the default) or client of a router.
+    pub mode: ZenohMode,
+    /// Endpoints to connect to, e.g. a router's "tcp/192.168.1.10:7447" (a client with none
+    /// looks for a router by multicast scouting).
+    #[cfg_attr(
+        feature = "openapi",
+        schema(
+            max_items = 8,
+            pattern = r"^(tcp|udp)/(\[[0-9A-Fa-f:.]{2,251}\]|[A-Za-z0-9._-]{1,253}):(0|[1-9][0-9]{0,3}|[1-5][0-9]{4}|6[0-4][0-9]{3}|65[0-4][0-9]{2}|655[0-2][0-9]|6553[0-5])$"
+        )
+    )]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on, e.g. "tcp/0.0.0.0:7447"; none = Zenoh's default (a peer: every
+    /// interface, a port of the system's choosing).
+    #[cfg_attr(
+        feature = "openapi",
+        schema(
+            max_items = 8,
+            pattern = r"^(tcp|udp)/(\[[0-9A-Fa-f:.]{2,251}\]|[A-Za-z0-9._-]{1,253}):(0|[1-9][0-9]{0,3}|[1-5][0-9]{4}|6[0-4][0-9]{3}|65[0-4][0-9]{2}|655[0-2][0-9]|6553[0-5])$"
+        )
+    )]
+    pub listen: Vec<String>,
+    /// Announce and find peers by UDP multicast (Zenoh's scouting) on the local network.
+    pub multicast_scouting: bool,
+    /// Publish the samples too (`…/samples`, 24 fields each, at the sample rate).
+    pub samples: bool,
+}
+
+impl Default for ZenohSettings {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            mode: ZenohMode::Peer,
+            connect: Vec::new(),
+            listen: Vec::new(),
+            multicast_scouting: true,
+            samples: true,
+        }
+    }
+}
+
 /// The file outlet: poses CSV files written as the poses come (`POST /api/v1/outlets/file/start`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -134,6 +198,8 @@ pub struct OutletsSettings {
     pub opentrack: OpenTrackSettings,
     /// OSC.
     pub osc: OscSettings,
+    /// Zenoh.
+    pub zenoh: ZenohSettings,
     /// Poses files.
     pub file: FileSettings,
 }
@@ -146,17 +212,23 @@ pub const ADDRESS_PATTERN: &str = r"^(\[[0-9A-Fa-f:.]{2,251}\]|[A-Za-z0-9._-]{1,
 /// 0–9 . _ -) or a bracketed IPv6 address ([::1]). A name is resolved when the outlet sends: one
 /// that does not resolve is shown in the outlet's status and retried.
 pub fn check_address(field: &str, address: &str) -> Result<(), ControlError> {
-    let bad = |why: &str| {
-        ControlError::invalid(
+    host_port_problem(address, false).map_or(Ok(()), |why| {
+        Err(ControlError::invalid(
             field,
             format!("{address:?}: {why}; allowed HOST:PORT, e.g. 127.0.0.1:4242, vr-pc.lab:9000 or [::1]:4242"),
-        )
-    };
-    let Some((host, port)) = address.rsplit_once(':') else { return Err(bad("no port")) };
+        ))
+    })
+}
+
+/// What is wrong with HOST:PORT (`check_address`'s rule; port 0 too if `port_0`), if anything.
+fn host_port_problem(address: &str, port_0: bool) -> Option<&'static str> {
+    let Some((host, port)) = address.rsplit_once(':') else { return Some("no port") };
     let digits = !port.is_empty() && port.len() <= 5 && port.bytes().all(|b| b.is_ascii_digit());
     match port.parse::<u16>() {
+        Ok(0) if port_0 && port == "0" => {}
         Ok(p) if p > 0 && digits && !port.starts_with('0') => {}
-        _ => return Err(bad("the port is not 1–65535")),
+        _ if port_0 => return Some("the port is not 0–65535"),
+        _ => return Some("the port is not 1–65535"),
     }
     let ok = match host.strip_prefix('[').and_then(|h| h.strip_suffix(']')) {
         Some(v6) => (2..=251).contains(&v6.len()) && v6.chars().all(|c| c.is_ascii_hexdigit() || c == ':' || c == '.'),
@@ -165,7 +237,7 @@ pub fn check_address(field: &str, address: &str) -> Result<(), ControlError> {
                 && host.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_'))
         }
     };
-    if ok { Ok(()) } else { Err(bad("the host is no name, IPv4 address or bracketed IPv6 address")) }
+    (!ok).then_some("the host is no name, IPv4 address or bracketed IPv6 address")
 }
 
 /// `check_osc_address`'s rule as a regular expression: the OpenAPI document's pattern.
@@ -181,6 +253,48 @@ pub fn check_osc_address(field: &str, address: &str) -> Result<(), ControlError>
         Ok(())
     } else {
         Err(ControlError::invalid(field, format!("{address:?}: allowed \"/\" then 1–255 of A–Z a–z 0–9 / _ . -")))
+    }
+}
+
+/// `check_endpoint`'s rule as a regular expression: the OpenAPI document's pattern.
+pub const ENDPOINT_PATTERN: &str = r"^(tcp|udp)/(\[[0-9A-Fa-f:.]{2,251}\]|[A-Za-z0-9._-]{1,253}):(0|[1-9][0-9]{0,3}|[1-5][0-9]{4}|6[0-4][0-9]{3}|65[0-4][0-9]{2}|655[0-2][0-9]|6553[0-5])$";
+
+/// The most endpoints a Zenoh outlet's `connect` or `listen` holds.
+pub const MAX_ENDPOINTS: usize = 8;
+
+/// A Zenoh endpoint of the transports magtrack is built with: "tcp/HOST:PORT" or
+/// "udp/HOST:PORT", the host as `check_address`'s, the port 0–65535 (0: the system's choice,
+/// for `listen`).
+pub fn check_endpoint(field: &str, endpoint: &str) -> Result<(), ControlError> {
+    let why = match endpoint.strip_prefix("tcp/").or_else(|| endpoint.strip_prefix("udp/")) {
+        None => Some("not a tcp or udp endpoint"),
+        Some(address) => host_port_problem(address, true),
+    };
+    why.map_or(Ok(()), |why| {
+        Err(ControlError::invalid(
+            field,
+            format!(
+                "{endpoint:?}: {why}; allowed tcp/HOST:PORT or udp/HOST:PORT, e.g. tcp/192.168.1.10:7447 or tcp/[::]:0"
+            ),
+        ))
+    })
+}
+
+impl ZenohSettings {
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), ControlError> {
+        for (field, list) in [("connect", &self.connect), ("listen", &self.listen)] {
+            if list.len() > MAX_ENDPOINTS {
+                return Err(ControlError::invalid(
+                    field,
+                    format!("{} endpoints; allowed at most {MAX_ENDPOINTS}", list.len()),
+                ));
+            }
+            for (i, e) in list.iter().enumerate() {
+                check_endpoint(&format!("{field}[{i}]"), e)?;
+            }
+        }
+        Ok(())
     }
 }
 
@@ -214,6 +328,7 @@ impl OutletsSettings {
         };
         within("opentrack", self.opentrack.validate())?;
         within("osc", self.osc.validate())?;
+        within("zenoh", self.zenoh.validate())?;
         if self.file.folder.is_empty() {
             return Err(ControlError::invalid("file.folder", "empty; allowed a folder path"));
         }
@@ -242,6 +357,11 @@ pub enum OutletsRequest {
         /// The settings.
         settings: OscSettings,
     },
+    /// New Zenoh settings (the session is opened afresh).
+    PutZenoh {
+        /// The settings.
+        settings: ZenohSettings,
+    },
     /// Start a poses file in the file outlet's folder.
     FileStart {
         /// Its name (a recording name: 1–128 of A–Z a–z 0–9 . _ -, not starting with a dot);
@@ -259,6 +379,7 @@ impl OutletsRequest {
         match self {
             OutletsRequest::PutOpentrack { settings } => settings.validate(),
             OutletsRequest::PutOsc { settings } => settings.validate(),
+            OutletsRequest::PutZenoh { settings } => settings.validate(),
             OutletsRequest::FileStart { name: Some(name) } => check_new_recording_name(name),
             _ => Ok(()),
         }
@@ -269,7 +390,7 @@ impl OutletsRequest {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct OutletState {
-    /// "opentrack", "osc" or "file".
+    /// One of `OUTLET_NAMES`.
     pub name: String,
     /// Sending (the file outlet: a file is open).
     pub enabled: bool,
@@ -282,6 +403,10 @@ pub struct OutletState {
     pub dropped: u64,
     /// Poses it had nothing to send for (no lock; no gaze reference for a gaze outlet).
     pub not_applicable: u64,
+    /// Samples sent (the Zenoh outlet's `…/samples`; 0 for the others).
+    pub samples_sent: u64,
+    /// Samples it had to send and could not.
+    pub samples_dropped: u64,
     /// The last failure since the outlet was (re)configured, if any.
     pub last_error: Option<String>,
     /// How long ago it was, s: an outlet failing now has a young one.
@@ -301,6 +426,10 @@ pub struct OutletsStatus {
     /// Poses published that the service did not receive (gaps of `sample_stream_index`, less
     /// the tracker's own `skipped`).
     pub poses_missed: u64,
+    /// Samples received from `magtrack/samples` (drained always, published only by Zenoh).
+    pub samples_received: u64,
+    /// Samples published that the service did not receive (gaps of `stream_index`).
+    pub samples_missed: u64,
     /// Every outlet, in `OUTLET_NAMES` order.
     pub outlets: Vec<OutletState>,
     /// The settings in effect.
@@ -344,6 +473,15 @@ mod tests {
         let mut bad = OutletsSettings::default();
         bad.osc.address = "nowhere".into();
         assert_eq!(bad.validate().unwrap_err().field.as_deref(), Some("osc.address"));
+        for good in ["tcp/192.168.1.10:7447", "udp/[::1]:7447", "tcp/[::]:0", "tcp/router.lab:7447"] {
+            assert!(check_endpoint("listen[0]", good).is_ok(), "{good}");
+        }
+        for bad in ["192.168.1.10:7447", "quic/a:7447", "tcp/a", "tcp/a:70000", "tcp/a b:1", "tcp/:7447"] {
+            let e = check_endpoint("listen[0]", bad).unwrap_err();
+            assert!(e.detail.contains("tcp/HOST:PORT"), "{bad}: {}", e.detail);
+        }
+        let many = ZenohSettings { connect: vec!["tcp/a:1".into(); 9], ..ZenohSettings::default() };
+        assert_eq!(many.validate().unwrap_err().field.as_deref(), Some("connect"));
         let r: OutletsRequest = serde_json::from_str(r#"{"op":"file_start","name":"../x"}"#).unwrap();
         assert!(r.validate().is_err());
     }

@@ -64,6 +64,7 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
         ("/api/v1/outlets", get(outlets::get_outlets)),
         ("/api/v1/outlets/lsl", axum::routing::put(outlets::put_lsl)),
         ("/api/v1/outlets/opentrack", axum::routing::put(outlets::put_opentrack)),
+        ("/api/v1/outlets/zenoh", axum::routing::put(outlets::put_zenoh)),
         ("/api/v1/outlets/osc", axum::routing::put(outlets::put_osc)),
         ("/api/v1/outlets/file/start", post(outlets::file_start)),
         ("/api/v1/outlets/file/stop", post(outlets::file_stop)),

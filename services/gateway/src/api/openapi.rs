@@ -10,7 +10,7 @@ use utoipa::{Modify, OpenApi, ToSchema};
 
 use magtrack_wire::control::{AcquisitionStatus, ModeState, RefineJob, TrackMode, TrackerStatus};
 
-use magtrack_wire::outlets::{OpenTrackSource, OutletsSettings, OutletsStatus};
+use magtrack_wire::outlets::{OpenTrackSource, OutletsSettings, OutletsStatus, ZenohMode};
 
 use super::{acquisition, calibration, outlets, recordings, status, tracker};
 use crate::error::ErrorBody;
@@ -76,11 +76,11 @@ impl Modify for SecurityAddon {
           recordings::recording_stop, recordings::recordings, recordings::recording_download,
           tracker::get_mode, tracker::put_mode, tracker::identify, tracker::cancel_identify, tracker::get_structure, tracker::put_structure,
           tracker::set_gaze, tracker::clear_gaze, tracker::reset, tracker::get_filter, tracker::put_filter,
-          outlets::get_outlets, outlets::put_lsl, outlets::put_opentrack, outlets::put_osc, outlets::file_start, outlets::file_stop,
+          outlets::get_outlets, outlets::put_lsl, outlets::put_opentrack, outlets::put_osc, outlets::put_zenoh, outlets::file_start, outlets::file_stop,
           outlets::files, outlets::download,
           crate::ws::poses, crate::ws::samples),
     components(schemas(ErrorBody, AcquisitionStatus, TrackerStatus, RefineJob, ModeState, TrackMode, OutletsStatus,
-        OutletsSettings, OpenTrackSource)),
+        OutletsSettings, OpenTrackSource, ZenohMode)),
     modifiers(&SecurityAddon),
 )]
 #[derive(Debug)]

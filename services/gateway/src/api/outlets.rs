@@ -6,7 +6,9 @@ use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{Path, State};
 use axum::response::Response;
-use magtrack_wire::outlets::{LslSettings, OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsStatus};
+use magtrack_wire::outlets::{
+    LslSettings, OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsStatus, ZenohSettings,
+};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -59,21 +61,24 @@ pub struct LslBody {
     pub enabled: bool,
     /// Stream the pose filter's values where the pose has them (else the raw fit's).
     pub filtered: bool,
+    /// A third stream of every sample's calibrated field (type MagneticField, µT).
+    pub field: bool,
 }
 
 impl Default for LslBody {
     fn default() -> Self {
-        let LslSettings { enabled, filtered, .. } = LslSettings::default();
-        Self { enabled, filtered }
+        let LslSettings { enabled, filtered, field, .. } = LslSettings::default();
+        Self { enabled, filtered, field }
     }
 }
 
-/// Set the Lab Streaming Layer outlet (enable, disable, filtered); its counters start afresh.
+/// Set the Lab Streaming Layer outlet (enable, disable, filtered, field stream); its counters start afresh.
 #[utoipa::path(put, path = "/api/v1/outlets/lsl", tag = "outlets", request_body = LslBody,
     security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
 pub async fn put_lsl(State(s): State<AppState>, ApiJson(body): ApiJson<LslBody>) -> ApiResult {
     // An empty library keeps the configured one.
-    let settings = LslSettings { enabled: body.enabled, filtered: body.filtered, library: String::new() };
+    let settings =
+        LslSettings { enabled: body.enabled, filtered: body.filtered, field: body.field, library: String::new() };
     out(&s, OutletsRequest::PutLsl { settings }).await
 }
 
@@ -89,6 +94,14 @@ pub async fn put_opentrack(State(s): State<AppState>, ApiJson(settings): ApiJson
     security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
 pub async fn put_osc(State(s): State<AppState>, ApiJson(settings): ApiJson<OscSettings>) -> ApiResult {
     out(&s, OutletsRequest::PutOsc { settings }).await
+}
+
+/// Set the Zenoh outlet (enable, disable, mode, endpoints, samples); its session is opened afresh
+/// and its counters start afresh.
+#[utoipa::path(put, path = "/api/v1/outlets/zenoh", tag = "outlets", request_body = ZenohSettings,
+    security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
+pub async fn put_zenoh(State(s): State<AppState>, ApiJson(settings): ApiJson<ZenohSettings>) -> ApiResult {
+    out(&s, OutletsRequest::PutZenoh { settings }).await
 }
 
 /// Start writing the poses to a CSV file (body optional), the columns of `magtrack track` with

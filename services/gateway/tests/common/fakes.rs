@@ -487,7 +487,7 @@ fn outlets(names: &Names, stop: &AtomicBool, folder: PathBuf, ready: std::sync::
     ready.send(()).unwrap();
     let mut settings = OutletsSettings::default();
     settings.file.folder = folder.display().to_string();
-    let mut engine = magtrack_outlets::outlets::Outlets::new(settings, &names.id_prefix());
+    let mut engine = magtrack_outlets::outlets::Outlets::new(settings, names);
     let mut next_status = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         while let Some(request) = server.receive().unwrap() {

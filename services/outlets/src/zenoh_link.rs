@@ -1,0 +1,136 @@
+//! A Zenoh session that publishes the poses and samples (JSON, as on the WebSocket) and answers
+//! the status queryable with the last system status it was given.
+
+use std::sync::{Arc, Mutex};
+
+use magtrack_wire::outlets::{ZenohMode, ZenohSettings};
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::CongestionControl;
+use zenoh::query::Queryable;
+
+/// The last status document, shared with the queryable's callback (a Zenoh thread).
+pub type StatusCell = Arc<Mutex<String>>;
+
+/// The keys of one system: `Names::zenoh_key` of "poses", "samples", "status".
+#[derive(Debug, Clone)]
+pub struct ZenohKeys {
+    /// The poses' key.
+    pub poses: String,
+    /// The samples' key.
+    pub samples: String,
+    /// The status queryable's key.
+    pub status: String,
+}
+
+impl ZenohKeys {
+    /// The keys of the system of `names`.
+    pub fn of(names: &magtrack_wire::Names) -> Self {
+        Self { poses: names.zenoh_key("poses"), samples: names.zenoh_key("samples"), status: names.zenoh_key("status") }
+    }
+}
+
+/// An open session and its declarations; dropping it closes the session (which can take a
+/// while: drop it off the poses' thread).
+pub struct ZenohLink {
+    poses: Publisher<'static>,
+    samples: Option<Publisher<'static>>,
+    _status: Queryable<()>,
+    session: zenoh::Session,
+}
+
+impl std::fmt::Debug for ZenohLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohLink").field("zid", &self.session.zid().to_string()).finish_non_exhaustive()
+    }
+}
+
+/// A Zenoh error's text without the source location it ends with (" at /…/file.rs:447.").
+fn reason(e: impl std::fmt::Display) -> String {
+    let text = e.to_string();
+    let cut = text.find(" at /").unwrap_or(text.len());
+    text[..cut].trim_end_matches(['!', ' ', '.']).to_owned()
+}
+
+/// Zenoh's configuration for `settings`.
+fn config(settings: &ZenohSettings) -> Result<zenoh::Config, String> {
+    let mut c = zenoh::Config::default();
+    let json = |v: &Vec<String>| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+    let mode = match settings.mode {
+        ZenohMode::Peer => "\"peer\"",
+        ZenohMode::Client => "\"client\"",
+    };
+    let mut set =
+        |key: &str, value: String| c.insert_json5(key, &value).map_err(|e| format!("zenoh {key}: {}", reason(e)));
+    set("mode", mode.into())?;
+    if !settings.connect.is_empty() {
+        set("connect/endpoints", json(&settings.connect))?;
+    }
+    if !settings.listen.is_empty() {
+        set("listen/endpoints", json(&settings.listen))?;
+    }
+    set("scouting/multicast/enabled", settings.multicast_scouting.to_string())?;
+    Ok(c)
+}
+
+impl ZenohLink {
+    /// Opens a session as `settings` say and declares the publishers and the queryable, whose
+    /// replies are `status`'s text at the time of the query. Blocks until the session is open
+    /// (a client: until a router answers, or fails).
+    pub fn open(settings: &ZenohSettings, keys: &ZenohKeys, status: StatusCell) -> Result<Self, String> {
+        let session = zenoh::open(config(settings)?)
+            .wait()
+            .map_err(|e| format!("zenoh: cannot open a session: {}", reason(e)))?;
+        let publisher = |key: &str| {
+            session
+                .declare_publisher(key.to_owned())
+                .encoding(Encoding::APPLICATION_JSON)
+                // A slow network drops poses (counted by their subscribers' gaps) rather than
+                // hold up the others.
+                .congestion_control(CongestionControl::Drop)
+                .wait()
+                .map_err(|e| format!("zenoh: cannot declare {key}: {}", reason(e)))
+        };
+        let poses = publisher(&keys.poses)?;
+        let samples = if settings.samples { Some(publisher(&keys.samples)?) } else { None };
+        let status_key = keys.status.clone();
+        let queryable = session
+            .declare_queryable(keys.status.clone())
+            .callback(move |query| {
+                let text = status.lock().map(|s| s.clone()).unwrap_or_default();
+                if let Err(e) = query.reply(status_key.clone(), text).encoding(Encoding::APPLICATION_JSON).wait() {
+                    tracing::warn!("zenoh status reply: {e}");
+                }
+            })
+            .wait()
+            .map_err(|e| format!("zenoh: cannot declare the queryable {}: {}", keys.status, reason(e)))?;
+        Ok(Self { poses, samples, _status: queryable, session })
+    }
+
+    /// Publishes a pose's JSON.
+    pub fn put_pose(&self, json: String) -> Result<(), String> {
+        self.poses.put(json).wait().map_err(|e| format!("zenoh put: {}", reason(e)))
+    }
+
+    /// Publishes a sample's JSON, if samples are published.
+    pub fn put_sample(&self, json: String) -> Option<Result<(), String>> {
+        self.samples.as_ref().map(|p| p.put(json).wait().map_err(|e| format!("zenoh put: {}", reason(e))))
+    }
+
+    /// Whether a subscriber matches the poses' key, and the peers and routers connected.
+    pub fn reach(&self) -> (bool, usize, usize) {
+        let matching = self.poses.matching_status().wait().map(|m| m.matching()).unwrap_or(false);
+        let info = self.session.info();
+        (matching, info.peers_zid().wait().count(), info.routers_zid().wait().count())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn an_error_reads_without_its_source_location() {
+        let e = "Unable to connect to any of [Single(tcp/127.0.0.1:1)]!  at /root/.cargo/registry/src/x/zenoh-1.10.2/src/net/runtime/orchestrator.rs:447.";
+        assert_eq!(super::reason(e), "Unable to connect to any of [Single(tcp/127.0.0.1:1)]");
+    }
+}
