@@ -466,6 +466,20 @@ async fn outlets_are_set_checked_and_their_files_download() {
         magtrack_wire::outlets::ADDRESS_PATTERN
     );
     assert_eq!(schemas["OscSettings"]["properties"]["address"]["pattern"], magtrack_wire::outlets::ADDRESS_PATTERN);
+    // The filter's bounds are physics' (its one-euro variant: the object with min_cutoff_hz).
+    let text = doc["components"]["schemas"]["FilterKind"].to_string();
+    let kind: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let one_euro = kind["oneOf"]
+        .as_array()
+        .unwrap_or_else(|| panic!("FilterKind: {kind}"))
+        .iter()
+        .find(|v| v["properties"]["min_cutoff_hz"].is_object())
+        .unwrap_or_else(|| panic!("no one_euro variant: {kind}"));
+    use magtrack_physics::filter::{BETA, D_CUTOFF_HZ, MIN_CUTOFF_HZ};
+    for (name, (lo, hi)) in [("min_cutoff_hz", MIN_CUTOFF_HZ), ("beta", BETA), ("d_cutoff_hz", D_CUTOFF_HZ)] {
+        let p = &one_euro["properties"][name];
+        assert_eq!((p["minimum"].as_f64(), p["maximum"].as_f64()), (Some(lo), Some(hi)), "{name}: {p}");
+    }
     // A list's pattern is its items'.
     let connect = &schemas["ZenohSettings"]["properties"]["connect"];
     assert_eq!(connect["items"]["pattern"], magtrack_wire::outlets::ENDPOINT_PATTERN, "{connect}");

@@ -453,9 +453,7 @@ impl Engine {
             TrackerRequest::PutSensorOffsets { offsets_mm } => Outcome::Now(self.put_sensor_offsets(offsets_mm)),
             TrackerRequest::GetFilter => Outcome::Now(Reply::done(self.filter_settings())),
             TrackerRequest::PutFilter { filter } => {
-                let settings = serde_json::from_value::<FilterSettings>(filter)
-                    .map_err(|e| format!("{e}; expected {{\"kind\": \"off\"}} or {{\"kind\": \"one_euro\", \"min_cutoff_hz\", \"beta\", \"d_cutoff_hz\"}}"))
-                    .and_then(|f| f.validate().map(|()| f).map_err(|e| e.to_string()));
+                let settings = FilterSettings::from_json(filter).map_err(|e| e.to_string());
                 match settings {
                     Ok(f) => {
                         self.filter = f;

@@ -13,6 +13,7 @@ use crate::error::{Error, invalid};
 /// Which filter, and its parameters. Serialised flat: `{"kind": "off"}` or
 /// `{"kind": "one_euro", "min_cutoff_hz": 2.0, "beta": 0.5, "d_cutoff_hz": 2.0}`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FilterSettings {
     /// The filter and its parameters.
     #[serde(flatten)]
@@ -20,7 +21,10 @@ pub struct FilterSettings {
 }
 
 /// The filters.
+// The schema's bounds are `MIN_CUTOFF_HZ`, `BETA` and `D_CUTOFF_HZ` written out (the attributes
+// take literals; the gateway's tests compare them).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum FilterKind {
     /// Every sample passes through unchanged.
@@ -30,14 +34,17 @@ pub enum FilterKind {
     OneEuro {
         /// Cutoff at rest, Hz (0.01–100): lower smooths fixations more and lags slow motion more.
         #[serde(default = "default_min_cutoff_hz")]
+        #[cfg_attr(feature = "openapi", schema(minimum = 0.01, maximum = 100.0, default = 2.0))]
         min_cutoff_hz: f64,
         /// Cutoff gained per unit of speed (0–10): Hz per mm/s (= per mm) for the position,
         /// Hz per rad/s (= per rad) for orientation, gaze and torsion. Higher follows fast motion
         /// (saccades) with less lag and lets more noise through while moving.
         #[serde(default = "default_beta")]
+        #[cfg_attr(feature = "openapi", schema(minimum = 0.0, maximum = 10.0, default = 10.0))]
         beta: f64,
         /// Cutoff of the low-pass on the speed, Hz (0.01–100).
         #[serde(default = "default_d_cutoff_hz")]
+        #[cfg_attr(feature = "openapi", schema(minimum = 0.01, maximum = 100.0, default = 20.0))]
         d_cutoff_hz: f64,
     },
 }
@@ -52,6 +59,12 @@ pub const DEFAULT_MIN_CUTOFF_HZ: f64 = 2.0;
 pub const DEFAULT_BETA: f64 = 10.0;
 /// See [`DEFAULT_MIN_CUTOFF_HZ`].
 pub const DEFAULT_D_CUTOFF_HZ: f64 = 20.0;
+/// The range of `min_cutoff_hz`, Hz.
+pub const MIN_CUTOFF_HZ: (f64, f64) = (0.01, 100.0);
+/// The range of `beta`, per mm (position) or per rad (orientation).
+pub const BETA: (f64, f64) = (0.0, 10.0);
+/// The range of `d_cutoff_hz`, Hz.
+pub const D_CUTOFF_HZ: (f64, f64) = (0.01, 100.0);
 
 fn default_min_cutoff_hz() -> f64 {
     DEFAULT_MIN_CUTOFF_HZ
@@ -85,12 +98,28 @@ impl FilterSettings {
         Self { kind: FilterKind::OneEuro { min_cutoff_hz, beta, d_cutoff_hz } }
     }
 
+    /// The settings of a JSON document (`PUT /api/v1/tracker/filter`), checked: `kind` must be
+    /// one of the names (serde alone also takes a variant's index, `"kind": 0`), every
+    /// parameter within its range. The tracker and the gateway both read the document so.
+    pub fn from_json(doc: serde_json::Value) -> Result<Self, Error> {
+        const EXPECTED: &str =
+            r#"expected {"kind": "off"} or {"kind": "one_euro", "min_cutoff_hz", "beta", "d_cutoff_hz"}"#;
+        match doc.get("kind") {
+            Some(serde_json::Value::String(_)) => {}
+            Some(other) => return Err(invalid("filter.kind", format!("{other} is not a filter's name; {EXPECTED}"))),
+            None => return Err(invalid("filter.kind", format!("missing; {EXPECTED}"))),
+        }
+        let settings: Self = serde_json::from_value(doc).map_err(|e| invalid("filter", format!("{e}; {EXPECTED}")))?;
+        settings.validate()?;
+        Ok(settings)
+    }
+
     /// Checks every parameter against its range; the error names the field.
     pub fn validate(&self) -> Result<(), Error> {
         if let FilterKind::OneEuro { min_cutoff_hz, beta, d_cutoff_hz } = self.kind {
-            check("filter.min_cutoff_hz", min_cutoff_hz, 0.01, 100.0, "Hz")?;
-            check("filter.beta", beta, 0.0, 10.0, "per mm (position) or per rad (orientation)")?;
-            check("filter.d_cutoff_hz", d_cutoff_hz, 0.01, 100.0, "Hz")?;
+            check("filter.min_cutoff_hz", min_cutoff_hz, MIN_CUTOFF_HZ, "Hz")?;
+            check("filter.beta", beta, BETA, "per mm (position) or per rad (orientation)")?;
+            check("filter.d_cutoff_hz", d_cutoff_hz, D_CUTOFF_HZ, "Hz")?;
         }
         Ok(())
     }
@@ -105,7 +134,7 @@ impl FilterSettings {
     }
 }
 
-fn check(what: &'static str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Error> {
+fn check(what: &'static str, v: f64, (lo, hi): (f64, f64), unit: &str) -> Result<(), Error> {
     // `!(..)` so that NaN fails too.
     if !(v >= lo && v <= hi) {
         return Err(invalid(what, format!("{v} is outside the allowed range {lo}–{hi} ({unit})")));
@@ -343,6 +372,17 @@ fn wrap_deg(a: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_document_names_its_filter_by_name_only() {
+        let one_euro = FilterSettings::from_json(serde_json::json!({"kind": "one_euro", "beta": 1.0})).unwrap();
+        assert_eq!(one_euro, FilterSettings::one_euro(DEFAULT_MIN_CUTOFF_HZ, 1.0, DEFAULT_D_CUTOFF_HZ));
+        for bad in
+            [serde_json::json!({"kind": 0}), serde_json::json!({}), serde_json::json!({"kind": "one_euro", "beta": 11})]
+        {
+            assert!(FilterSettings::from_json(bad.clone()).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn wrap_keeps_the_half_open_interval() {

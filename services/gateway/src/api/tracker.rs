@@ -156,7 +156,7 @@ pub async fn put_structure(State(s): State<AppState>, ApiJson(doc): ApiJson<Valu
 
 /// The pose filter's settings.
 #[utoipa::path(get, path = "/api/v1/tracker/filter", tag = "tracker",
-    responses((status = 200, body = Value, description = "`{\"kind\": \"off\"}` or `{\"kind\": \"one_euro\", \"min_cutoff_hz\", \"beta\", \"d_cutoff_hz\"}`"), Errors))]
+    responses((status = 200, body = FilterSettings, description = "`{\"kind\": \"off\"}` or `{\"kind\": \"one_euro\", \"min_cutoff_hz\", \"beta\", \"d_cutoff_hz\"}`"), Errors))]
 pub async fn get_filter(State(s): State<AppState>) -> ApiResult {
     trk(&s, TrackerRequest::GetFilter, None).await
 }
@@ -166,13 +166,14 @@ pub async fn get_filter(State(s): State<AppState>) -> ApiResult {
 /// (a missing parameter takes its default: 2 Hz, 10, 20 Hz). The poses keep their raw values
 /// and carry the filtered ones beside them (`filtered`).
 #[utoipa::path(put, path = "/api/v1/tracker/filter", tag = "tracker", security(("bearer" = [])),
-    request_body(content = Value, description = "The filter's settings"),
-    responses((status = 200, body = Value, description = "The settings in effect"), Errors))]
+    request_body(content = FilterSettings, description = "The filter's settings"),
+    responses((status = 200, body = FilterSettings, description = "The settings in effect"), Errors))]
 pub async fn put_filter(State(s): State<AppState>, ApiJson(doc): ApiJson<Value>) -> ApiResult {
     // The tracker applies the same check; done here too so that nothing absurd is relayed.
-    let settings: FilterSettings = serde_json::from_value(doc.clone()).map_err(|e| ApiError::invalid("filter", e))?;
-    settings.validate()?;
-    trk(&s, TrackerRequest::PutFilter { filter: doc }, None).await
+    let settings = FilterSettings::from_json(doc)?;
+    // Relayed as written canonically: the tracker reads the same document.
+    let filter = serde_json::to_value(settings).map_err(|e| ApiError::internal(e.to_string()))?;
+    trk(&s, TrackerRequest::PutFilter { filter }, None).await
 }
 
 /// Set the gaze reference from the next `samples` locked samples of a fixation on `direction`.

@@ -47,20 +47,19 @@ echo "== (a) websockets client"
 
 echo "== (b) schemathesis"
 # Every operation with every check, except: the WebSocket routes (schemathesis speaks no
-# WebSocket), and on three operations the one check that schema-valid data is accepted, as
+# WebSocket), and on two operations the one check that schema-valid data is accepted, as
 # their rules span fields or are not in the schema yet, so schema-valid data is rightly refused
 # with 400: the gaze reference (a zero `direction` is schema-valid; JSON Schema as utoipa emits
 # it cannot say "not all zero"), the structure (plausibility across fields: |D| from r12 and
-# r22, not coplanar — physics::structure::check_plausible), and the filter (its document is
-# physics' FilterSettings, described as a free object in the OpenAPI document for now; `{}`
-# lacks `kind`). Those operations get every other check in a second run.
+# r22, not coplanar — physics::structure::check_plausible). Those operations get every other
+# check in a second run. (The filter's document has its whole rule in its schema: every check.)
 "$venv/bin/schemathesis" run "$base/api/openapi.json" --checks all -H "Authorization: Bearer $token" \
-    --max-examples 30 --no-color --exclude-path-regex '(/stream/|/tracker/gaze-reference|/tracker/structure|/tracker/filter)' \
+    --max-examples 30 --no-color --exclude-path-regex '(/stream/|/tracker/gaze-reference|/tracker/structure)' \
     > "$artifacts/schemathesis.txt" 2>&1 || failed=1
 tail -n 25 "$artifacts/schemathesis.txt"
 "$venv/bin/schemathesis" run "$base/api/openapi.json" --checks all --exclude-checks positive_data_acceptance \
     -H "Authorization: Bearer $token" --max-examples 30 --no-color \
-    --include-path-regex '(/tracker/gaze-reference|/tracker/structure|/tracker/filter)' \
+    --include-path-regex '(/tracker/gaze-reference|/tracker/structure)' \
     > "$artifacts/schemathesis-gaze.txt" 2>&1 || failed=1
 tail -n 15 "$artifacts/schemathesis-gaze.txt"
 
