@@ -284,6 +284,13 @@ async fn not_found_conflict_and_method_errors() {
     assert_eq!(st, StatusCode::OK, "{v}");
     let (st, v) = call(app, "POST", "/api/v1/recordings/start", Some(json!({"name": "y.mtrec"})), t).await;
     assert_error(st, &v, StatusCode::CONFLICT, "conflict", "already recording");
+    // The list's state is the acquisition's now, not its last status (2 Hz).
+    let (_, v) = call(app, "GET", "/api/v1/recordings", None, None).await;
+    assert_eq!(v["state"]["active"], true, "{v}");
+    let (st, v) = call(app, "POST", "/api/v1/recordings/stop", None, t).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (_, v) = call(app, "GET", "/api/v1/recordings", None, None).await;
+    assert_eq!(v["state"]["active"], false, "right after the stop: {v}");
     let (st, v) = call(app, "PATCH", "/api/v1/tracker/mode", None, t).await;
     assert_error(st, &v, StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", "method");
     // The device unplugged: not_connected → 503.
@@ -479,6 +486,14 @@ async fn outlets_are_set_checked_and_their_files_download() {
     for (name, (lo, hi)) in [("min_cutoff_hz", MIN_CUTOFF_HZ), ("beta", BETA), ("d_cutoff_hz", D_CUTOFF_HZ)] {
         let p = &one_euro["properties"][name];
         assert_eq!((p["minimum"].as_f64(), p["maximum"].as_f64()), (Some(lo), Some(hi)), "{name}: {p}");
+    }
+    // A new recording's or poses file's name: the contract's pattern.
+    for (schema, field) in [("RecordingStart", "name"), ("FileStart", "name")] {
+        let p = &schemas[schema]["properties"][field];
+        let pattern = p["pattern"].as_str().or_else(|| p["oneOf"][0]["pattern"].as_str());
+        let pattern =
+            pattern.or_else(|| p["anyOf"].as_array().and_then(|a| a.iter().find_map(|x| x["pattern"].as_str())));
+        assert_eq!(pattern, Some(magtrack_wire::control::NEW_RECORDING_NAME_PATTERN), "{schema}.{field}: {p}");
     }
     // A list's pattern is its items'.
     let connect = &schemas["ZenohSettings"]["properties"]["connect"];

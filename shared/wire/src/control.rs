@@ -331,6 +331,16 @@ pub fn check_recording_name(name: &str) -> Result<(), ControlError> {
     }
 }
 
+/// The longest name `check_new_recording_name` admits: its 999th segment's name
+/// (`NAME.seg999.ext`) must fit in `RECORDING_NAME_MAX`.
+pub const NEW_RECORDING_NAME_MAX: usize = RECORDING_NAME_MAX - SEGMENT_INFIX.len() - 3;
+
+/// `check_new_recording_name`'s characters and length as a regular expression: the OpenAPI
+/// document's pattern for a new recording's or poses file's name (written out in the schema
+/// attributes, which take only literals; a gateway test compares them). The segment-name rule
+/// is not in it.
+pub const NEW_RECORDING_NAME_PATTERN: &str = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,120}$";
+
 /// The infix of a recording's later segments: segment k ≥ 2 of `NAME.ext` is `NAME.segKKK.ext`
 /// (`NAME.segKKK` when the name has no extension), three digits at least.
 pub const SEGMENT_INFIX: &str = ".seg";
@@ -783,6 +793,9 @@ mod tests {
         assert!(check_new_recording_name("run.mtrec").is_ok());
         let e = check_new_recording_name("run.seg002.mtrec").unwrap_err();
         assert!(e.detail.contains("segments of NAME.ext"), "{}", e.detail);
+        assert!(check_new_recording_name(&"a".repeat(NEW_RECORDING_NAME_MAX)).is_ok());
+        assert!(check_new_recording_name(&"a".repeat(NEW_RECORDING_NAME_MAX + 1)).is_err());
+        assert!(NEW_RECORDING_NAME_PATTERN.ends_with(&format!("{{0,{}}}$", NEW_RECORDING_NAME_MAX - 1)));
         let e = check_new_recording_name(&"a".repeat(RECORDING_NAME_MAX)).unwrap_err();
         assert!(e.detail.contains("at most 121 characters"), "{}", e.detail);
     }

@@ -177,7 +177,44 @@ pub struct Pose {
     pub flags: u16,
 }
 
+/// What `Pose::sd` holds in the 15-parameter mode, in order (units in the names).
+pub const SD_LABELS_15: [&str; 15] = [
+    "r_x_mm",
+    "r_y_mm",
+    "r_z_mm",
+    "b_geo_x_ut",
+    "b_geo_y_ut",
+    "b_geo_z_ut",
+    "m1_x_mam2",
+    "m1_y_mam2",
+    "m1_z_mam2",
+    "d_x_mm",
+    "d_y_mm",
+    "d_z_mm",
+    "m2_x_mam2",
+    "m2_y_mam2",
+    "m2_z_mam2",
+];
+
+/// What `Pose::sd` holds in the 9-parameter mode (the rest of the array is unused).
+pub const SD_LABELS_9: [&str; 9] = [
+    "r_x_mm",
+    "r_y_mm",
+    "r_z_mm",
+    "b_geo_x_ut",
+    "b_geo_y_ut",
+    "b_geo_z_ut",
+    "rotation_x_mrad",
+    "rotation_y_mrad",
+    "rotation_z_mrad",
+];
+
 impl Pose {
+    /// The labels of the `sd` entries this pose's mode fills: `SD_LABELS_9` or `SD_LABELS_15`.
+    pub fn sd_labels(&self) -> &'static [&'static str] {
+        if self.mode == 9 { &SD_LABELS_9 } else { &SD_LABELS_15 }
+    }
+
     /// The pose of a sample that was not fitted (`mode`: the fit that would have run, 15 or 9).
     /// The sample's sequence and clocks are the caller's to fill.
     pub fn unfitted(mode: u8) -> Self {

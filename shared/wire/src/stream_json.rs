@@ -93,7 +93,8 @@ pub fn pose_json(p: &Pose) -> String {
         b_geo_ut: finite3(p.b_geo_ut),
         quaternion_wxyz: p.quaternion_wxyz.map(finite),
         euler_zxz_mrad: finite3(p.euler_zxz_mrad),
-        sd: p.sd.iter().copied().map(finite).collect(),
+        // The entries the mode fills (`Pose::sd_labels`); the unused rest of a 9-mode pose as null.
+        sd: p.sd.iter().enumerate().map(|(i, v)| if i < p.sd_labels().len() { finite(*v) } else { None }).collect(),
         rms_nt: finite(p.rms_nt),
         e: if precision { finite(p.e) } else { None },
         f: if precision { finite(p.f) } else { None },
@@ -159,4 +160,22 @@ pub fn sample_json(s: &Sample) -> String {
         averaging: s.averaging,
     };
     serde_json::to_string(&out).unwrap_or_else(|_| "{}".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_nine_parameter_pose_has_nine_standard_deviations_and_nulls() {
+        let mut p = Pose::unfitted(9);
+        p.sd = [0.5; 15];
+        let v: serde_json::Value = serde_json::from_str(&pose_json(&p)).unwrap();
+        let sd = v["sd"].as_array().unwrap();
+        assert_eq!(sd.len(), 15);
+        assert!(sd[..9].iter().all(|x| x == 0.5) && sd[9..].iter().all(serde_json::Value::is_null), "{sd:?}");
+        p.mode = 15;
+        let v: serde_json::Value = serde_json::from_str(&pose_json(&p)).unwrap();
+        assert!(v["sd"].as_array().unwrap().iter().all(|x| x == 0.5));
+    }
 }

@@ -15,15 +15,21 @@ use utoipa::ToSchema;
 
 use super::{ApiResult, Errors, acq, optional_body};
 use crate::AppState;
+use crate::bridge::Target;
 use crate::error::ApiError;
+
+/// How long `GET /recordings` waits for the acquisition's recording state before it shows the
+/// last status's.
+const RECORDING_STATUS_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(500);
 
 /// Start a recording.
 #[derive(Debug, Default, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RecordingStart {
-    /// File name in the recordings folder: 1–128 of A–Z a–z 0–9 . _ -, not starting with a dot.
-    /// Default: rec-<UTC time>.mtrec.
-    #[schema(pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")]
+    /// File name in the recordings folder: 1–121 of A–Z a–z 0–9 . _ -, not starting with a dot
+    /// (`check_new_recording_name`: its segments' names must fit in 128), not of the form
+    /// NAME.segNNN.ext. Default: rec-<UTC time>.mtrec.
+    #[schema(pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,120}$")]
     pub name: Option<String>,
 }
 
@@ -91,7 +97,18 @@ pub async fn recordings(State(s): State<AppState>) -> Result<Json<RecordingList>
         })
         .collect();
     list.sort_by(|a, b| (&a.recording, a.segment).cmp(&(&b.recording, b.segment)));
-    let state = s.bridge.acquisition().map(|a| a.recording);
+    // The acquisition is asked, not read from its last status (published at 2 Hz): a list read
+    // just after a stop shows the recording stopped. The status is the fallback if it does not answer.
+    let state = match s.bridge.acquisition() {
+        None => None,
+        Some(status) => s
+            .bridge
+            .call(Target::Acquisition, &AcquisitionRequest::RecordingStatus, Some(RECORDING_STATUS_TIMEOUT))
+            .await
+            .ok()
+            .and_then(|v| serde_json::from_value(v).ok())
+            .or(Some(status.recording)),
+    };
     Ok(Json(RecordingList { folder: dir.display().to_string(), recordings: list, state }))
 }
 
