@@ -1,5 +1,6 @@
 """Drives the page in Debian's chromium: loads, shows live data, a rate change reaches the
-(fake) acquisition, and a screenshot is saved."""
+(fake) acquisition, the Outlets panel lists every outlet and enables and disables OSC in the
+outlets service, and a screenshot is saved."""
 import json, sys, time, urllib.request
 from playwright.sync_api import sync_playwright
 
@@ -32,10 +33,26 @@ with sync_playwright() as p:
     with urllib.request.urlopen(base + "/api/v1/acquisition/config") as r:
         config = json.load(r)
     assert config["rate_hz"] == 50, config
+    # The Outlets panel: every outlet listed; OSC set from the page reaches the outlets service.
+    rows = page.locator("#outlets tr")
+    wait("the outlets table", lambda: rows.count() == 5)
+    listed = [(rows.nth(i).locator("td").first.text_content() or "").split()[0] for i in range(5)]
+    assert listed == ["lsl", "opentrack", "osc", "zenoh", "file"], listed
+    page.check("#osc-on")
+    page.fill("#osc-addr", "127.0.0.1:9")
+    page.click("#osc-set")
+    wait("OSC on in the table", lambda: "osc on" in text("#outlets"))
+    with urllib.request.urlopen(base + "/api/v1/outlets") as r:
+        osc = next(o for o in json.load(r)["outlets"] if o["name"] == "osc")
+    assert osc["enabled"] and osc["target"] == "127.0.0.1:9", osc
+    page.uncheck("#osc-on")
+    page.click("#osc-set")
+    wait("OSC off in the table", lambda: "osc off" in text("#outlets"))
     time.sleep(2)
     page.screenshot(path=shot, full_page=True)
     count = page.text_content("#pose-count")
     browser.close()
 assert not errors, errors
 assert not foreign, f"requests outside the gateway: {foreign}"
-print(f"playwright: page live ({count} poses), rate change reached the acquisition ({config}), screenshot {shot}")
+print(f"playwright: page live ({count} poses), rate change reached the acquisition ({config}), "
+      f"outlets panel {listed}, OSC on and off from the page, screenshot {shot}")
