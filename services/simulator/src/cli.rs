@@ -67,6 +67,10 @@ struct Cli {
     /// Fault: pty closed at AT_S, a new one after DURATION_S; repeatable, adds to the scenario's.
     #[arg(long, value_parser = Window::parse)]
     disconnect: Vec<Window>,
+    /// Fault: no data from AT_S for DURATION_S, after which the assembly is elsewhere (shifted and
+    /// turned: the scenario's dropout_shift_mm, dropout_turn_deg); repeatable, adds to the scenario's.
+    #[arg(long, value_parser = Window::parse)]
+    dropout: Vec<Window>,
 }
 
 fn config_from(cli: &Cli) -> anyhow::Result<SimConfig> {
@@ -85,6 +89,7 @@ fn config_from(cli: &Cli) -> anyhow::Result<SimConfig> {
     }
     scenario.faults.stalls.extend(cli.stall.iter().copied());
     scenario.faults.disconnects.extend(cli.disconnect.iter().copied());
+    scenario.faults.dropouts.extend(cli.dropout.iter().copied());
     scenario.validate()?;
     let physics = match &cli.geometry {
         Some(path) => {

@@ -1,6 +1,6 @@
 //! The emulated board, the simulator's device: answers commands through
 //! `magtrack_board::BoardState`, streams DATA on absolute deadlines of a device clock running
-//! `speed` × real time, and applies the faults (drops, corrupted bytes, stalls, disconnects).
+//! `speed` × real time, and applies the faults (drops, corrupted bytes, stalls, dropouts, disconnects).
 
 use std::collections::VecDeque;
 use std::io::{Read, Write};
@@ -207,6 +207,8 @@ struct Board<'a> {
     stream: Option<Stream>,
     conn: Option<Connection>,
     stalled: bool,
+    /// What the board's last silence was: "stall" or "dropout" (for the truth's events).
+    silence: &'static str,
     held_replies: VecDeque<Vec<u8>>,
     rng: ChaCha8Rng,
     summary: RunSummary,
@@ -237,6 +239,7 @@ pub fn run_board(
         stream: None,
         conn: None,
         stalled: false,
+        silence: "stall",
         held_replies: VecDeque::new(),
         rng: ChaCha8Rng::seed_from_u64(options.seed ^ FAULT_STREAM),
         summary: RunSummary::default(),
@@ -331,11 +334,16 @@ impl Board<'_> {
             let device = self.conn.as_ref().map(|c| c.pty.device().to_path_buf());
             self.event(now, "reconnect", device.as_deref())?;
         }
-        let stalled = faults.stalls.iter().any(|w| w.contains(t));
+        // A dropout is a stall after which the assembly is elsewhere (the motion's part).
+        let kind = if faults.dropouts.iter().any(|w| w.contains(t)) { "dropout" } else { "stall" };
+        let stalled = faults.silent(t);
         if stalled != self.stalled {
             self.stalled = stalled;
-            info!(stalled, "stall fault");
-            self.event(now, if stalled { "stall_start" } else { "stall_end" }, None)?;
+            if stalled {
+                self.silence = kind;
+            }
+            info!(stalled, kind = self.silence, "stall fault");
+            self.event(now, &format!("{}_{}", self.silence, if stalled { "start" } else { "end" }), None)?;
             if !stalled {
                 while let Some(bytes) = self.held_replies.pop_front() {
                     self.send(bytes);
@@ -351,6 +359,7 @@ impl Board<'_> {
             .stalls
             .iter()
             .chain(&faults.disconnects)
+            .chain(&faults.dropouts)
             .flat_map(|w| [w.at_s, w.end_s()])
             .map(|s| (s * 1e6).ceil() as u64)
             .filter(|&us| us > now)

@@ -9,12 +9,14 @@ use nalgebra::Rotation3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::scenario::{EyeSpec, MotionSpec, RotorSpec, TumbleSpec};
+use crate::scenario::{EyeSpec, FaultSpec, MotionSpec, RotorSpec, TumbleSpec};
 
 /// Salt of the eye schedule's random stream (the seed is shared with the other streams).
 const EYE_STREAM: u64 = 0x6579_655f_7363_6864;
 /// Salt of the drift's random stream.
 const DRIFT_STREAM: u64 = 0x6472_6966_7400_0001;
+/// Salt of the dropouts' displacements' random stream.
+const DROPOUT_STREAM: u64 = 0x6472_6f70_6f75_7401;
 
 /// What is true at one instant.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -83,6 +85,8 @@ pub struct Motion {
     kind: Kind,
     reference: RigidPose,
     drift: Drift,
+    /// From each dropout's start (s, ascending), the reference pose the motion runs on.
+    displaced: Vec<(f64, RigidPose)>,
 }
 
 #[derive(Clone, Debug)]
@@ -103,12 +107,47 @@ impl Motion {
             MotionSpec::Eye(e) => Kind::Eye(Box::new(Eye::new(e, reference, structure, seed))),
             MotionSpec::Calibration(c) => Kind::Tumble(Tumble::new(c, reference)),
         };
-        Motion { kind, reference: *reference, drift: Drift::new(drift_ut_per_min, seed) }
+        Motion { kind, reference: *reference, drift: Drift::new(drift_ut_per_min, seed), displaced: Vec::new() }
+    }
+
+    /// The same motion with the dropouts of `faults`: from each one's start the reference pose is
+    /// the original one with m1 shifted and the assembly turned about m1 (drawn from `seed` on
+    /// their own stream, each from the original reference, so the assembly stays within
+    /// `dropout_shift_mm` of it).
+    pub fn with_dropouts(mut self, faults: &FaultSpec, seed: u64) -> Motion {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ DROPOUT_STREAM);
+        let mut starts: Vec<f64> = faults.dropouts.iter().map(|w| w.at_s).collect();
+        starts.sort_by(f64::total_cmp);
+        let (shift_mm, turn_rad) = (faults.dropout_shift_mm, faults.dropout_turn_deg.to_radians());
+        self.displaced = starts
+            .into_iter()
+            .map(|at_s| {
+                let shift =
+                    Vec3::from_fn(|_, _| if shift_mm > 0.0 { rng.random_range(-shift_mm..=shift_mm) } else { 0.0 });
+                // A uniformly distributed axis (a point of the unit ball by rejection, normalised).
+                let axis = loop {
+                    let v = Vec3::from_fn(|_, _| rng.random_range(-1.0..=1.0));
+                    if (1e-3..=1.0).contains(&v.norm()) {
+                        break v.normalize();
+                    }
+                };
+                let angle = if turn_rad > 0.0 { rng.random_range(0.0..=turn_rad) } else { 0.0 };
+                let turn = Rotation3::from_scaled_axis(axis * angle);
+                let pose = RigidPose {
+                    r_mm: self.reference.r_mm + shift,
+                    b_geo_ut: self.reference.b_geo_ut,
+                    rotation: turn * self.reference.rotation,
+                };
+                (at_s, pose)
+            })
+            .collect();
+        self
     }
 
     /// The world at device time `t_s`.
     pub fn state(&mut self, t_s: f64) -> WorldState {
-        let reference = self.reference;
+        let reference =
+            self.displaced.iter().rev().find(|(at_s, _)| *at_s <= t_s).map_or(self.reference, |(_, pose)| *pose);
         let drift = self.drift.at(t_s);
         let mut state = WorldState {
             t_s,
@@ -319,8 +358,9 @@ impl Tumble {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scenario::Scenario;
+    use crate::scenario::{Scenario, Window};
     use magtrack_physics::Config;
+    use std::f64::consts::PI;
 
     fn motion(name: &str) -> (Motion, RigidPose, Mat3) {
         let config = Config::defaults();
@@ -332,6 +372,36 @@ mod tests {
 
     fn angle_between(a: &Rotation3<f64>, b: &Rotation3<f64>) -> f64 {
         (a * b.inverse()).angle()
+    }
+
+    #[test]
+    fn a_dropout_moves_the_assembly_from_its_start_within_the_bounds() {
+        let (plain, reference, _) = motion("helical");
+        let mut faults = FaultSpec {
+            dropouts: vec![Window { at_s: 2.0, duration_s: 0.5 }, Window { at_s: 5.0, duration_s: 0.1 }],
+            ..FaultSpec::default()
+        };
+        let (mut before, mut after) = (plain.clone(), plain.clone().with_dropouts(&faults, 3));
+        // Untouched before the first dropout; elsewhere from its start on.
+        assert_eq!(before.state(1.99), after.state(1.99));
+        for t in [2.0, 2.5, 4.9, 5.0, 9.0] {
+            let (a, b) = (before.state(t), after.state(t));
+            assert!((a.r_mm - b.r_mm).norm() > 0.05 || angle_between(&a.rotation, &b.rotation) > 0.01, "t = {t}");
+        }
+        // Each dropout draws its own displacement from the reference, within the bounds.
+        let displaced = &after.displaced;
+        assert_eq!(displaced.len(), 2);
+        assert_ne!(displaced[0].1, displaced[1].1);
+        for (_, pose) in displaced {
+            let shift = pose.r_mm - reference.r_mm;
+            assert!(shift.iter().all(|d| d.abs() <= 2.0), "{shift}");
+            assert!(angle_between(&pose.rotation, &reference.rotation) <= PI + 1e-12);
+        }
+        // Seeded: the same seed, the same displacements; no turn when the turn bound is 0.
+        assert_eq!(plain.clone().with_dropouts(&faults, 3).displaced, after.displaced);
+        faults.dropout_turn_deg = 0.0;
+        let still = plain.with_dropouts(&faults, 3);
+        assert!(still.displaced.iter().all(|(_, p)| angle_between(&p.rotation, &reference.rotation) < 1e-12));
     }
 
     #[test]

@@ -12,7 +12,7 @@ use crate::sampler::Sampler;
 use crate::truth::{TruthLine, TruthWriter};
 
 /// Writes `samples` samples at `rate_hz` (no averaging) to `csv`, sample n at t = n / rate,
-/// and their truth to `truth` if given. The sampler should be calibrated (`Sampler::new(…, true)`).
+/// and their truth to `truth` if given; the samples of a dropout are left out (a gap in seq). The sampler should be calibrated (`Sampler::new(…, true)`).
 pub fn write_samples_csv(
     sampler: &mut Sampler,
     rate_hz: u16,
@@ -31,6 +31,9 @@ pub fn write_samples_csv(
     for n in 0..samples {
         let time_us = n * 1_000_000 / rate;
         let period_us = ((n + 1) * 1_000_000 / rate - time_us) as f64;
+        if sampler.in_dropout(time_us as f64 * 1e-6) {
+            continue; // the board sends nothing in a dropout
+        }
         let m = sampler.measure(n, time_us, period_us, 1);
         write_samples_row(&mut out, n, time_us as f64 * 1e-6, m.reading_ut.iter().map(|b| [b.x, b.y, b.z]))?;
         if let Some(t) = truth.as_deref_mut() {

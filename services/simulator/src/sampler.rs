@@ -8,7 +8,7 @@ use magtrack_physics::{Config, DualDipole, Geometry, Mat3, RealMagnets, Vec3};
 use nalgebra::Rotation3;
 
 use crate::motion::{Motion, WorldState};
-use crate::scenario::{MotionSpec, Scenario, TrueField};
+use crate::scenario::{MotionSpec, Scenario, TrueField, Window};
 use crate::sensor::SensorModel;
 use crate::truth::{TRUTH_FORMAT, TruthFrame, TruthHeader, TruthPose, TruthSensor, rows};
 
@@ -29,6 +29,8 @@ pub struct Sampler {
     scenario_name: String,
     seed: u64,
     calibrated: bool,
+    /// The scenario's dropouts (the motion moves the assembly at each).
+    dropouts: Vec<Window>,
 }
 
 /// One sample, measured and true.
@@ -59,7 +61,8 @@ impl Sampler {
         } else {
             SensorModel::draw(&scenario.sensors, geometry.len(), noise_ut, seed)
         };
-        let motion = Motion::new(&scenario.motion, &reference, &structure, scenario.sensors.drift_ut_per_min, seed);
+        let motion = Motion::new(&scenario.motion, &reference, &structure, scenario.sensors.drift_ut_per_min, seed)
+            .with_dropouts(&scenario.faults, seed);
         let real_magnets = match scenario.magnets.field {
             TrueField::Exact => physics.assembly.real_magnets()?,
             TrueField::Dipole => None,
@@ -77,7 +80,13 @@ impl Sampler {
             scenario_name: scenario.name.clone(),
             seed,
             calibrated,
+            dropouts: scenario.faults.dropouts.clone(),
         })
+    }
+
+    /// Whether `t_s` falls in a dropout of the scenario (the board sends nothing).
+    pub fn in_dropout(&self, t_s: f64) -> bool {
+        self.dropouts.iter().any(|w| w.contains(t_s))
     }
 
     /// The configured array.

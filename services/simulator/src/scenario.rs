@@ -110,7 +110,9 @@ impl Scenario {
         let f = &self.faults;
         ensure_range("faults.drop_rate", f.drop_rate, 0.0, 1.0)?;
         ensure_range("faults.corrupt_byte_rate", f.corrupt_byte_rate, 0.0, 1.0)?;
-        for w in f.stalls.iter().chain(&f.disconnects) {
+        ensure_range("faults.dropout_shift_mm", f.dropout_shift_mm, 0.0, 10.0)?;
+        ensure_range("faults.dropout_turn_deg", f.dropout_turn_deg, 0.0, 180.0)?;
+        for w in f.stalls.iter().chain(&f.disconnects).chain(&f.dropouts) {
             ensure_range("faults window at_s", w.at_s, 0.0, 1e9)?;
             ensure_range("faults window duration_s", w.duration_s, 0.0, 1e6)?;
         }
@@ -314,8 +316,9 @@ impl Default for SensorSpec {
     }
 }
 
-/// `[faults]`: link faults of the live board (the offline CSV mode ignores them).
-#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
+/// `[faults]`: link faults of the live board (the offline CSV mode ignores them, except dropouts:
+/// it leaves their samples out and moves the assembly as the live board does).
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct FaultSpec {
     /// Probability that a sample is produced (sequence +1) but not sent.
@@ -326,6 +329,36 @@ pub struct FaultSpec {
     pub stalls: Vec<Window>,
     /// Windows in which the pty is gone; a new one appears at the end.
     pub disconnects: Vec<Window>,
+    /// Windows in which the board sends nothing, as a stall, and after which the assembly is
+    /// elsewhere (a blink, the lens taken off and put back): from each window's start the motion
+    /// runs on a displaced reference pose (`dropout_shift_mm`, `dropout_turn_deg`).
+    pub dropouts: Vec<Window>,
+    /// Largest shift of m1 per axis at a dropout, mm (uniform in ±this, from the reference).
+    pub dropout_shift_mm: f64,
+    /// Largest turn of the assembly about m1 at a dropout, degrees (random axis, angle uniform in
+    /// 0–this; 180: any orientation).
+    pub dropout_turn_deg: f64,
+}
+
+impl Default for FaultSpec {
+    fn default() -> Self {
+        FaultSpec {
+            drop_rate: 0.0,
+            corrupt_byte_rate: 0.0,
+            stalls: Vec::new(),
+            disconnects: Vec::new(),
+            dropouts: Vec::new(),
+            dropout_shift_mm: 2.0,
+            dropout_turn_deg: 180.0,
+        }
+    }
+}
+
+impl FaultSpec {
+    /// Whether the board sends nothing at `t_s` (a stall or a dropout).
+    pub fn silent(&self, t_s: f64) -> bool {
+        self.stalls.iter().chain(&self.dropouts).any(|w| w.contains(t_s))
+    }
 }
 
 /// A time window in device time (seconds since the simulator's power-up).

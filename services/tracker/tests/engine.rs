@@ -6,7 +6,7 @@
 use magtrack_physics::rotation::log_so3;
 use magtrack_physics::{Config, GazeReference, Geometry, Mat3, ModelName, RealMagnets, Structure, Vec3};
 use magtrack_simulator::motion::Motion;
-use magtrack_simulator::{MotionSpec, Scenario};
+use magtrack_simulator::{FaultSpec, MotionSpec, Scenario, Window};
 use magtrack_tracker::engine::{Engine, Outcome};
 use magtrack_wire::control::{Reply, TrackMode, TrackerRequest, TrackerState};
 use magtrack_wire::payload::{POSE_ACQUIRED, POSE_LOCKED, POSE_TWIN_SWAPPED};
@@ -34,11 +34,16 @@ impl Run {
     }
 
     fn with_noise(scenario: &str, rate_hz: f64, noise_ut: f64) -> Self {
+        Self::with_faults(scenario, rate_hz, noise_ut, &FaultSpec::default())
+    }
+
+    /// With the scenario's motion under the dropouts of `faults` (the assembly elsewhere after each).
+    fn with_faults(scenario: &str, rate_hz: f64, noise_ut: f64, faults: &FaultSpec) -> Self {
         let mut config = Config::defaults();
         config.array.noise_ut = noise_ut;
         let structure = config.assembly.structure().unwrap();
         let spec: MotionSpec = Scenario::preset(scenario).unwrap().motion;
-        let motion = Motion::new(&spec, &config.reference_rigid_pose(), &structure, 0.0, 5);
+        let motion = Motion::new(&spec, &config.reference_rigid_pose(), &structure, 0.0, 5).with_dropouts(faults, 11);
         Self {
             geometry: config.geometry().unwrap(),
             magnets: config.assembly.real_magnets().unwrap().unwrap(),
@@ -174,6 +179,47 @@ fn eye_like_motion_torsion_against_the_truth() {
     let rms = (sq / count as f64).sqrt();
     eprintln!("eye-like motion: torsion error {rms:.4}° rms over {count} samples");
     assert!(rms <= 0.05, "torsion error {rms}° rms");
+}
+
+/// The simulator's dropout fault (the board silent for 0.3 s, then the assembly up to 2 mm away in
+/// any orientation), 20 of them in each mode: the first sample after each is a fresh lock with the
+/// right labels (m1 where the truth's m1 is), and every sample is locked.
+#[test]
+fn after_each_simulated_dropout_the_first_sample_is_locked_afresh_with_the_right_labels() {
+    let rate_hz = 200.0;
+    let dropouts: Vec<Window> = (0..20).map(|k| Window { at_s: 1.0 + 1.5 * k as f64, duration_s: 0.3 }).collect();
+    let faults = FaultSpec { dropouts: dropouts.clone(), ..FaultSpec::default() };
+    for (scenario, mode) in [("eye", TrackMode::Rigid), ("helical", TrackMode::Full)] {
+        let mut run = Run::with_faults(scenario, rate_hz, 0.025, &faults);
+        let mut engine = Engine::new(&run.geometry, Structure { r: run.structure }, mode);
+        let (mut checked, mut silent_before) = (0, false);
+        for i in 0..(31.0 * rate_hz) as usize {
+            let (sample, _, truth) = run.next_with_truth();
+            let t = sample.device_time_us as f64 * 1e-6;
+            let silent = dropouts.iter().any(|w| w.contains(t));
+            if silent {
+                silent_before = true;
+                continue; // the board sends nothing; seq and time run on
+            }
+            let (pose, _) = engine.process(&sample, 0, || 0);
+            assert_eq!(pose.status, POSE_LOCKED, "{scenario}, sample {i}: locked");
+            let m1_error_mm = (Vec3::from(pose.r_mm) - truth.r_mm).norm();
+            let m1_angle_deg = Vec3::from(pose.m1_mam2).angle(&truth.m1_mam2).to_degrees();
+            if silent_before {
+                assert!(pose.flags & POSE_ACQUIRED != 0, "{scenario}, sample {i}: a fresh lock after the dropout");
+                assert!(
+                    m1_error_mm < 0.2 && m1_angle_deg < 2.0,
+                    "{scenario}, sample {i} (first after a dropout): m1 {m1_error_mm:.3} mm and {m1_angle_deg:.2}° from the truth's m1: the labels are swapped"
+                );
+                checked += 1;
+                silent_before = false;
+            }
+        }
+        eprintln!(
+            "{scenario} ({mode:?}): {checked} dropouts, each first sample after one locked afresh with the right labels"
+        );
+        assert_eq!(checked, dropouts.len(), "{scenario}");
+    }
 }
 
 /// What one field model achieves on ten minutes of one scenario.
