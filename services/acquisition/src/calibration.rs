@@ -6,12 +6,15 @@ use std::path::Path;
 
 use anyhow::Context;
 use magtrack_board::SENSORS;
-use magtrack_physics::calibration::{CalibrationFit, CalibrationOptions, SensorCorrection, calibrate};
+use magtrack_physics::calibration::{
+    COVERAGE_BINS, CalibrationFit, CalibrationOptions, Directions, SensorCorrection, calibrate,
+};
 use magtrack_physics::{Mat3, Vec3};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use magtrack_wire::Sample;
+use magtrack_wire::control::CalibrationProgress;
 
 use crate::sample::raw_field_ut;
 
@@ -178,6 +181,9 @@ impl Calibration {
 #[derive(Debug, Default)]
 pub struct Collector {
     samples: Vec<Vec<Vec3>>,
+    /// Sensor 0's field directions so far: what the finish checks, kept up to date for the
+    /// status (a refit at every status would cost O(samples)).
+    directions: Directions,
     /// Samples skipped (saturated, read error, or beyond `MAX_SESSION_SAMPLES`).
     pub skipped: u64,
 }
@@ -186,8 +192,28 @@ impl Collector {
     /// Adds a sample's uncalibrated field.
     pub fn push(&mut self, sample: &Sample) {
         match raw_field_ut(sample) {
-            Some(s) if self.samples.len() < MAX_SESSION_SAMPLES => self.samples.push(s),
+            Some(s) if self.samples.len() < MAX_SESSION_SAMPLES => {
+                // The fit measures sensor 0's raw directions (`calibrate`): so does the progress.
+                if let Some(first) = s.first() {
+                    self.directions.push(first);
+                }
+                self.samples.push(s)
+            }
             _ => self.skipped += 1,
+        }
+    }
+
+    /// How far the session is against the thresholds its finish (`fit`) checks.
+    pub fn progress(&self) -> CalibrationProgress {
+        let need = CalibrationOptions::default();
+        CalibrationProgress {
+            samples: self.samples.len() as u64,
+            coverage: self.directions.coverage(),
+            isotropy: self.directions.isotropy(),
+            min_samples: need.samples_needed() as u64,
+            min_coverage: need.min_coverage,
+            min_isotropy: need.min_isotropy,
+            coverage_bins: COVERAGE_BINS as u32,
         }
     }
 
@@ -249,5 +275,45 @@ mod tests {
         let mut bad = doc;
         bad.version = 2;
         assert!(Calibration::from_doc(bad).unwrap_err().contains("version"));
+    }
+
+    #[test]
+    fn the_progress_is_what_the_finish_checks() {
+        let mut collector = Collector::default();
+        let empty = collector.progress();
+        assert_eq!((empty.samples, empty.coverage, empty.isotropy), (0, 0.0, 0.0));
+        let need = CalibrationOptions::default();
+        assert_eq!(empty.min_samples, need.samples_needed() as u64);
+        assert_eq!((empty.min_coverage, empty.min_isotropy), (need.min_coverage, need.min_isotropy));
+        // A field turning in one plane: directions along a great circle only.
+        let mut sample = Sample {
+            seq: 0,
+            device_time_us: 0,
+            host_monotonic_ns: 0,
+            host_utc_ns: 0,
+            published_monotonic_ns: 0,
+            stream_index: 0,
+            field_ut: [[0.0; 3]; magtrack_wire::MAX_SENSORS],
+            raw_counts: [[0; 3]; magtrack_wire::MAX_SENSORS],
+            sensor_status: [0; magtrack_wire::MAX_SENSORS],
+            config_epoch: 0,
+            flags: 0,
+            rate_hz: 200,
+            range_ut: 500,
+            averaging: 1,
+            sensor_count: SENSORS as u16,
+        };
+        for i in 0..400 {
+            let a = f64::from(i) * 0.05;
+            let counts = [(1000.0 * a.cos()) as i16, (1000.0 * a.sin()) as i16, 0];
+            sample.raw_counts[..SENSORS].fill(counts);
+            collector.push(&sample);
+        }
+        let flat = collector.progress();
+        assert_eq!(flat.samples, 400);
+        assert!(flat.coverage > 0.1 && flat.coverage < need.min_coverage, "{flat:?}");
+        assert!(flat.isotropy < need.min_isotropy, "{flat:?}");
+        // The finish refuses it for the same reason the progress shows.
+        assert!(collector.fit().is_err());
     }
 }

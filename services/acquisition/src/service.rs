@@ -367,6 +367,7 @@ impl Acquisition {
             calibration: self.pipe.settings.calibration.as_ref().map(|c| c.doc.summary()),
             calibrating: self.pipe.collector.is_some(),
             calibration_samples: self.pipe.collector.as_ref().map_or(0, |c| c.len() as u64),
+            calibration_session: self.pipe.collector.as_ref().map(|c| c.progress()),
             config_epoch: self.pipe.settings.epoch,
         }
     }

@@ -96,7 +96,11 @@ fn bad_values_are_refused_and_change_nothing() {
     // The session shows its progress, and is cancelled without touching the calibration in
     // effect (issue 15 item 3: DELETE /calibration, the only way out before, removed that).
     let collecting = ipc.wait_status(Duration::from_secs(4), |s| s.calibrating && s.calibration_samples > 100);
-    assert!(collecting.is_some(), "the status shows the session's samples");
+    let collecting = collecting.expect("the status shows the session's samples");
+    // ...and its progress against what the finish needs (the page's wizard reads it).
+    let progress = collecting.calibration_session.expect("a session's progress");
+    assert!(progress.samples > 100 && progress.coverage > 0.0 && progress.coverage <= 1.0, "{progress:?}");
+    assert!(progress.min_samples > 0 && progress.min_coverage > 0.0 && progress.coverage_bins > 0, "{progress:?}");
     let in_effect = |ipc: &Ipc| match ipc.call(&AcquisitionRequest::CalibrationGet) {
         Reply::Done { value } => value,
         other => panic!("{other:?}"),
@@ -106,7 +110,12 @@ fn bad_values_are_refused_and_change_nothing() {
         Reply::Done { value } => assert_eq!(value, serde_json::json!({"calibrating": false, "cancelled": true})),
         other => panic!("{other:?}"),
     }
-    assert!(ipc.wait_status(Duration::from_secs(4), |s| !s.calibrating && s.calibration_samples == 0).is_some());
+    assert!(
+        ipc.wait_status(Duration::from_secs(4), |s| !s.calibrating
+            && s.calibration_samples == 0
+            && s.calibration_session.is_none())
+            .is_some()
+    );
     assert_eq!(in_effect(&ipc), before, "the calibration in effect stays");
     match ipc.call(&AcquisitionRequest::CalibrationCancel) {
         Reply::Done { value } => assert_eq!(value["cancelled"], false, "nothing to cancel now"),

@@ -64,6 +64,10 @@ async fn every_route_works_against_the_fakes() {
     assert_eq!(v["tracker"]["alive"], true, "{v}");
     assert_eq!(v["tracker"]["status"]["state"], "tracking");
     assert!(v["gateway"]["requests"].as_u64().unwrap() >= 1);
+    // What the page's 3-D view and residual readout take from the tracker's status.
+    assert_eq!(v["tracker"]["status"]["sensors_mm"].as_array().map(Vec::len), Some(8), "{v}");
+    assert!(v["tracker"]["status"]["noise_ut"].as_f64().is_some_and(|n| n > 0.0), "{v}");
+    assert_eq!(v["acquisition"]["status"]["calibration_session"], Value::Null, "no session: {v}");
 
     let (st, v) = call(app, "GET", "/api/v1/acquisition/config", None, None).await;
     assert_eq!((st, v["rate_hz"].as_u64()), (StatusCode::OK, Some(200)), "{v}");
@@ -468,6 +472,15 @@ async fn outlets_are_set_checked_and_their_files_download() {
     // The OpenAPI patterns are the contract's.
     let (_, doc) = call(app, "GET", "/api/openapi.json", None, None).await;
     let schemas = &doc["components"]["schemas"];
+    // The status documents list what the page reads (a flattened part makes the schema an allOf).
+    for (schema, field) in
+        [("AcquisitionStatus", "calibration_session"), ("TrackerStatus", "sensors_mm"), ("TrackerStatus", "noise_ut")]
+    {
+        let s = &schemas[schema];
+        let parts = s["allOf"].as_array().cloned().unwrap_or_else(|| vec![s.clone()]);
+        assert!(parts.iter().any(|p| p["properties"][field].is_object()), "{schema}.{field}: {s}");
+    }
+    assert!(schemas["CalibrationProgress"]["properties"]["coverage"].is_object(), "{}", schemas["CalibrationProgress"]);
     assert_eq!(
         schemas["OpenTrackSettings"]["properties"]["address"]["pattern"],
         magtrack_wire::outlets::ADDRESS_PATTERN

@@ -182,6 +182,8 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 sensor_offsets_mm: engine.sensor_offsets_mm().map(<[_]>::to_vec),
                 operations: engine.operations(),
                 filter: engine.filter_settings(),
+                sensors_mm: engine.geometry().sensors_mm().iter().map(|p| [p.x, p.y, p.z]).collect(),
+                noise_ut: Some(engine.geometry().noise_ut()),
             };
             if let Ok(message) = JsonMessage::encode(&doc) {
                 let _ = status.send_copy(message);

@@ -57,6 +57,14 @@ impl Default for CalibrationOptions {
     }
 }
 
+impl CalibrationOptions {
+    /// The samples `calibrate` needs: `min_samples`, and never fewer than the 9 unknowns of an
+    /// ellipsoid.
+    pub fn samples_needed(&self) -> usize {
+        self.min_samples.max(9)
+    }
+}
+
 /// Why a calibration was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CalibrationError {
@@ -147,42 +155,79 @@ pub const COVERAGE_BIN_RADIUS_DEG: f64 = 15.0;
 /// within `COVERAGE_BIN_RADIUS_DEG` (zero vectors ignored). A full tumble reaches 1, one
 /// great circle ≈ 0.26, a hemisphere ≈ 0.5.
 pub fn coverage(vectors: &[Vec3]) -> f64 {
-    let bins = fibonacci_bins();
-    let cos_radius = COVERAGE_BIN_RADIUS_DEG.to_radians().cos();
-    let mut hit = vec![false; bins.len()];
-    for v in vectors {
-        let n = v.norm();
-        if !(n > 0.0) {
-            continue;
-        }
-        let u = v / n;
-        for (h, b) in hit.iter_mut().zip(&bins) {
-            if b.dot(&u) >= cos_radius {
-                *h = true;
-            }
-        }
-    }
-    hit.iter().filter(|h| **h).count() as f64 / bins.len() as f64
+    Directions::of(vectors).coverage()
 }
 
 /// 3 × the smallest eigenvalue of the mean of uuᵀ over the unit directions of `vectors`:
 /// 1 for directions spread evenly over the sphere (or a hemisphere), 0 for a single plane.
 pub fn isotropy(vectors: &[Vec3]) -> f64 {
-    let mut s = Mat3::zeros();
-    let mut n = 0usize;
-    for v in vectors {
-        let norm = v.norm();
-        if norm > 0.0 {
-            let u = v / norm;
-            s += u * u.transpose();
-            n += 1;
+    Directions::of(vectors).isotropy()
+}
+
+/// The directions seen so far, one vector at a time: what `coverage` and `isotropy` measure,
+/// kept up to date as a calibration session collects (its progress without refitting).
+#[derive(Clone, Debug)]
+pub struct Directions {
+    bins: Vec<Vec3>,
+    cos_radius: f64,
+    hit: Vec<bool>,
+    /// Σ uuᵀ over the unit directions.
+    scatter: Mat3,
+    count: usize,
+}
+
+impl Default for Directions {
+    fn default() -> Self {
+        let bins = fibonacci_bins();
+        Directions {
+            hit: vec![false; bins.len()],
+            bins,
+            cos_radius: COVERAGE_BIN_RADIUS_DEG.to_radians().cos(),
+            scatter: Mat3::zeros(),
+            count: 0,
         }
     }
-    if n == 0 {
-        return 0.0;
+}
+
+impl Directions {
+    /// The directions of `vectors`.
+    pub fn of(vectors: &[Vec3]) -> Self {
+        let mut d = Directions::default();
+        for v in vectors {
+            d.push(v);
+        }
+        d
     }
-    let eig = (s / n as f64).symmetric_eigen();
-    3.0 * eig.eigenvalues.min()
+
+    /// Adds a vector's direction (a zero or non-finite vector is ignored).
+    pub fn push(&mut self, v: &Vec3) {
+        let n = v.norm();
+        if !(n > 0.0 && n.is_finite()) {
+            return;
+        }
+        let u = v / n;
+        for (h, b) in self.hit.iter_mut().zip(&self.bins) {
+            if b.dot(&u) >= self.cos_radius {
+                *h = true;
+            }
+        }
+        self.scatter += u * u.transpose();
+        self.count += 1;
+    }
+
+    /// Fraction of the `COVERAGE_BINS` bins visited (see `coverage`).
+    pub fn coverage(&self) -> f64 {
+        self.hit.iter().filter(|h| **h).count() as f64 / self.bins.len() as f64
+    }
+
+    /// `isotropy` of the directions so far (0 without any).
+    pub fn isotropy(&self) -> f64 {
+        if self.count == 0 {
+            return 0.0;
+        }
+        let eig = (self.scatter / self.count as f64).symmetric_eigen();
+        3.0 * eig.eigenvalues.min()
+    }
 }
 
 /// The ellipsoid through `points`: offset `o` and symmetric positive-definite `C₀` with
@@ -253,7 +298,7 @@ pub fn procrustes(from: &[Vec3], to: &[Vec3]) -> Mat3 {
 
 /// Fits the array's calibration from `samples[t][k]`, sensor k's raw reading (µT) at time t.
 pub fn calibrate(samples: &[Vec<Vec3>], options: &CalibrationOptions) -> Result<CalibrationFit, CalibrationError> {
-    let need = options.min_samples.max(9);
+    let need = options.samples_needed();
     if samples.len() < need {
         return Err(CalibrationError::TooFewSamples { got: samples.len(), need });
     }
@@ -431,5 +476,25 @@ mod tests {
         let err = calibrate(&samples, &CalibrationOptions::default()).unwrap_err();
         assert!(matches!(err, CalibrationError::PoorCoverage { .. } | CalibrationError::Flat { .. }), "{err}");
         assert!(isotropy(&samples.iter().map(|s| s[0]).collect::<Vec<_>>()) < 0.1);
+    }
+
+    #[test]
+    fn directions_pushed_one_by_one_measure_what_the_finish_check_measures() {
+        let (samples, _, _) = session(300, 1, 0.025, 4, true);
+        let s0: Vec<Vec3> = samples.iter().map(|s| s[0]).collect();
+        let mut d = Directions::default();
+        assert_eq!((d.coverage(), d.isotropy()), (0.0, 0.0));
+        for v in &s0[..30] {
+            d.push(v);
+        }
+        let partial = d.coverage();
+        assert!(partial > 0.0 && partial < 1.0, "{partial}");
+        for v in &s0[30..] {
+            d.push(v);
+        }
+        d.push(&Vec3::zeros());
+        assert_eq!(d.coverage(), coverage(&s0));
+        assert!(d.coverage() > partial);
+        assert!((d.isotropy() - isotropy(&s0)).abs() < 1e-12);
     }
 }

@@ -615,8 +615,34 @@ pub struct AcquisitionStatus {
     /// Samples the session has collected (0 without one).
     #[serde(default)]
     pub calibration_samples: u64,
+    /// The session's progress towards a finish that succeeds (null without a session).
+    #[serde(default)]
+    pub calibration_session: Option<CalibrationProgress>,
     /// Configuration epoch.
     pub config_epoch: u32,
+}
+
+/// How far a calibration session is, against what its finish checks (the thresholds of
+/// `magtrack_physics::calibration::CalibrationOptions`, measured as the finish measures them:
+/// sensor 0's raw field directions).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct CalibrationProgress {
+    /// Samples collected.
+    pub samples: u64,
+    /// Fraction of the direction bins visited so far, 0–1.
+    pub coverage: f64,
+    /// Isotropy of the directions so far (3 × the smallest eigenvalue of their scatter; 0 for
+    /// one plane, 1 for the whole sphere).
+    pub isotropy: f64,
+    /// Samples a finish needs.
+    pub min_samples: u64,
+    /// Coverage a finish needs.
+    pub min_coverage: f64,
+    /// Isotropy a finish needs.
+    pub min_isotropy: f64,
+    /// Number of direction bins of `coverage`.
+    pub coverage_bins: u32,
 }
 
 /// Where the tracker is, in the status (JSON: the lower-case name).
@@ -679,6 +705,14 @@ pub struct TrackerStatus {
     /// The pose filter's settings (`GetFilter`'s document).
     #[serde(default)]
     pub filter: Value,
+    /// The sensors' positions the fits use, mm, in the array frame (the configured geometry
+    /// moved by `sensor_offsets_mm`).
+    #[serde(default)]
+    pub sensors_mm: Vec<[f64; 3]>,
+    /// The configured per-axis sensor noise (1 σ), µT: the σ of the uncertainties, and the
+    /// figure to compare a pose's residual `rms_nt` with (null: not known).
+    #[serde(default)]
+    pub noise_ut: Option<f64>,
 }
 
 /// A long-running tracker operation in progress: what it is, how far, and its time bound.
@@ -824,6 +858,17 @@ mod tests {
             serde_json::to_string(&e).unwrap(),
             r#"{"result":"error","kind":"invalid_value","field":"rate_hz","detail":"500 given; allowed 1–200 Sa/s"}"#
         );
+    }
+
+    #[test]
+    fn a_status_of_before_the_page_fields_still_reads() {
+        // A tracker of before `sensors_mm` and `noise_ut` (the gateway may outlive it).
+        let t: TrackerStatus = serde_json::from_str(
+            r#"{"time_monotonic_ns":1,"pid":2,"state":"tracking","mode":"auto","fitting":9,"fit_rate_hz":200.0,
+                "skipped":0,"lock_losses":0,"mean_iterations":3.0,"structure_known":true,"gaze_reference":false,"poses":5}"#,
+        )
+        .unwrap();
+        assert_eq!((t.sensors_mm.len(), t.noise_ut), (0, None));
     }
 
     #[test]

@@ -355,6 +355,16 @@ fn acquisition(
                 calibration: calibration.clone(),
                 calibrating,
                 calibration_samples: 0,
+                // A session's progress as the acquisition reports it (nothing is collected here).
+                calibration_session: calibrating.then_some(magtrack_wire::control::CalibrationProgress {
+                    samples: 0,
+                    coverage: 0.0,
+                    isotropy: 0.0,
+                    min_samples: 200,
+                    min_coverage: 0.4,
+                    min_isotropy: 0.2,
+                    coverage_bins: 50,
+                }),
                 config_epoch: 1,
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
@@ -371,6 +381,8 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
     let (mut mode, mut structure, mut gaze) = (TrackMode::Auto, None::<Value>, false);
     let mut offsets: Option<Vec<[f64; 3]>> = None;
     let mut filter = json!({"kind": "off"});
+    // The shipped array: the sensors and noise the status reports.
+    let defaults = magtrack_physics::Config::defaults();
     let mut pending: Vec<(Instant, ipc::ActiveControlRequest, Reply)> = Vec::new();
     let mut next_status = Instant::now();
     while !stop.load(Ordering::Relaxed) {
@@ -472,6 +484,8 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 sensor_offsets_mm: offsets.clone(),
                 operations: Vec::new(),
                 filter: filter.clone(),
+                sensors_mm: defaults.array.sensors_mm.clone(),
+                noise_ut: Some(defaults.array.noise_ut),
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
         }
