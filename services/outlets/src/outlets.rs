@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, mpsc};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use magtrack_wire::clock::{monotonic_ns, rfc3339, utc_ns};
 use magtrack_wire::control::{ControlError, ErrorKind, Reply};
@@ -96,7 +96,14 @@ struct Osc {
     settings: OscSettings,
     udp: UdpTarget,
     counters: Counters,
+    /// When the eyes' closedness (a constant 0) was last sent; None since the last pose without
+    /// a gaze, so a gaze regained sends it at once.
+    eyes_closed_sent: Option<Instant>,
 }
+
+/// How often the constant eyes' closedness is repeated while poses come: VRChat keeps the last
+/// value, so once a second keeps a restarted receiver right without a second datagram a pose.
+const EYES_CLOSED_EVERY: Duration = Duration::from_secs(1);
 
 /// One OSC message of floats, encoded.
 fn osc_message(address: &str, values: &[f64]) -> Result<Vec<u8>, String> {
@@ -107,18 +114,25 @@ fn osc_message(address: &str, values: &[f64]) -> Result<Vec<u8>, String> {
 
 impl Osc {
     fn new(settings: OscSettings) -> Self {
-        Self { udp: UdpTarget::new(&settings.address), settings, counters: Counters::default() }
+        Self { udp: UdpTarget::new(&settings.address), settings, counters: Counters::default(), eyes_closed_sent: None }
     }
 
     fn offer(&mut self, pose: &Pose, now: Instant) {
-        let outcome = vrchat_pitch_yaw_deg(pose, self.settings.filtered).map(|pitch_yaw| {
-            self.udp.send(&osc_message(&self.settings.pitch_yaw_address, &pitch_yaw)?, now)?;
-            if !self.settings.eyes_closed_address.is_empty() {
-                self.udp.send(&osc_message(&self.settings.eyes_closed_address, &[0.0])?, now)?;
+        let Some(pitch_yaw) = vrchat_pitch_yaw_deg(pose, self.settings.filtered) else {
+            self.eyes_closed_sent = None;
+            self.counters.count(None);
+            return;
+        };
+        let sent = osc_message(&self.settings.pitch_yaw_address, &pitch_yaw).and_then(|m| self.udp.send(&m, now));
+        let due = self.eyes_closed_sent.is_none_or(|t| now.saturating_duration_since(t) >= EYES_CLOSED_EVERY);
+        let sent = sent.and_then(|()| {
+            if self.settings.eyes_closed_address.is_empty() || !due {
+                return Ok(());
             }
-            Ok(())
+            self.eyes_closed_sent = Some(now);
+            osc_message(&self.settings.eyes_closed_address, &[0.0]).and_then(|m| self.udp.send(&m, now))
         });
-        self.counters.count(outcome);
+        self.counters.count(Some(sent));
     }
 }
 
@@ -782,7 +796,6 @@ impl Outlets {
 #[cfg(test)]
 mod tests {
     use std::net::UdpSocket;
-    use std::time::Duration;
 
     use magtrack_wire::payload::{POSE_GAZE, POSE_LOCKED};
 
@@ -854,6 +867,34 @@ mod tests {
         assert!(matches!(&stopped, Reply::Done { value } if value["rows"] == 19), "{stopped:?}");
         let text = std::fs::read_to_string(dir.path().join("p.csv")).unwrap();
         assert_eq!(text.lines().count(), 20);
+    }
+
+    #[test]
+    fn the_constant_eyes_closedness_is_sent_at_the_first_pose_then_once_a_second() {
+        let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        rx.set_read_timeout(Some(Duration::from_millis(500))).unwrap();
+        let mut settings = OutletsSettings::default();
+        settings.osc.enabled = true;
+        settings.osc.address = rx.local_addr().unwrap().to_string();
+        let mut outlets = Outlets::new(settings, &Names::new("outlets-unit-eyes"));
+        let t0 = Instant::now();
+        let unlocked = Pose { status: 1, ..pose(5) };
+        // 0.0–0.5 s: 3 poses; 1.0 s: due again; a pose without a gaze; 1.1 s: sent at once.
+        let offers = [(0, pose(0)), (250, pose(1)), (500, pose(2)), (1000, pose(3)), (1050, unlocked), (1100, pose(6))];
+        for (ms, p) in offers {
+            outlets.offer(&p, "finite", t0 + Duration::from_millis(ms));
+        }
+        let mut buf = [0u8; 256];
+        let mut addresses = Vec::new();
+        while let Ok(n) = rx.recv(&mut buf) {
+            let (_, packet) = rosc::decoder::decode_udp(&buf[..n]).unwrap();
+            let OscPacket::Message(m) = packet else { panic!("not a message") };
+            addresses.push(m.addr.rsplit('/').next().unwrap().to_owned());
+        }
+        let (p, c) = ("CenterPitchYaw", "EyesClosedAmount");
+        assert_eq!(addresses, [p, c, p, p, p, c, p, c], "five poses with a gaze, one without");
+        let osc = outlets.status().outlets.into_iter().find(|o| o.name == "osc").unwrap();
+        assert_eq!((osc.sent, osc.not_applicable), (5, 1), "{osc:?}");
     }
 
     #[test]

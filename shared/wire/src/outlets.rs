@@ -91,7 +91,8 @@ pub struct OscSettings {
     #[cfg_attr(feature = "openapi", schema(pattern = r"^/[A-Za-z0-9/_.-]{1,255}$"))]
     pub pitch_yaw_address: String,
     /// The address of the eyes' closedness (one float, 0 = open); "" = not sent. magtrack sees
-    /// no eyelid: a locked pose sends 0.
+    /// no eyelid: it sends 0 with the first pose with a gaze and then once a second (VRChat
+    /// keeps the last value).
     #[cfg_attr(feature = "openapi", schema(pattern = r"^(/[A-Za-z0-9/_.-]{1,255})?$"))]
     pub eyes_closed_address: String,
     /// Send the pose filter's gaze where the pose has it (else the raw fit's).
