@@ -4,7 +4,8 @@
 #     magtrack/samples and magtrack/poses and checks the values; an OpenTrack-style UDP receiver
 #     and python-osc receive the outlets' poses (checked against the WebSocket stream) and the
 #     file outlet's CSV downloads; pylsl reads the LSL streams; eclipse-zenoh subscribes to the
-#     Zenoh outlet; Playwright drives the page.
+#     Zenoh outlet; Playwright drives the page (its readouts, gaze reference, filter), and the
+#     page's calibration wizard on a second `magtrack up --scenario calibration`.
 #  2. The gateway's suite (services/gateway/tests/external/run.sh): Python websockets,
 #     schemathesis against /api/openapi.json, Playwright driving Debian's chromium.
 # It installs what it needs: a Python virtual environment under target/pyenv, and chromium
@@ -91,7 +92,7 @@ if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/n
   fi
   if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null && [ -n "$url" ]; then
     mkdir -p target/artifacts
-    if "$venv/bin/python" services/gateway/tests/external/page_test.py "$url" "$token" target/artifacts/page-live.png; then
+    if "$venv/bin/python" services/gateway/tests/external/page_test.py "$url" "$token" target/artifacts/page-live.png --real; then
       sleep 3
       if "$venv/bin/python" - "$url" <<'PY'
 import json, sys, urllib.request
@@ -111,6 +112,31 @@ PY
   kill -INT $up_pid; wait $up_pid || true
   trap - EXIT
   rm -rf "$work"
+  # The page's calibration wizard, on a second, short `magtrack up` of the simulator's
+  # calibration motion (no magnets, the array tumbling in a uniform field), the board's clock
+  # 4× real time so the orientations a finish needs come within seconds: one session run to the
+  # end from the page, a second one cancelled.
+  if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null; then
+    work="$(mktemp -d)"
+    (cd "$work" && exec "$root/target/debug/magtrack" up --namespace "ext-cal-$$" --listen 127.0.0.1:0 --scenario calibration --speed 4 \
+      >"$work/up.out" 2>"$work/up.err") &
+    up_pid=$!
+    trap 'kill -INT $up_pid 2>/dev/null || true; wait $up_pid 2>/dev/null || true' EXIT
+    for _ in $(seq 200); do grep -q "^magtrack: page " "$work/up.out" && break; sleep 0.1; done
+    url="$(sed -n 's|^magtrack: page \(http://[^/]*\)/.*|\1|p' "$work/up.out" | head -1)"
+    token="$(sed -n 's/^magtrack: token //p' "$work/up.out" | head -1)"
+    if [ -n "$url" ] && timeout 180 "$venv/bin/python" services/gateway/tests/external/page_test.py "$url" "$token" \
+        target/artifacts/page-wizard.png --wizard; then
+      passed=$((passed + 1))
+    else
+      echo "page wizard test against magtrack up --scenario calibration FAILED"; tail -20 "$work/up.err"; failed=$((failed + 1))
+    fi
+    kill -INT $up_pid; wait $up_pid || true
+    trap - EXIT
+    rm -rf "$work"
+  else
+    skip_or_fail "the page wizard test against magtrack up" "apt-get install -y chromium; $venv/bin/pip install playwright"
+  fi
 else
   skip_or_fail "the Python iceoryx2 subscriber" "$venv/bin/pip install iceoryx2==0.10.0"
 fi
