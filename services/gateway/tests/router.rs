@@ -231,7 +231,7 @@ async fn bad_input_is_a_400_naming_the_field() {
         ("PUT", "/api/v1/calibration/refine", json!([1]), "body"),
         ("POST", "/api/v1/recordings/start", json!([1]), "body"),
         ("PUT", "/api/v1/acquisition/config", json!([null, null]), "body"),
-        ("PUT", "/api/v1/tracker/filter", json!({"kind": "one_euro", "beta": 11}), "beta"),
+        ("PUT", "/api/v1/tracker/filter", json!({"kind": "one_euro", "beta": 101}), "beta"),
         ("PUT", "/api/v1/tracker/filter", json!({"kind": "one_euro", "min_cutoff_hz": 0}), "min_cutoff_hz"),
         ("PUT", "/api/v1/tracker/filter", json!({"kind": "kalman"}), "filter"),
     ];

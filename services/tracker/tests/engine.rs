@@ -584,7 +584,7 @@ fn the_pose_filter_fills_the_filtered_values_beside_the_raw_ones() {
     eprintln!("filter on: {filtered} of {locked} locked poses filtered, |filtered − raw| ≤ {max_gap_mm:.4} mm");
     assert!(locked > 350 && filtered == locked, "{filtered} of {locked}");
     assert!(max_gap_mm > 0.0 && max_gap_mm < 1.0, "smoothed, not elsewhere: {max_gap_mm}");
-    match engine.request(TrackerRequest::PutFilter { filter: serde_json::json!({"kind": "one_euro", "beta": 11}) }) {
+    match engine.request(TrackerRequest::PutFilter { filter: serde_json::json!({"kind": "one_euro", "beta": 101}) }) {
         Outcome::Now(Reply::Error(e)) => {
             assert_eq!(e.field.as_deref(), Some("filter"));
             assert!(e.detail.contains("beta"), "{e:?}");

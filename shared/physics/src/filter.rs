@@ -36,33 +36,34 @@ pub enum FilterKind {
         #[serde(default = "default_min_cutoff_hz")]
         #[cfg_attr(feature = "openapi", schema(minimum = 0.01, maximum = 100.0, default = 2.0))]
         min_cutoff_hz: f64,
-        /// Cutoff gained per unit of speed (0–10): Hz per mm/s (= per mm) for the position,
+        /// Cutoff gained per unit of speed (0–100): Hz per mm/s (= per mm) for the position,
         /// Hz per rad/s (= per rad) for orientation, gaze and torsion. Higher follows fast motion
         /// (saccades) with less lag and lets more noise through while moving.
         #[serde(default = "default_beta")]
-        #[cfg_attr(feature = "openapi", schema(minimum = 0.0, maximum = 10.0, default = 10.0))]
+        #[cfg_attr(feature = "openapi", schema(minimum = 0.0, maximum = 100.0, default = 17.0))]
         beta: f64,
         /// Cutoff of the low-pass on the speed, Hz (0.01–100).
         #[serde(default = "default_d_cutoff_hz")]
-        #[cfg_attr(feature = "openapi", schema(minimum = 0.01, maximum = 100.0, default = 20.0))]
+        #[cfg_attr(feature = "openapi", schema(minimum = 0.01, maximum = 100.0, default = 45.0))]
         d_cutoff_hz: f64,
     },
 }
 
 /// Defaults tuned on eye-like motion at 200 Sa/s (fixations with 0.02–0.05° noise, saccades of
 /// 5–20° at up to ≈ 900 °/s): a high `beta` because the speed must open the filter within the
-/// first 5–10 ms of a 22–47 ms saccade, a quick speed low-pass (`d_cutoff_hz`) for the same
-/// reason; `min_cutoff_hz` as high as the fixation noise target (≤ 1/3 of the raw) allows, to
-/// follow slow torsion. See tests/filter.rs for the figures they give.
+/// first 5–10 ms of a 22–47 ms saccade (the shortest, 4–5 samples, set it: at beta 10 their peak
+/// velocity came out 14 % low), a quick speed low-pass (`d_cutoff_hz`) for the same reason, both
+/// as high as the fixation noise target (≤ 1/3 of the raw, torsion the binding one) allows;
+/// `min_cutoff_hz` to follow slow torsion. See tests/filter.rs for the figures they give.
 pub const DEFAULT_MIN_CUTOFF_HZ: f64 = 2.0;
 /// See [`DEFAULT_MIN_CUTOFF_HZ`].
-pub const DEFAULT_BETA: f64 = 10.0;
+pub const DEFAULT_BETA: f64 = 17.0;
 /// See [`DEFAULT_MIN_CUTOFF_HZ`].
-pub const DEFAULT_D_CUTOFF_HZ: f64 = 20.0;
+pub const DEFAULT_D_CUTOFF_HZ: f64 = 45.0;
 /// The range of `min_cutoff_hz`, Hz.
 pub const MIN_CUTOFF_HZ: (f64, f64) = (0.01, 100.0);
 /// The range of `beta`, per mm (position) or per rad (orientation).
-pub const BETA: (f64, f64) = (0.0, 10.0);
+pub const BETA: (f64, f64) = (0.0, 100.0);
 /// The range of `d_cutoff_hz`, Hz.
 pub const D_CUTOFF_HZ: (f64, f64) = (0.01, 100.0);
 

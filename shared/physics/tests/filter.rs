@@ -230,36 +230,39 @@ fn figures(settings: &FilterSettings, tr: &Trajectory) -> Figures {
 
 #[test]
 fn defaults_smooth_fixations_and_follow_saccades() {
-    let tr = eye_trajectory(60.0, 7);
     let settings = FilterSettings::default();
     settings.validate().unwrap();
-    let f = figures(&settings, &tr);
-    let gaze_ratio = f.gaze_sd_deg / f.raw_gaze_sd_deg;
-    let torsion_ratio = f.torsion_sd_deg / f.raw_torsion_sd_deg;
-    eprintln!("settings {settings:?}, {} saccades", f.saccades);
-    eprintln!(
-        "fixation noise per axis: gaze {:.4}° → {:.4}° (ratio {gaze_ratio:.3}), torsion {:.4}° → {:.4}° (ratio {torsion_ratio:.3}), position {:.2} µm → {:.2} µm",
-        f.raw_gaze_sd_deg, f.gaze_sd_deg, f.raw_torsion_sd_deg, f.torsion_sd_deg, f.raw_pos_sd_um, f.pos_sd_um
-    );
-    eprintln!(
-        "fixation tracking error of the noise-free filtered output: gaze {:.4}° rms, torsion {:.4}° rms",
-        f.gaze_track_rms_deg, f.torsion_track_rms_deg
-    );
-    eprintln!(
-        "saccades: peak angular velocity error mean {:+.1} %, worst {:+.1} %, within 10 % for {:.0} % of them; lag at 50 % mean {:.2} ms, worst {:.2} ms",
-        f.peak_err_mean * 100.0,
-        f.peak_err_worst * 100.0,
-        f.peak_within_10 * 100.0,
-        f.lag_mean_ms,
-        f.lag_worst_ms
-    );
-    assert!(gaze_ratio <= 1.0 / 3.0, "gaze noise ratio {gaze_ratio}");
-    assert!(torsion_ratio <= 1.0 / 3.0, "torsion noise ratio {torsion_ratio}");
-    // On average; the worst saccade (the shortest: 4–5 samples) is not within 10 %: see the
-    // figures printed above.
-    assert!(f.peak_err_mean.abs() <= 0.10, "mean peak velocity error {}", f.peak_err_mean);
-    assert!(f.peak_within_10 >= 0.8, "peak velocity within 10 % for only {} of the saccades", f.peak_within_10);
-    assert!(f.lag_worst_ms <= 5.0, "lag {} ms", f.lag_worst_ms);
+    eprintln!("settings {settings:?}");
+    // Four minutes of eye-like motion, four schedules (≈ 430 saccades): the defaults must hold on
+    // each, not on the one they were tuned on.
+    for seed in [7, 8, 9, 10] {
+        let tr = eye_trajectory(60.0, seed);
+        let f = figures(&settings, &tr);
+        let gaze_ratio = f.gaze_sd_deg / f.raw_gaze_sd_deg;
+        let torsion_ratio = f.torsion_sd_deg / f.raw_torsion_sd_deg;
+        eprintln!("seed {seed}: {} saccades", f.saccades);
+        eprintln!(
+            "  fixation noise per axis: gaze {:.4}° → {:.4}° (ratio {gaze_ratio:.3}), torsion {:.4}° → {:.4}° (ratio {torsion_ratio:.3}), position {:.2} µm → {:.2} µm",
+            f.raw_gaze_sd_deg, f.gaze_sd_deg, f.raw_torsion_sd_deg, f.torsion_sd_deg, f.raw_pos_sd_um, f.pos_sd_um
+        );
+        eprintln!(
+            "  fixation tracking error of the noise-free filtered output: gaze {:.4}° rms, torsion {:.4}° rms",
+            f.gaze_track_rms_deg, f.torsion_track_rms_deg
+        );
+        eprintln!(
+            "  saccades: peak angular velocity error mean {:+.1} %, worst {:+.1} %, within 10 % for {:.0} % of them; lag at 50 % mean {:.2} ms, worst {:.2} ms",
+            f.peak_err_mean * 100.0,
+            f.peak_err_worst * 100.0,
+            f.peak_within_10 * 100.0,
+            f.lag_mean_ms,
+            f.lag_worst_ms
+        );
+        assert!(gaze_ratio <= 1.0 / 3.0, "seed {seed}: gaze noise ratio {gaze_ratio}");
+        assert!(torsion_ratio <= 1.0 / 3.0, "seed {seed}: torsion noise ratio {torsion_ratio}");
+        // Every saccade, the shortest (5°, 4–5 samples) included.
+        assert!(f.peak_err_worst.abs() <= 0.10, "seed {seed}: worst peak velocity error {}", f.peak_err_worst);
+        assert!(f.lag_worst_ms <= 5.0, "seed {seed}: lag {} ms", f.lag_worst_ms);
+    }
 }
 
 /// Not a check: a grid over the parameters, to retune the defaults
@@ -268,9 +271,9 @@ fn defaults_smooth_fixations_and_follow_saccades() {
 #[ignore]
 fn tuning_grid() {
     let tr = eye_trajectory(60.0, 7);
-    for min_cutoff_hz in [0.5, 1.0, 2.0, 3.0, 5.0] {
-        for beta in [1.0, 3.0, 6.0, 10.0] {
-            for d_cutoff_hz in [2.0, 5.0, 10.0, 20.0, 40.0] {
+    for min_cutoff_hz in [1.0, 2.0, 3.0] {
+        for beta in [6.0, 10.0, 14.0, 17.0, 20.0] {
+            for d_cutoff_hz in [10.0, 20.0, 45.0, 60.0] {
                 let f = figures(&FilterSettings::one_euro(min_cutoff_hz, beta, d_cutoff_hz), &tr);
                 eprintln!(
                     "min {min_cutoff_hz:4} beta {beta:4} d {d_cutoff_hz:4}: gaze {:.3} torsion {:.3} peak {:+.3}/{:+.3} lag {:.2}/{:.2} ms track {:.3}/{:.3}°",
@@ -352,7 +355,7 @@ fn settings_validate_and_serialise_snake_case() {
     assert_eq!(serde_json::from_str::<FilterSettings>(r#"{"kind":"one_euro"}"#).unwrap(), FilterSettings::default());
     for (s, field) in [
         (FilterSettings::one_euro(0.0, 1.0, 1.0), "filter.min_cutoff_hz"),
-        (FilterSettings::one_euro(1.0, 11.0, 1.0), "filter.beta"),
+        (FilterSettings::one_euro(1.0, 101.0, 1.0), "filter.beta"),
         (FilterSettings::one_euro(1.0, -0.1, 1.0), "filter.beta"),
         (FilterSettings::one_euro(1.0, 1.0, f64::NAN), "filter.d_cutoff_hz"),
         (FilterSettings::one_euro(1.0, 1.0, 101.0), "filter.d_cutoff_hz"),

@@ -162,8 +162,8 @@ pub async fn get_filter(State(s): State<AppState>) -> ApiResult {
 }
 
 /// Set the pose filter: `{"kind": "off"}`, or the One-Euro filter (Casiez et al., CHI 2012)
-/// `{"kind": "one_euro", "min_cutoff_hz": 0.01–100, "beta": 0–10, "d_cutoff_hz": 0.01–100}`
-/// (a missing parameter takes its default: 2 Hz, 10, 20 Hz). The poses keep their raw values
+/// `{"kind": "one_euro", "min_cutoff_hz": 0.01–100, "beta": 0–100, "d_cutoff_hz": 0.01–100}`
+/// (a missing parameter takes its default: 2 Hz, 17, 45 Hz). The poses keep their raw values
 /// and carry the filtered ones beside them (`filtered`).
 #[utoipa::path(put, path = "/api/v1/tracker/filter", tag = "tracker", security(("bearer" = [])),
     request_body(content = FilterSettings, description = "The filter's settings"),
