@@ -378,9 +378,11 @@ mod tests {
     fn a_document_names_its_filter_by_name_only() {
         let one_euro = FilterSettings::from_json(serde_json::json!({"kind": "one_euro", "beta": 1.0})).unwrap();
         assert_eq!(one_euro, FilterSettings::one_euro(DEFAULT_MIN_CUTOFF_HZ, 1.0, DEFAULT_D_CUTOFF_HZ));
-        for bad in
-            [serde_json::json!({"kind": 0}), serde_json::json!({}), serde_json::json!({"kind": "one_euro", "beta": 101})]
-        {
+        for bad in [
+            serde_json::json!({"kind": 0}),
+            serde_json::json!({}),
+            serde_json::json!({"kind": "one_euro", "beta": 101}),
+        ] {
             assert!(FilterSettings::from_json(bad.clone()).is_err(), "{bad}");
         }
     }
