@@ -103,6 +103,13 @@ pub enum Status {
     InvalidSample = 2,
 }
 
+/// The RMS per component of the sample's field about its mean over the sensors, µT: what the
+/// magnets add to a uniform ambient field (plus the noise).
+pub fn field_spread_ut(sample: &[Vec3]) -> f64 {
+    let mean = sample.iter().sum::<Vec3>() / sample.len().max(1) as f64;
+    (sample.iter().map(|b| (b - mean).norm_squared()).sum::<f64>() / (3 * sample.len().max(1)) as f64).sqrt()
+}
+
 /// Settings of the tracker.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackerOptions {
@@ -114,6 +121,10 @@ pub struct TrackerOptions {
     pub history: usize,
     /// A lock is accepted only at or below this RMS residual, µT.
     pub max_lock_rms_ut: f64,
+    /// A sample is fitted only when its field varies across the array by at least this RMS
+    /// about the array's mean field (per component), µT: a uniform field is no magnet in range,
+    /// whose fit would otherwise "lock" on vanishing moments at the noise level.
+    pub min_magnet_field_ut: f64,
     /// Compute per-parameter standard deviations for every sample.
     pub uncertainties: bool,
     /// Solver settings of the warm fits.
@@ -130,6 +141,9 @@ impl TrackerOptions {
             lost_floor_ut: 4.0 * noise_ut,
             history: 64,
             max_lock_rms_ut: 40.0 * noise_ut,
+            // Noise alone spreads the sensors by ≈ noise_ut; the assembly at the far end of its
+            // range by tens of µT.
+            min_magnet_field_ut: 10.0 * noise_ut,
             uncertainties: true,
             fit: FitOptions::default(),
             lock: LockOptions::for_noise(noise_ut),
@@ -239,6 +253,10 @@ impl Tracker {
     fn track(&mut self, sample: &[Vec3], at: Option<SampleTime>) -> Estimate {
         if self.geometry.check_sample(sample).is_err() {
             return self.unfitted(Status::InvalidSample, sample);
+        }
+        if field_spread_ut(sample) < self.options.min_magnet_field_ut {
+            self.reset();
+            return self.unfitted(Status::NoLock, sample);
         }
         // An invalid sample above leaves the lock alone: the gap is counted from the last locked one.
         if let (Some(now), Some(then)) = (at, self.previous_at)

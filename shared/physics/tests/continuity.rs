@@ -292,3 +292,30 @@ fn a_wrong_label_that_looks_continuous_is_caught_by_strength() {
     assert!(!labels_wrong(&est, &after), "labels: {est:?}, truth {after:?}, before {before:?}");
     assert!(est.twin_swapped && !est.acquired, "relabelled by strength, not relocked: {est:?}");
 }
+
+/// No magnet in range (the calibration scenario: the array turned in the ambient field alone):
+/// every sample is NoLock in both modes, where the 15-parameter fit used to "lock" on vanishing
+/// moments at the noise level; with the assembly back, the first sample locks again.
+#[test]
+fn a_uniform_field_without_magnets_never_locks() {
+    let (config, geometry) = defaults();
+    let structure = config.assembly.structure().unwrap();
+    let mut rng = rng(77);
+    for mode in [FitMode::Full15, FitMode::Rigid9(Structure { r: structure })] {
+        let mut tracker = tracker(&config, mode);
+        for n in 0..200u64 {
+            let rigid = random_rigid_pose(&mut rng, &config);
+            let mut none = rigid.to_dual(&structure);
+            none.m1_mam2 = Vec3::zeros();
+            none.m2_mam2 = Vec3::zeros();
+            // Any direction of a 20–60 µT ambient field.
+            none.b_geo_ut = gaussian_vec(&mut rng).normalize() * rng.random_range(20.0..60.0);
+            let sample = noisy(&geometry, &none, geometry.noise_ut(), &mut rng);
+            let est = feed(&mut tracker, &sample, n, n * PERIOD_US);
+            assert_eq!(est.status, Status::NoLock, "{mode:?}, sample {n}: no magnet, no pose ({:?})", est.pose);
+        }
+        let truth = config.reference_rigid_pose().to_dual(&structure);
+        let est = feed(&mut tracker, &noisy(&geometry, &truth, geometry.noise_ut(), &mut rng), 200, 200 * PERIOD_US);
+        assert_eq!(est.status, Status::Locked, "{mode:?}: the assembly back in range");
+    }
+}
