@@ -139,7 +139,13 @@ impl Calibration {
             let m = &s.matrix;
             let matrix = Mat3::new(m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2]);
             let offset = Vec3::from(s.offset_ut);
-            if matrix.iter().chain(offset.iter()).any(|v| !v.is_finite()) || matrix.determinant().abs() < 1e-6 {
+            // Invertible: |det| ≥ 1e-6 and finite (entries of 1e200 overflow it to inf, which
+            // `< 1e-6` let through), and a finite inverse.
+            let det = matrix.determinant();
+            let invertible = det.is_finite()
+                && det.abs() >= 1e-6
+                && matrix.try_inverse().is_some_and(|inv| inv.iter().all(|v| v.is_finite()));
+            if matrix.iter().chain(offset.iter()).any(|v| !v.is_finite()) || !invertible {
                 return Err(format!("sensor {}: matrix or offset not finite or not invertible", s.index));
             }
             corrections[s.index] = SensorCorrection { offset_ut: offset, matrix };
@@ -272,9 +278,13 @@ mod tests {
         let mut bad = doc.clone();
         bad.sensors.pop();
         assert!(Calibration::from_doc(bad).is_err());
-        let mut bad = doc;
+        let mut bad = doc.clone();
         bad.version = 2;
         assert!(Calibration::from_doc(bad).unwrap_err().contains("version"));
+        // Found by the fuzz target (fuzz/): finite entries whose determinant overflows to inf.
+        let mut bad = doc;
+        bad.sensors[3].matrix = [[1e200, 0.0, 0.0], [0.0, 1e200, 0.0], [0.0, 0.0, 1.0]];
+        assert!(Calibration::from_doc(bad).unwrap_err().contains("sensor 3"));
     }
 
     #[test]
