@@ -145,7 +145,10 @@ struct Lsl {
     streams: Option<LslStreams>,
     /// No new attempt to load liblsl or open the streams before this.
     retry_at: Option<Instant>,
-    clock: DeviceClock,
+    /// One clock per stream: the poses come after their samples, so one clock fed both saw its
+    /// device time go back at every pose and started afresh (LSL stamps not forward, false gaps).
+    pose_clock: DeviceClock,
+    sample_clock: DeviceClock,
 }
 
 /// The board's measurement times on the host's monotonic clock: host receive time minus the
@@ -168,8 +171,12 @@ impl DeviceClock {
         let seen = i128::from(host_ns) - device_ns;
         let offset = match self.offset {
             Some((offset, since_us)) if device_time_us >= since_us => {
-                let allowance = i128::from(device_time_us - since_us) * 1000 / 10_000;
-                seen.min(offset + allowance)
+                let step_ns = i128::from(device_time_us - since_us) * 1000;
+                let allowance = step_ns / 10_000;
+                // A new smallest delay is taken by at most a tenth of the step a frame: frames
+                // read together after a hiccup share a receive time, so each lowered it by one
+                // whole period and their stamps stood still; so stamps always move forward.
+                seen.min(offset + allowance).max(offset - step_ns / 10)
             }
             _ => seen,
         };
@@ -272,7 +279,8 @@ impl Lsl {
             counters: Counters::default(),
             streams: None,
             retry_at: None,
-            clock: DeviceClock::default(),
+            pose_clock: DeviceClock::default(),
+            sample_clock: DeviceClock::default(),
         }
     }
 
@@ -311,7 +319,7 @@ impl Lsl {
             }
         }
         let Some((outlet, _)) = &s.field else { return };
-        let t = self.clock.host_ns(sample.device_time_us, sample.host_monotonic_ns) * 1e-9 + s.clock_offset_s;
+        let t = self.sample_clock.host_ns(sample.device_time_us, sample.host_monotonic_ns) * 1e-9 + s.clock_offset_s;
         let values: Vec<f64> = fields.iter().flatten().copied().collect();
         match outlet.push(&values, t) {
             Ok(()) => self.counters.samples_sent += 1,
@@ -356,7 +364,7 @@ impl Lsl {
             self.counters.dropped += 1;
             return;
         };
-        let t = self.clock.host_ns(pose.device_time_us, pose.sample_host_monotonic_ns) * 1e-9 + s.clock_offset_s;
+        let t = self.pose_clock.host_ns(pose.device_time_us, pose.sample_host_monotonic_ns) * 1e-9 + s.clock_offset_s;
         let sent = s
             .pose
             .push(&lsl_pose_values(pose, self.settings.filtered), t)
@@ -895,6 +903,21 @@ mod tests {
         assert_eq!(addresses, [p, c, p, p, p, c, p, c], "five poses with a gaze, one without");
         let osc = outlets.status().outlets.into_iter().find(|o| o.name == "osc").unwrap();
         assert_eq!((osc.sent, osc.not_applicable), (5, 1), "{osc:?}");
+    }
+
+    #[test]
+    fn a_smaller_delay_found_late_never_makes_stamps_stand_still() {
+        let mut clock = DeviceClock::default();
+        // The first frames come 20 ms late and bunched (frames 1–4 read together at 25 ms: each
+        // one period less delayed than the last), then every frame 1 ms after it was measured.
+        let mut received: Vec<u64> = vec![20_000_000, 25_000_000, 25_000_000, 25_000_000, 25_000_000];
+        received.extend((5..100u64).map(|i| i * 5_000_000 + 1_000_000));
+        let times: Vec<f64> = received.iter().enumerate().map(|(i, h)| clock.host_ns(i as u64 * 5000, *h)).collect();
+        // Every step forward by at least 0.9 periods (one clock taking each new minimum at once
+        // gave 4 equal stamps here), none long enough to look like a lost sample.
+        assert!(times.windows(2).all(|w| w[1] - w[0] >= 4.5e6 - 1.0 && w[1] - w[0] < 5.1e6), "{times:?}");
+        // And the 1 ms latency is reached: the stamps end on the measurement times.
+        assert!((times[99] - (99.0 * 5e6 + 1e6)).abs() < 1e3, "{}", times[99]);
     }
 
     #[test]
