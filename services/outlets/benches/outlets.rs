@@ -2,8 +2,9 @@
 //! and samples, a poses file; LSL too when $MAGTRACK_LIBLSL names a liblsl) at 200 poses and
 //! samples/s for 15 s: its CPU (% of one core, from /proc) and the latency from a pose's
 //! publication to its OpenTrack datagram's arrival (loopback; median, p99, max).
-//! `cargo bench -p magtrack-outlets --bench outlets`; BENCH_ZENOH=off|poses|all (default all) sets the
-//! Zenoh outlet, to tell its share.
+//! `cargo bench -p magtrack-outlets --bench outlets`; BENCH_ZENOH=off|poses|all (default all) and
+//! BENCH_WITHOUT=opentrack,osc,file,lsl tell each outlet's share (BENCH_ZENOH=unsubscribed: with no
+//! subscriber); BENCH_OUTLETS_BIN runs another build.
 
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
@@ -29,6 +30,9 @@ fn cpu_s(pid: u32) -> f64 {
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
@@ -39,17 +43,22 @@ fn main() {
     let (opentrack, osc) = (UdpSocket::bind("127.0.0.1:0").unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
     opentrack.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
     osc.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
-    let lsl = std::env::var("MAGTRACK_LIBLSL").is_ok_and(|p| !p.is_empty());
+    // BENCH_WITHOUT=opentrack,osc,file,lsl: outlets left off, to tell each one's share.
+    let without = std::env::var("BENCH_WITHOUT").unwrap_or_default();
+    let on = |outlet: &str| !without.split(',').any(|w| w.trim() == outlet);
+    let lsl = on("lsl") && std::env::var("MAGTRACK_LIBLSL").is_ok_and(|p| !p.is_empty());
+    let (opentrack_on, osc_on, file_on) = (on("opentrack"), on("osc"), on("file"));
     let config = dir.path().join("outlets.toml");
     let zenoh_port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    // BENCH_ZENOH=off|poses|all (default all): the Zenoh outlet's share of the cost.
+    // BENCH_ZENOH=off|poses|all|unsubscribed (default all): the Zenoh outlet's share of the
+    // cost; `unsubscribed` publishes poses and samples with no subscriber.
     let zenoh_mode = std::env::var("BENCH_ZENOH").unwrap_or_else(|_| "all".into());
-    let (zenoh_on, zenoh_samples) = (zenoh_mode != "off", zenoh_mode == "all");
+    let (zenoh_on, zenoh_samples) = (zenoh_mode != "off", zenoh_mode == "all" || zenoh_mode == "unsubscribed");
     std::fs::write(
         &config,
         format!(
-            "[outlets.lsl]\nenabled = {lsl}\n[outlets.opentrack]\nenabled = true\naddress = \"{}\"\n\
-             [outlets.osc]\nenabled = true\naddress = \"{}\"\n[outlets.file]\nfolder = \"{}\"\n\
+            "[outlets.lsl]\nenabled = {lsl}\n[outlets.opentrack]\nenabled = {opentrack_on}\naddress = \"{}\"\n\
+             [outlets.osc]\nenabled = {osc_on}\naddress = \"{}\"\n[outlets.file]\nfolder = \"{}\"\n\
              [outlets.zenoh]\nenabled = {zenoh_on}\nsamples = {zenoh_samples}\nlisten = [\"tcp/127.0.0.1:{zenoh_port}\"]\nmulticast_scouting = false\n",
             opentrack.local_addr().unwrap(),
             osc.local_addr().unwrap(),
@@ -70,7 +79,9 @@ fn main() {
     .unwrap();
     let client: ipc::ControlClient =
         ipc::control(&node, &names.outlets_control()).unwrap().client_builder().create().unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_magtrack-outlets"))
+    // BENCH_OUTLETS_BIN: another build of the service (an A/B comparison in one run).
+    let binary = std::env::var("BENCH_OUTLETS_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_magtrack-outlets").into());
+    let mut child = Command::new(binary)
         .args(["--config", config.to_str().unwrap()])
         .env("MAGTRACK_NAMESPACE", &namespace)
         .env("RUST_LOG", "warn")
@@ -83,7 +94,9 @@ fn main() {
         assert!(Instant::now() < deadline, "the outlets service did not answer");
     }
     let start_file = magtrack_wire::outlets::OutletsRequest::FileStart { name: Some("bench.csv".into()) };
-    ipc::call(&node, &client, &start_file, Duration::from_secs(2)).unwrap();
+    if file_on {
+        ipc::call(&node, &client, &start_file, Duration::from_secs(2)).unwrap();
+    }
     if lsl {
         // The LSL streams open once the rate is known: the acquisition's status says it.
         let status = ipc::status(&node, &names.acquisition_status()).unwrap().publisher_builder().create().unwrap();
@@ -99,7 +112,7 @@ fn main() {
     zc.insert_json5("listen/endpoints", "[]").unwrap();
     zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
     let zenoh_got = Arc::new(std::sync::atomic::AtomicU64::new(0));
-    let subscriber = zenoh_on.then(|| {
+    let subscriber = (zenoh_on && zenoh_mode != "unsubscribed").then(|| {
         let deadline = Instant::now() + Duration::from_secs(20);
         let session = loop {
             match zenoh::open(zc.clone()).wait() {

@@ -85,6 +85,9 @@ struct RateConfig {
     rate_hz: u32,
 }
 
+/// How often the other services' status documents are read.
+const STATUS_READ_EVERY: Duration = Duration::from_millis(50);
+
 /// Runs the outlets until `shutdown` is set.
 pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
     let settings = config.settings().map_err(|e| ConfigError::new(format!("{e:#}")))?;
@@ -129,37 +132,41 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
     let (mut acquisition_doc, mut tracker_doc) = (serde_json::Value::Null, serde_json::Value::Null);
     let status_period = Duration::from_secs_f64(1.0 / config.status_hz.clamp(0.1, 10.0));
     let mut next_status = Instant::now();
+    let mut last_status_read: Option<Instant> = None;
     while !shutdown.is_requested() {
-        let mut busy = false;
         // Poses first: their datagrams are the latency-bound ones; the samples (for Zenoh and
         // LSL's field stream) follow in the same wake.
         while let Some(sample) = poses.receive().map_err(|e| anyhow::anyhow!("receive: {e:?}"))? {
-            busy = true;
             outlets.offer(sample.payload(), &field_model, Instant::now());
         }
         while let Some(sample) = samples.receive().map_err(|e| anyhow::anyhow!("receive samples: {e:?}"))? {
-            busy = true;
             outlets.offer_sample(sample.payload(), Instant::now());
         }
-        while let Some(m) = tracker_status.receive().map_err(|e| anyhow::anyhow!("tracker status: {e:?}"))? {
-            if let Ok(doc) = m.payload().decode::<serde_json::Value>() {
-                if let Ok(s) = serde_json::from_value::<TrackerStatus>(doc.clone()) {
-                    field_model = s.field_model;
+        // The other services' statuses change seldom: read at most every STATUS_READ_EVERY
+        // (each receive also walks the port's connections).
+        if last_status_read.is_none_or(|t| t.elapsed() >= STATUS_READ_EVERY) {
+            last_status_read = Some(Instant::now());
+            while let Some(m) = tracker_status.receive().map_err(|e| anyhow::anyhow!("tracker status: {e:?}"))? {
+                if let Ok(doc) = m.payload().decode::<serde_json::Value>() {
+                    if let Ok(s) = serde_json::from_value::<TrackerStatus>(doc.clone()) {
+                        field_model = s.field_model;
+                    }
+                    tracker_doc = doc;
                 }
-                tracker_doc = doc;
             }
-        }
-        while let Some(m) = acquisition_status.receive().map_err(|e| anyhow::anyhow!("acquisition status: {e:?}"))? {
-            if let Ok(doc) = m.payload().decode::<serde_json::Value>() {
-                if let Ok(s) = serde_json::from_value::<RateInEffect>(doc.clone()) {
-                    outlets.set_rate_hz(f64::from(s.config.rate_hz));
+            while let Some(m) =
+                acquisition_status.receive().map_err(|e| anyhow::anyhow!("acquisition status: {e:?}"))?
+            {
+                if let Ok(doc) = m.payload().decode::<serde_json::Value>() {
+                    if let Ok(s) = serde_json::from_value::<RateInEffect>(doc.clone()) {
+                        outlets.set_rate_hz(f64::from(s.config.rate_hz));
+                    }
+                    acquisition_doc = doc;
                 }
-                acquisition_doc = doc;
             }
         }
         let now = Instant::now();
         while let Some(request) = server.receive().map_err(|e| anyhow::anyhow!("control: {e:?}"))? {
-            busy = true;
             let reply = match request.payload().decode::<OutletsRequest>() {
                 Ok(r) => outlets.request(r, now),
                 Err(e) => {
@@ -184,10 +191,10 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 let _ = status.send_copy(message);
             }
         }
-        if !busy {
-            let until_status = next_status.saturating_duration_since(Instant::now());
-            let _ = ipc::wait_for_wake(&wake, until_status.min(Duration::from_micros(config.poll_us)));
-        }
+        // Straight back to the wait: a pose published meanwhile left its wake pending (a second
+        // pass over every port after each pose cost more than the pose's outlets).
+        let until_status = next_status.saturating_duration_since(Instant::now());
+        let _ = ipc::wait_for_wake(&wake, until_status.min(Duration::from_micros(config.poll_us)));
     }
     outlets.close(Instant::now());
     let s = outlets.status();

@@ -492,7 +492,7 @@ impl Zenoh {
         match &self.link {
             // Enabled and not (yet) open: a pose it had to send.
             None => self.counters.dropped += 1,
-            Some(link) => self.counters.count(Some(link.put_pose(pose_json(pose)))),
+            Some(link) => self.counters.count(Some(link.put_pose(|| pose_json(pose)))),
         }
     }
 
@@ -500,7 +500,7 @@ impl Zenoh {
         if !self.settings.samples {
             return;
         }
-        match self.link.as_ref().map(|l| l.put_sample(sample_json(sample))) {
+        match self.link.as_ref().map(|l| l.put_sample(|| sample_json(sample))) {
             None => self.counters.samples_dropped += 1,
             Some(None) => {}
             Some(Some(Ok(()))) => self.counters.samples_sent += 1,

@@ -27,7 +27,8 @@ pub struct PoseFile {
 
 /// One CSV record as text, with its line end.
 fn encode(record: &[impl AsRef<[u8]>]) -> std::io::Result<Vec<u8>> {
-    let mut out = csv::Writer::from_writer(Vec::with_capacity(512));
+    // A small buffer: the default 8 KiB, allocated 200 times a second, was most of a row's cost.
+    let mut out = csv::WriterBuilder::new().buffer_capacity(1024).from_writer(Vec::with_capacity(1024));
     out.write_record(record)?;
     out.into_inner().map_err(|e| std::io::Error::other(e.to_string()))
 }

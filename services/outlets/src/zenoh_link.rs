@@ -1,6 +1,7 @@
 //! A Zenoh session that publishes the poses and samples (JSON, as on the WebSocket) and answers
 //! the status queryable with the last system status it was given.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use magtrack_wire::outlets::{ZenohMode, ZenohSettings};
@@ -31,11 +32,57 @@ impl ZenohKeys {
     }
 }
 
+/// A publisher and whether a subscriber matches its key (kept by a matching listener).
+struct Outlet {
+    publisher: Publisher<'static>,
+    matched: Arc<AtomicBool>,
+}
+
+impl Outlet {
+    fn declare(session: &zenoh::Session, key: &str) -> Result<Self, String> {
+        let publisher = session
+            .declare_publisher(key.to_owned())
+            .encoding(Encoding::APPLICATION_JSON)
+            // A slow network drops poses (counted by their subscribers' gaps) rather than
+            // hold up the others.
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| format!("zenoh: cannot declare {key}: {}", reason(e)))?;
+        let matched = Arc::new(AtomicBool::new(false));
+        let flag = matched.clone();
+        publisher
+            .matching_listener()
+            .callback(move |status| flag.store(status.matching(), Ordering::Relaxed))
+            .background()
+            .wait()
+            .map_err(|e| format!("zenoh: cannot watch the subscribers of {key}: {}", reason(e)))?;
+        let outlet = Self { publisher, matched };
+        outlet.refresh();
+        Ok(outlet)
+    }
+
+    /// Reads the matching status afresh (the listener only tells changes); whether it matches.
+    fn refresh(&self) -> bool {
+        let matching = self.publisher.matching_status().wait().map(|m| m.matching()).unwrap_or(true);
+        self.matched.store(matching, Ordering::Relaxed);
+        matching
+    }
+
+    /// Publishes `json()`, encoded only when a subscriber wants it: with none, Zenoh would drop
+    /// it anyway, and the JSON was most of the cost of an unwatched outlet.
+    fn put(&self, json: impl FnOnce() -> String) -> Result<(), String> {
+        if !self.matched.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        self.publisher.put(json()).wait().map_err(|e| format!("zenoh put: {}", reason(e)))
+    }
+}
+
 /// An open session and its declarations; dropping it closes the session (which can take a
 /// while: drop it off the poses' thread).
 pub struct ZenohLink {
-    poses: Publisher<'static>,
-    samples: Option<Publisher<'static>>,
+    poses: Outlet,
+    samples: Option<Outlet>,
     _status: Queryable<()>,
     session: zenoh::Session,
 }
@@ -82,18 +129,8 @@ impl ZenohLink {
         let session = zenoh::open(config(settings)?)
             .wait()
             .map_err(|e| format!("zenoh: cannot open a session: {}", reason(e)))?;
-        let publisher = |key: &str| {
-            session
-                .declare_publisher(key.to_owned())
-                .encoding(Encoding::APPLICATION_JSON)
-                // A slow network drops poses (counted by their subscribers' gaps) rather than
-                // hold up the others.
-                .congestion_control(CongestionControl::Drop)
-                .wait()
-                .map_err(|e| format!("zenoh: cannot declare {key}: {}", reason(e)))
-        };
-        let poses = publisher(&keys.poses)?;
-        let samples = if settings.samples { Some(publisher(&keys.samples)?) } else { None };
+        let poses = Outlet::declare(&session, &keys.poses)?;
+        let samples = if settings.samples { Some(Outlet::declare(&session, &keys.samples)?) } else { None };
         let status_key = keys.status.clone();
         let queryable = session
             .declare_queryable(keys.status.clone())
@@ -108,19 +145,22 @@ impl ZenohLink {
         Ok(Self { poses, samples, _status: queryable, session })
     }
 
-    /// Publishes a pose's JSON.
-    pub fn put_pose(&self, json: String) -> Result<(), String> {
-        self.poses.put(json).wait().map_err(|e| format!("zenoh put: {}", reason(e)))
+    /// Publishes a pose's JSON (made only if a subscriber matches).
+    pub fn put_pose(&self, json: impl FnOnce() -> String) -> Result<(), String> {
+        self.poses.put(json)
     }
 
-    /// Publishes a sample's JSON, if samples are published.
-    pub fn put_sample(&self, json: String) -> Option<Result<(), String>> {
-        self.samples.as_ref().map(|p| p.put(json).wait().map_err(|e| format!("zenoh put: {}", reason(e))))
+    /// Publishes a sample's JSON (made only if a subscriber matches), if samples are published.
+    pub fn put_sample(&self, json: impl FnOnce() -> String) -> Option<Result<(), String>> {
+        self.samples.as_ref().map(|p| p.put(json))
     }
 
     /// Whether a subscriber matches the poses' key, and the peers and routers connected.
     pub fn reach(&self) -> (bool, usize, usize) {
-        let matching = self.poses.matching_status().wait().map(|m| m.matching()).unwrap_or(false);
+        let matching = self.poses.refresh();
+        if let Some(samples) = &self.samples {
+            samples.refresh();
+        }
         let info = self.session.info();
         (matching, info.peers_zid().wait().count(), info.routers_zid().wait().count())
     }
