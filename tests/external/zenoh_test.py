@@ -1,8 +1,9 @@
 """eclipse-zenoh (PyPI) against a running `magtrack up`: the Zenoh outlet is enabled through the
 REST API as a peer listening on a loopback port; a subscriber in this process (another Zenoh
 session, another process than magtrack's) receives magtrack/<namespace>/poses and …/samples
-for 10 s with no gap in `seq`, and the status queryable answers. Prints one line per check;
-exit 1 on failure.
+for 10 s with no gap in `seq`, and the status queryable answers; then the outlet as a client of
+a router (a Zenoh session in router mode) reaches a client subscriber of that router with no
+gap. Prints one line per check; exit 1 on failure.
 
 usage: zenoh_test.py URL TOKEN NAMESPACE
 """
@@ -35,6 +36,50 @@ def gaps(seqs):
 
 def zenoh_state(url, token):
     return next(o for o in api(url, token, "GET", "/outlets")["outlets"] if o["name"] == "zenoh")
+
+
+def client_config(mode, endpoint, listen=False):
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("listen/endpoints" if listen else "connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def through_a_router(url, token, key):
+    """The README's way to many consumers: a router (a Zenoh session in router mode, as zenohd
+    is), the outlet its client, and a client subscriber of the router: 5 s of poses, no gap.
+    (The outlet publishes only while a subscriber matches, which here it learns via the router.)"""
+    router_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    failures, seqs, lock = [], [], threading.Lock()
+
+    def on_pose(sample):
+        with lock:
+            seqs.append(json.loads(sample.payload.to_string())["seq"])
+
+    with zenoh.open(client_config("router", router_endpoint, listen=True)):
+        state = api(url, token, "PUT", "/outlets/zenoh", {
+            "enabled": True, "mode": "client", "connect": [router_endpoint], "listen": [],
+            "multicast_scouting": False, "samples": True,
+        })
+        with zenoh.open(client_config("client", router_endpoint)) as session:
+            sub = session.declare_subscriber(key + "poses", on_pose)
+            deadline = time.monotonic() + 15
+            while time.monotonic() < deadline and "subscribers matched" not in state["target"]:
+                time.sleep(0.2)
+                state = zenoh_state(url, token)
+            with lock:
+                seqs.clear()
+            time.sleep(5)
+            sub.undeclare()
+    with lock:
+        got = list(seqs)
+    missing, backwards = gaps(got)
+    print(f"through a router: outlet {state['target']}; client subscriber {len(got)} poses in 5 s, "
+          f"{missing} missing, {backwards} not increasing")
+    if len(got) < 750 or missing or backwards:
+        failures.append("through a router: fewer than 750 poses in 5 s, or a gap")
+    return failures
 
 
 def main():
@@ -111,6 +156,7 @@ def main():
         zen = next(o for o in status["outlets"]["outlets"] if o["name"] == "zenoh")
         print(f"zenoh status queryable: acquisition {status['acquisition'].get('measured_rate_hz')} Sa/s, "
               f"zenoh outlet sent {zen['sent']} poses, {zen['samples_sent']} samples, dropped {zen['dropped']}")
+    failures += through_a_router(url, token, key)
     off = api(url, token, "PUT", "/outlets/zenoh", {"enabled": False})
     if off["enabled"]:
         failures.append("the outlet did not turn off")
