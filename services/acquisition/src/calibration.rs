@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::Context;
 use magtrack_board::SENSORS;
 use magtrack_physics::calibration::{
-    COVERAGE_BINS, CalibrationFit, CalibrationOptions, Directions, SensorCorrection, calibrate,
+    COVERAGE_BINS, CalibrationFit, CalibrationOptions, Directions, SensorCorrection, calibrate, check_correction,
 };
 use magtrack_physics::{Mat3, Vec3};
 use serde::{Deserialize, Serialize};
@@ -24,18 +24,85 @@ pub const FORMAT: &str = "magtrack-calibration";
 pub const MAX_SESSION_SAMPLES: usize = 100_000;
 
 /// One sensor in the document: `corrected = matrix · (raw − offset_ut)`, matrix row-major.
+/// Its schema states each value's range alone, from the constants `from_doc` checks with
+/// (`magtrack_physics::calibration::{MAX_OFFSET_UT, GAIN, MAX_CONDITION}`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SensorDoc {
-    /// Sensor index.
+    /// Sensor index, 0–7, each once.
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::index))]
     pub index: usize,
     /// Offset, µT.
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::offset))]
     pub offset_ut: [f64; 3],
     /// Rows of the correction matrix.
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::matrix))]
     pub matrix: [[f64; 3]; 3],
+}
+
+/// The ranges of a sensor's values alone. An entry of the matrix is at most its largest
+/// singular value in size, so within ±`GAIN.end()`; the gains (singular values) and the
+/// condition number span the whole matrix: in the description.
+#[cfg(feature = "openapi")]
+mod schema {
+    use magtrack_physics::calibration::{GAIN, MAX_CONDITION, MAX_OFFSET_UT};
+    use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, Schema, Type};
+
+    fn three(item: Schema, what: String) -> Schema {
+        ArrayBuilder::new()
+            .items(utoipa::openapi::RefOr::T(item))
+            .min_items(Some(3))
+            .max_items(Some(3))
+            .description(Some(what))
+            .into()
+    }
+    fn number(bound: f64) -> Schema {
+        ObjectBuilder::new().schema_type(Type::Number).minimum(Some(-bound)).maximum(Some(bound)).into()
+    }
+    pub fn index() -> Schema {
+        let last = magtrack_board::SENSORS - 1;
+        ObjectBuilder::new()
+            .schema_type(Type::Integer)
+            .minimum(Some(0))
+            .maximum(Some(last))
+            .description(Some(format!("Sensor index, 0–{last}, each once")))
+            .into()
+    }
+    pub fn offset() -> Schema {
+        three(number(MAX_OFFSET_UT), format!("Offset, µT, each axis within ±{MAX_OFFSET_UT}"))
+    }
+    pub fn matrix() -> Schema {
+        let (lo, hi) = (GAIN.start(), GAIN.end());
+        let row = three(number(*hi), "A row".into());
+        three(
+            row,
+            format!(
+                "Rows of the correction matrix: its gains (singular values) {lo}–{hi}, its condition number at most {MAX_CONDITION}, so every entry within ±{hi}"
+            ),
+        )
+    }
+    pub fn sensors() -> Schema {
+        let n = magtrack_board::SENSORS;
+        ArrayBuilder::new()
+            .items(utoipa::openapi::Ref::from_schema_name("SensorDoc"))
+            .min_items(Some(n))
+            .max_items(Some(n))
+            .description(Some(format!("One per sensor, {n}, indices 0–{} each once", n - 1)))
+            .into()
+    }
+}
+
+#[cfg(feature = "openapi")]
+fn schema_format() -> utoipa::openapi::schema::Schema {
+    utoipa::openapi::schema::ObjectBuilder::new()
+        .schema_type(utoipa::openapi::schema::Type::String)
+        .enum_values(Some([FORMAT]))
+        .into()
 }
 
 /// Quality figures.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Quality {
     /// RMS of |B| about its mean before, µT.
     pub rms_before_ut: f64,
@@ -53,12 +120,16 @@ pub struct Quality {
     pub samples: usize,
 }
 
-/// The calibration document (JSON).
+/// The calibration document (JSON), as `PUT /api/v1/calibration` takes it and `from_doc`
+/// checks it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct CalibrationDoc {
     /// "magtrack-calibration".
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema_format))]
     pub format: String,
     /// 1.
+    #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 1))]
     pub version: u32,
     /// RFC 3339 UTC.
     pub created_utc: String,
@@ -67,6 +138,7 @@ pub struct CalibrationDoc {
     #[serde(default)]
     pub frame: Option<String>,
     /// Per sensor.
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::sensors))]
     pub sensors: Vec<SensorDoc>,
     /// Quality figures (absent for hand-made documents).
     #[serde(default)]
@@ -118,7 +190,8 @@ pub struct Calibration {
 }
 
 impl Calibration {
-    /// Checks a document: format, version, one entry per sensor 0–7, finite invertible matrices.
+    /// Checks a document: format, version, one entry per sensor 0–7, and every sensor's
+    /// correction within the physical limits (`magtrack_physics::calibration::check_correction`).
     pub fn from_doc(doc: CalibrationDoc) -> Result<Calibration, String> {
         if doc.format != FORMAT {
             return Err(format!("format {:?}; expected {FORMAT:?}", doc.format));
@@ -138,17 +211,11 @@ impl Calibration {
             seen[s.index] = true;
             let m = &s.matrix;
             let matrix = Mat3::new(m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2]);
-            let offset = Vec3::from(s.offset_ut);
-            // Invertible: |det| ≥ 1e-6 and finite (entries of 1e200 overflow it to inf, which
-            // `< 1e-6` let through), and a finite inverse.
-            let det = matrix.determinant();
-            let invertible = det.is_finite()
-                && det.abs() >= 1e-6
-                && matrix.try_inverse().is_some_and(|inv| inv.iter().all(|v| v.is_finite()));
-            if matrix.iter().chain(offset.iter()).any(|v| !v.is_finite()) || !invertible {
-                return Err(format!("sensor {}: matrix or offset not finite or not invertible", s.index));
-            }
-            corrections[s.index] = SensorCorrection { offset_ut: offset, matrix };
+            let correction = SensorCorrection { offset_ut: Vec3::from(s.offset_ut), matrix };
+            // Finite, offsets within the sensors' range, gains and condition number physical
+            // (so invertible, with a finite inverse).
+            check_correction(&correction).map_err(|e| format!("sensor {}: {e}", s.index))?;
+            corrections[s.index] = correction;
         }
         Ok(Calibration { doc, corrections })
     }
@@ -285,6 +352,55 @@ mod tests {
         let mut bad = doc;
         bad.sensors[3].matrix = [[1e200, 0.0, 0.0], [0.0, 1e200, 0.0], [0.0, 0.0, 1.0]];
         assert!(Calibration::from_doc(bad).unwrap_err().contains("sensor 3"));
+    }
+
+    /// Issue 15: invertible is not enough. An ill-conditioned matrix (det 1, so accepted by an
+    /// invertibility check) or an offset beyond the sensors' range is no calibration of a
+    /// magnetometer: refused, naming the sensor and the limit; the limits themselves pass.
+    #[test]
+    fn calibrations_are_held_to_physical_limits() {
+        use magtrack_physics::calibration::{GAIN, MAX_CONDITION, MAX_OFFSET_UT};
+        let doc = |matrix: [[f64; 3]; 3], offset_ut: [f64; 3]| CalibrationDoc {
+            format: FORMAT.into(),
+            version: 1,
+            created_utc: rfc3339(0),
+            frame: None,
+            sensors: (0..8)
+                .map(|index| {
+                    if index == 5 {
+                        SensorDoc { index, offset_ut, matrix }
+                    } else {
+                        SensorDoc {
+                            index,
+                            offset_ut: [0.0; 3],
+                            matrix: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                        }
+                    }
+                })
+                .collect(),
+            quality: None,
+        };
+        let diag = |a: f64, b: f64, c: f64| [[a, 0.0, 0.0], [0.0, b, 0.0], [0.0, 0.0, c]];
+        // At the limits: accepted.
+        assert_eq!(MAX_CONDITION, 3.0);
+        Calibration::from_doc(doc(diag(1.5, 0.5, 1.0), [MAX_OFFSET_UT, -MAX_OFFSET_UT, 0.0])).unwrap();
+        Calibration::from_doc(doc(diag(*GAIN.end(), 1.0, 1.0), [0.0; 3])).unwrap();
+        // A real calibration's kind: gains 0.97–1.03, a rotation of a few degrees, 20 µT offsets.
+        let (s, c) = 0.05_f64.sin_cos();
+        Calibration::from_doc(doc([[1.03 * c, -s, 0.0], [s, 0.97 * c, 0.0], [0.0, 0.0, 1.01]], [20.0, -15.0, 8.0]))
+            .unwrap();
+        for (matrix, offset, says) in [
+            (diag(1e3, 1e-3, 1.0), [0.0; 3], "gains"),
+            (diag(1.9, 0.6, 1.0), [0.0; 3], "condition number"),
+            (diag(0.4, 0.4, 0.4), [0.0; 3], "gains"),
+            (diag(2.1, 2.1, 2.1), [0.0; 3], "gains"),
+            ([[1.0, 1.0, 0.0], [1.0, 1.0 + 1e-9, 0.0], [0.0, 0.0, 1.0]], [0.0; 3], "gains"),
+            (diag(1.0, 1.0, 1.0), [0.0, 501.0, 0.0], "offset_ut 501"),
+            (diag(1.0, 1.0, 1.0), [f64::NAN, 0.0, 0.0], "not finite"),
+        ] {
+            let e = Calibration::from_doc(doc(matrix, offset)).unwrap_err();
+            assert!(e.contains("sensor 5") && e.contains(says), "{matrix:?} {offset:?}: {e}");
+        }
     }
 
     #[test]

@@ -46,7 +46,6 @@ use tower::limit::GlobalConcurrencyLimitLayer;
 use tower_http::cors::CorsLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::trace::TraceLayer;
-use utoipa::OpenApi;
 use utoipa_swagger_ui::SwaggerUi;
 
 pub use crate::bridge::Bridge;
@@ -210,7 +209,7 @@ pub fn app(state: AppState) -> Router {
     Router::new()
         .merge(short)
         .merge(long)
-        .merge(SwaggerUi::new("/api/docs").url("/api/openapi.json", api::ApiDoc::openapi()))
+        .merge(SwaggerUi::new("/api/docs").external_url_unchecked("/api/openapi.json", api::openapi::document()))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), auth::require_token))

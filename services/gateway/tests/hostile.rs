@@ -68,7 +68,7 @@ async fn a_body_beyond_a_control_message_is_413_naming_the_limit() {
             let mut doc = if format == "magtrack-structure" {
                 structure(SHIPPED)
             } else {
-                json!({"format": format, "version": 1})
+                common::fakes::calibration_doc(format)
             };
             doc["method"] = json!("x".repeat(filler));
             let (st, body, _) = raw(&s.app, put(path, doc.to_string())).await;

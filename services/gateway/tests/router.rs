@@ -18,7 +18,7 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("POST", "/api/v1/acquisition/stop", None),
         ("POST", "/api/v1/calibration/start", None),
         ("POST", "/api/v1/calibration/finish", None),
-        ("PUT", "/api/v1/calibration", Some(json!({"format": "magtrack-calibration", "version": 1}))),
+        ("PUT", "/api/v1/calibration", Some(fakes::calibration_doc("put"))),
         ("DELETE", "/api/v1/calibration", None),
         ("POST", "/api/v1/recordings/start", Some(json!({"name": "a.mtrec"}))),
         ("POST", "/api/v1/recordings/stop", None),
@@ -516,4 +516,196 @@ async fn outlets_are_set_checked_and_their_files_download() {
         schemas["OscSettings"]["properties"]["pitch_yaw_address"]["pattern"],
         magtrack_wire::outlets::OSC_ADDRESS_PATTERN
     );
+}
+
+/// The value of a link's runtime expression (`$response.body`, `$response.body#/pointer`,
+/// `$request.body#/pointer`), or of an object of them, after a request `request` answered
+/// `response`; a literal is itself.
+fn link_value(expression: &Value, request: &Value, response: &Value) -> Value {
+    match expression {
+        Value::String(s) if s.starts_with('$') => {
+            let (source, pointer) = s.split_once('#').unwrap_or((s, ""));
+            let body = match source {
+                "$response.body" => response,
+                "$request.body" => request,
+                other => panic!("expression {other} not handled here"),
+            };
+            body.pointer(pointer).cloned().unwrap_or_else(|| panic!("{s}: nothing at {pointer} in {body}"))
+        }
+        Value::Object(m) => m.iter().map(|(k, v)| (k.clone(), link_value(v, request, response))).collect(),
+        other => other.clone(),
+    }
+}
+
+/// Issue 15 (stateful phase): the create → read/stop/delete flows are OpenAPI links of the
+/// document — each link's target exists and takes the parameters the link gives — and they
+/// work: a link followed against the fakes, with the values its expressions take from the
+/// real replies, reaches its target (200, or 202 for a refinement). Fails if the links go.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openapi_links_state_the_flows_and_they_work() {
+    let s = setup(true);
+    let app = &s.app;
+    let (_, doc) = call(app, "GET", "/api/openapi.json", None, None).await;
+    // operationId → (method, path, operation).
+    let mut operations = std::collections::BTreeMap::new();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            if let Some(id) = op["operationId"].as_str() {
+                operations.insert(id.to_owned(), (method.to_uppercase(), path.clone(), op.clone()));
+            }
+        }
+    }
+    let link_of = |from: &str, status: &str, name: &str| -> Value {
+        let (_, _, op) = &operations[from];
+        op["responses"][status]["links"][name].clone()
+    };
+    // Every link of the table is in the document; its target exists and has its parameters.
+    let table = magtrack_gateway::api::openapi::links();
+    assert!(table.len() >= 30, "{} links", table.len());
+    for l in &table {
+        let link = link_of(l.from, l.status, l.name);
+        assert_eq!(link["operationId"], l.to, "{}.{}: {link}", l.from, l.name);
+        let (_, path, target) = &operations[l.to];
+        for (name, _) in l.parameters {
+            assert!(path.contains(&format!("{{{name}}}")), "{}.{}: {path} has no {name}", l.from, l.name);
+            let declared = target["parameters"].as_array().is_some_and(|ps| ps.iter().any(|p| p["name"] == *name));
+            assert!(declared, "{}.{}: {} declares no {name}", l.from, l.name, l.to);
+        }
+        assert!(
+            l.body.is_none() || target.get("requestBody").is_some(),
+            "{}.{}: {} takes no body",
+            l.from,
+            l.name,
+            l.to
+        );
+    }
+    // The flows the API offers, named here so that dropping one from the table fails.
+    for (from, status, name, to) in [
+        ("recording_start", "200", "DownloadRecording", "recording_download"),
+        ("recording_start", "200", "StopRecording", "recording_stop"),
+        ("recording_stop", "200", "DownloadRecording", "recording_download"),
+        ("recording_stop", "200", "RefineRecording", "refine_start"),
+        ("recordings", "200", "DownloadRecording", "recording_download"),
+        ("refine_start", "202", "RefineProgress", "refine_status"),
+        ("refine_start", "202", "CancelRefinement", "refine_cancel"),
+        ("calibration_start", "200", "SessionProgress", "status"),
+        ("calibration_start", "200", "CancelSession", "calibration_cancel"),
+        ("calibration_start", "200", "FinishSession", "calibration_finish"),
+        ("calibration_finish", "200", "InstallCalibration", "calibration_put"),
+        ("calibration_put", "200", "RemoveCalibration", "calibration_delete"),
+        ("identify", "200", "CancelIdentify", "cancel_identify"),
+        ("identify", "200", "InstallStructure", "put_structure"),
+        ("set_gaze", "200", "ClearGazeReference", "clear_gaze"),
+        ("file_start", "200", "DownloadFile", "download"),
+        ("file_start", "200", "StopFile", "file_stop"),
+        ("files", "200", "DownloadFile", "download"),
+        ("get_filter", "200", "SetFilter", "put_filter"),
+        ("get_mode", "200", "SetMode", "put_mode"),
+        ("get_config", "200", "SetConfig", "put_config"),
+        ("get_outlets", "200", "SetOpentrack", "put_opentrack"),
+    ] {
+        assert_eq!(link_of(from, status, name)["operationId"], to, "{from} {status} {name}");
+    }
+
+    // Followed, in this order: (source operation, its body, link, the status its target answers).
+    let flows: Vec<(&str, Option<Value>, &str, StatusCode)> = vec![
+        ("recording_start", Some(json!({"name": "l.mtrec"})), "DownloadRecording", StatusCode::OK),
+        ("recording_stop", None, "DownloadRecording", StatusCode::OK),
+        ("recording_start", None, "StopRecording", StatusCode::OK),
+        ("recording_start", Some(json!({"name": "m.mtrec"})), "ListRecordings", StatusCode::OK),
+        ("recording_stop", None, "RefineRecording", StatusCode::ACCEPTED),
+        ("refine_status", None, "InstallRefinement", StatusCode::CONFLICT),
+        ("recordings", None, "DownloadRecording", StatusCode::OK),
+        ("calibration_start", None, "CancelSession", StatusCode::OK),
+        ("calibration_start", None, "SessionProgress", StatusCode::OK),
+        ("calibration_finish", None, "InstallCalibration", StatusCode::OK),
+        ("calibration_put", Some(fakes::calibration_doc("put")), "RemoveCalibration", StatusCode::OK),
+        ("identify", Some(json!({"samples": 10})), "InstallStructure", StatusCode::OK),
+        ("file_start", Some(json!({"name": "f.csv"})), "DownloadFile", StatusCode::OK),
+        ("file_stop", None, "ListFiles", StatusCode::OK),
+        ("files", None, "DownloadFile", StatusCode::OK),
+        ("get_filter", None, "SetFilter", StatusCode::OK),
+        ("get_mode", None, "SetMode", StatusCode::OK),
+        ("get_config", None, "SetConfig", StatusCode::OK),
+        ("get_outlets", None, "SetLsl", StatusCode::OK),
+        ("get_outlets", None, "SetOpentrack", StatusCode::OK),
+        ("get_outlets", None, "SetOsc", StatusCode::OK),
+        ("get_outlets", None, "SetZenoh", StatusCode::OK),
+    ];
+    for (from, body, name, expected) in flows {
+        let (method, path, op) = &operations[from];
+        let (st, response) = call(app, method, path, body.clone(), Some(TOKEN)).await;
+        assert!(st.is_success(), "{method} {path}: {st} {response}");
+        let link = link_of(from, st.as_str(), name);
+        assert!(link.is_object(), "{from} {st}: no link {name}: {}", op["responses"][st.as_str()]);
+        let request = body.unwrap_or(Value::Null);
+        let (target_method, target_path, _) = &operations[link["operationId"].as_str().unwrap()];
+        let mut uri = target_path.clone();
+        for (param, expression) in link["parameters"].as_object().into_iter().flatten() {
+            let value = link_value(expression, &request, &response);
+            uri = uri.replace(&format!("{{{param}}}"), value.as_str().unwrap());
+        }
+        let target_body = link.get("requestBody").map(|b| link_value(b, &request, &response));
+        let (st, v) = call(app, target_method, &uri, target_body, Some(TOKEN)).await;
+        assert_eq!(st, expected, "{from} → {name}: {target_method} {uri}: {v}");
+    }
+    // What the links carried arrived: the calibration the finish returned is installed, then removed.
+    let (_, v) = call(app, "GET", "/api/v1/calibration", None, None).await;
+    assert_eq!(v, Value::Null, "removed by RemoveCalibration: {v}");
+}
+
+/// Issue 15 (schemathesis: "mostly rejected generated data"): each structure entry's and each
+/// calibration value's range alone is in the schema, from the constants the rules use
+/// (`magtrack_physics::structure::check_plausible`, `calibration::check_correction`); and an
+/// ill-conditioned calibration (invertible: det 1) is refused here, naming the sensor and the
+/// limit, without being relayed.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_document_ranges_are_the_rules_constants() {
+    use magtrack_physics::calibration::{GAIN, MAX_CONDITION, MAX_OFFSET_UT};
+    use magtrack_physics::structure::{MIN_NON_COPLANARITY, STRUCTURE_MOMENT_MAM2 as M, STRUCTURE_SEPARATION_MM as D};
+    let s = setup(true);
+    let (_, doc) = call(&s.app, "GET", "/api/openapi.json", None, None).await;
+    let schemas = &doc["components"]["schemas"];
+    let body =
+        &doc["paths"]["/api/v1/tracker/structure"]["put"]["requestBody"]["content"]["application/json"]["schema"];
+    assert_eq!(body["$ref"], "#/components/schemas/StructureFile", "{body}");
+    let props = &schemas["StructureFile"]["properties"];
+    let range = |p: &Value| (p["minimum"].as_f64(), p["maximum"].as_f64());
+    for (field, lo, hi) in [
+        ("r11_mam2", *M.start(), *M.end()),
+        ("r12_mm", -D.end(), *D.end()),
+        ("r22_mm", MIN_NON_COPLANARITY * D.start(), *D.end()),
+        ("r13_mam2", -M.end(), *M.end()),
+        ("r23_mam2", -M.end(), *M.end()),
+        ("r33_mam2", -M.end(), *M.end()),
+    ] {
+        assert_eq!(range(&props[field]), (Some(lo), Some(hi)), "{field}: {}", props[field]);
+    }
+    let required: Vec<&str> =
+        schemas["StructureFile"]["required"].as_array().unwrap().iter().filter_map(Value::as_str).collect();
+    assert!(required.contains(&"r33_mam2") && required.contains(&"format"), "{required:?}");
+
+    let body = &doc["paths"]["/api/v1/calibration"]["put"]["requestBody"]["content"]["application/json"]["schema"];
+    assert_eq!(body["$ref"], "#/components/schemas/CalibrationDoc", "{body}");
+    let sensors = &schemas["CalibrationDoc"]["properties"]["sensors"];
+    assert_eq!((sensors["minItems"].as_u64(), sensors["maxItems"].as_u64()), (Some(8), Some(8)), "{sensors}");
+    let sensor = &schemas["SensorDoc"]["properties"];
+    assert_eq!(range(&sensor["offset_ut"]["items"]), (Some(-MAX_OFFSET_UT), Some(MAX_OFFSET_UT)), "{sensor}");
+    assert_eq!(range(&sensor["matrix"]["items"]["items"]), (Some(-GAIN.end()), Some(*GAIN.end())), "{sensor}");
+    assert_eq!(range(&sensor["index"]), (Some(0.0), Some(7.0)), "{sensor}");
+    let text = sensor["matrix"]["description"].as_str().unwrap();
+    assert!(text.contains(&format!("at most {MAX_CONDITION}")), "{text}");
+
+    let mut cal = fakes::calibration_doc("ill");
+    cal["sensors"][2]["matrix"] = json!([[1000.0, 0.0, 0.0], [0.0, 0.001, 0.0], [0.0, 0.0, 1.0]]);
+    let (st, v) = call(&s.app, "PUT", "/api/v1/calibration", Some(cal), Some(TOKEN)).await;
+    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "sensor 2: matrix gains");
+    let mut cal = fakes::calibration_doc("offset");
+    cal["sensors"][6]["offset_ut"] = json!([0.0, 0.0, 600.0]);
+    let (st, v) = call(&s.app, "PUT", "/api/v1/calibration", Some(cal), Some(TOKEN)).await;
+    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "sensor 6: offset_ut 600");
+    let relayed = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
+    assert!(!relayed.iter().any(|r| r["op"] == "calibration_load"), "{relayed:?}");
+    let (st, v) = call(&s.app, "PUT", "/api/v1/calibration", Some(fakes::calibration_doc("ok")), Some(TOKEN)).await;
+    assert_eq!((st, &v["id"]), (StatusCode::OK, &json!("ok")), "{v}");
 }

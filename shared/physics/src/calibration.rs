@@ -40,6 +40,48 @@ impl SensorCorrection {
     }
 }
 
+/// The largest hard-iron offset a calibration may have, per axis, µT: the sensors' widest
+/// full-scale range (±500 µT, `magtrack_wire::control::RANGES_UT`). A uniform field read with a
+/// larger offset saturates the axis (|B| ≈ 50 µT on Earth), so no measurement yields one.
+pub const MAX_OFFSET_UT: f64 = 500.0;
+/// The gains a correction matrix may apply, its singular values: the nominal conversion is in
+/// µT already, and a calibration corrects what a magnetometer and the board do to it — axis
+/// gain errors of a few %, soft iron of some 10 % (the simulator's worst board: 1 ± 0.5) — not
+/// a factor of 2.
+pub const GAIN: std::ops::RangeInclusive<f64> = 0.5..=2.0;
+/// The largest condition number (σmax / σmin) of a correction matrix: its axes' gains differ
+/// at most 3× (the simulator's worst board, gains 0.5 and 1.5, needs 3). An invertible but
+/// ill-conditioned matrix (diag(1e6, 1e-6, 1)) makes noise on one axis a huge error on another.
+pub const MAX_CONDITION: f64 = 3.0;
+
+/// Checks one sensor's correction against the physical limits: finite, every offset
+/// component within ±`MAX_OFFSET_UT`, the matrix's singular values within `GAIN` and its
+/// condition number at most `MAX_CONDITION` (so invertible). The acquisition applies it to
+/// every calibration document (`PUT /api/v1/calibration`, its `--calibration` file, a
+/// refinement composed with the board's).
+pub fn check_correction(c: &SensorCorrection) -> Result<(), String> {
+    if c.matrix.iter().chain(c.offset_ut.iter()).any(|v| !v.is_finite()) {
+        return Err("matrix or offset_ut not finite".into());
+    }
+    if let Some(o) = c.offset_ut.iter().find(|o| o.abs() > MAX_OFFSET_UT) {
+        return Err(format!("offset_ut {o} µT given; allowed within ±{MAX_OFFSET_UT} µT per axis"));
+    }
+    let sv = c.matrix.singular_values();
+    let (lo, hi) = (sv.min(), sv.max());
+    if !(GAIN.contains(&lo) && GAIN.contains(&hi)) {
+        return Err(format!(
+            "matrix gains (singular values) {lo:.4}–{hi:.4} given; allowed {}–{}",
+            GAIN.start(),
+            GAIN.end()
+        ));
+    }
+    let condition = hi / lo;
+    if !(condition <= MAX_CONDITION) {
+        return Err(format!("matrix condition number {condition:.3} given; allowed at most {MAX_CONDITION}"));
+    }
+    Ok(())
+}
+
 /// Thresholds of a calibration.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CalibrationOptions {

@@ -125,24 +125,35 @@ impl Structure {
 }
 
 /// The structure as a JSON document (`magtrack-structure`, version 1), entries named with units.
+/// Its schema gives each entry the range `check_plausible` implies for it alone (from the same
+/// constants); the rules across entries (|D|, |m2|, not coplanar) are in the descriptions.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct StructureFile {
     /// Always "magtrack-structure".
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::format))]
     pub format: String,
     /// Format version, 1.
+    #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 1))]
     pub version: u32,
     /// R11 = |m1|, mA·m².
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::r11))]
     pub r11_mam2: f64,
     /// R12 = D·ξ, mm.
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::r12))]
     pub r12_mm: f64,
     /// R22 = D·η, mm.
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::r22))]
     pub r22_mm: f64,
     /// R13 = m2·ξ, mA·m².
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::r13))]
     pub r13_mam2: f64,
     /// R23 = m2·η, mA·m².
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::r23))]
     pub r23_mam2: f64,
     /// R33 = m2·ζ, mA·m² (negative for a left-handed triplet).
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::r33))]
     pub r33_mam2: f64,
     /// How ⟨R⟩ was obtained ("median", "mean", "configured"), if known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -204,6 +215,57 @@ pub const STRUCTURE_SEPARATION_MM: RangeInclusive<f64> = 0.5..=200.0;
 /// The least sin∠(m1, D) and |cos γ| (m2 out of the plane of m1 and D): a (nearly) coplanar
 /// triplet has no orientation to fit. The configured assembly's α and γ are held to it too.
 pub const MIN_NON_COPLANARITY: f64 = 1e-3;
+
+/// Each entry's range alone, as `check_plausible` implies it from `STRUCTURE_MOMENT_MAM2`,
+/// `STRUCTURE_SEPARATION_MM` and `MIN_NON_COPLANARITY`: r11 = |m1| is the moment range; r12 and
+/// r22 are components of D (|r12| ≤ |D|, and r22 ≥ 0.001 |D| > 0); r13, r23, r33 of m2.
+#[cfg(feature = "openapi")]
+mod schema {
+    use utoipa::openapi::schema::{ObjectBuilder, Schema, Type};
+
+    use super::{MIN_NON_COPLANARITY, STRUCTURE_FORMAT, STRUCTURE_MOMENT_MAM2, STRUCTURE_SEPARATION_MM};
+
+    fn number(lo: f64, hi: f64, what: &str) -> Schema {
+        ObjectBuilder::new()
+            .schema_type(Type::Number)
+            .minimum(Some(lo))
+            .maximum(Some(hi))
+            .description(Some(format!("{what}; alone {lo}–{hi}")))
+            .into()
+    }
+    pub fn format() -> Schema {
+        ObjectBuilder::new().schema_type(Type::String).enum_values(Some([STRUCTURE_FORMAT])).into()
+    }
+    pub fn r11() -> Schema {
+        let m = &STRUCTURE_MOMENT_MAM2;
+        number(*m.start(), *m.end(), "R11 = |m1|, mA·m²")
+    }
+    pub fn r12() -> Schema {
+        let d = *STRUCTURE_SEPARATION_MM.end();
+        number(-d, d, "R12 = D·ξ, mm (|D| = hypot(r12, r22) within the separation range)")
+    }
+    pub fn r22() -> Schema {
+        let d = &STRUCTURE_SEPARATION_MM;
+        number(
+            MIN_NON_COPLANARITY * d.start(),
+            *d.end(),
+            "R22 = D·η, mm (r22 / |D| at least the non-coplanarity minimum: D not along m1)",
+        )
+    }
+    fn m2(what: &str) -> Schema {
+        let m = *STRUCTURE_MOMENT_MAM2.end();
+        number(-m, m, what)
+    }
+    pub fn r13() -> Schema {
+        m2("R13 = m2·ξ, mA·m² (|m2| = hypot(r13, r23, r33) within the moment range)")
+    }
+    pub fn r23() -> Schema {
+        m2("R23 = m2·η, mA·m²")
+    }
+    pub fn r33() -> Schema {
+        m2("R33 = m2·ζ, mA·m² (|r33| / |m2| at least the non-coplanarity minimum; negative: left-handed)")
+    }
+}
 
 /// Checks that an upper-triangular R is a structure the fits can use: finite, each moment and
 /// the separation in their plausible range, and not coplanar (right- or left-handed alike).

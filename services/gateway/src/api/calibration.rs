@@ -6,6 +6,7 @@ use axum::body::Bytes;
 use axum::extract::State;
 use axum::extract::rejection::BytesRejection;
 use axum::http::StatusCode;
+use magtrack_acquisition::calibration::{Calibration, CalibrationDoc};
 use magtrack_wire::control::{AcquisitionRequest, RefineJob, TrackerRequest};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -14,24 +15,6 @@ use utoipa::ToSchema;
 use super::{ApiJson, ApiResult, Errors, acq, document, optional_body, trk};
 use crate::AppState;
 use crate::error::ApiError;
-
-/// The `format` of a calibration document.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-pub enum CalibrationFormat {
-    /// The only one.
-    #[serde(rename = "magtrack-calibration")]
-    MagtrackCalibration,
-}
-
-/// A calibration document (documented here by its header; the acquisition checks the rest).
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-pub struct CalibrationDoc {
-    /// "magtrack-calibration".
-    pub format: CalibrationFormat,
-    /// 1.
-    #[schema(minimum = 1, maximum = 1)]
-    pub version: u32,
-}
 
 /// The `format` of a refinement document.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
@@ -129,10 +112,12 @@ pub async fn calibration_get(State(s): State<AppState>) -> ApiResult {
 
 /// Apply a calibration document (magtrack-calibration v1).
 #[utoipa::path(put, path = "/api/v1/calibration", tag = "calibration", security(("bearer" = [])),
-    request_body(content = CalibrationDoc, description = "A magtrack-calibration version 1 document"),
+    request_body(content = CalibrationDoc, description = "A magtrack-calibration version 1 document: 8 sensors, each offset within ±500 µT per axis, each matrix's gains (singular values) 0.5–2 and condition number at most 3 (`magtrack_physics::calibration::check_correction`)"),
     responses((status = 200, body = Value, description = "The document in effect"), Errors))]
 pub async fn calibration_put(State(s): State<AppState>, ApiJson(doc): ApiJson<Value>) -> ApiResult {
     let calibration = document(doc, "magtrack-calibration")?;
+    // The acquisition applies the same rule; checked here too so that nothing absurd is relayed.
+    Calibration::from_value(calibration.clone()).map_err(|e| ApiError::invalid("calibration", e))?;
     acq(&s, AcquisitionRequest::CalibrationLoad { calibration }).await
 }
 

@@ -18,26 +18,6 @@ use magtrack_physics::Structure;
 use magtrack_physics::filter::FilterSettings;
 use magtrack_physics::structure::StructureFile;
 
-/// The `format` of a structure document.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-pub enum StructureFormat {
-    /// The only one.
-    #[serde(rename = "magtrack-structure")]
-    MagtrackStructure,
-}
-
-/// A structure document ⟨R⟩ (documented here by its header; the rest — r11_mam2, r12_mm,
-/// r22_mm, r13_mam2, r23_mam2, r33_mam2 — is checked by `magtrack_physics::Structure::from_file`,
-/// here and in the tracker: finite, |m1| and |m2| 0.01–1000 mA·m², |D| 0.5–200 mm, not coplanar).
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-pub struct StructureDoc {
-    /// "magtrack-structure".
-    pub format: StructureFormat,
-    /// 1.
-    #[schema(minimum = 1, maximum = 1)]
-    pub version: u32,
-}
-
 /// `{"mode": "15" | "9" | "auto"}`.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -143,7 +123,7 @@ pub async fn get_structure(State(s): State<AppState>) -> ApiResult {
 /// |D| 0.5–200 mm; not coplanar (r22_mm / |D| and |r33_mam2| / |m2| at least 0.001; r33_mam2
 /// negative for a left-handed triplet).
 #[utoipa::path(put, path = "/api/v1/tracker/structure", tag = "tracker", security(("bearer" = [])),
-    request_body(content = StructureDoc, description = "A magtrack-structure version 1 document"),
+    request_body(content = StructureFile, description = "A magtrack-structure version 1 document"),
     responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
 pub async fn put_structure(State(s): State<AppState>, ApiJson(doc): ApiJson<Value>) -> ApiResult {
     let structure = document(doc, "magtrack-structure")?;

@@ -146,7 +146,7 @@ fn acquisition(
     let server = ipc::control(&node, &names.acquisition_control()).unwrap().server_builder().create().unwrap();
     let status = ipc::status(&node, &names.acquisition_status()).unwrap().publisher_builder().create().unwrap();
     ready.send(()).unwrap();
-    let (mut recording, mut calibrating, mut calibration): (Option<(String, u64)>, bool, Option<Value>) =
+    let (mut recording, mut calibrating, mut calibration): (Option<(String, u64, String)>, bool, Option<Value>) =
         (None, false, None);
     // The fake's refinement runs until cancelled, but of a recording whose name contains
     // "quick": that one is done 100 ms after its start.
@@ -215,7 +215,7 @@ fn acquisition(
                     }
                     AcquisitionRequest::CalibrationFinish => {
                         calibrating = false;
-                        let doc = json!({"format": "magtrack-calibration", "version": 1, "id": "fake", "sensors": []});
+                        let doc = calibration_doc("fake");
                         calibration = Some(doc.clone());
                         Reply::done(doc)
                     }
@@ -252,25 +252,29 @@ fn acquisition(
                         } else {
                             let _ = std::fs::create_dir_all(&options.recordings);
                             let _ = std::fs::write(&path, b"magtrack-recording fake\n");
-                            recording = Some((path.display().to_string(), 0));
+                            recording = Some((path.display().to_string(), 0, name.clone()));
+                            // As the acquisition replies: the recording's name and its segments.
                             Reply::done(RecordingState {
                                 active: true,
                                 file: Some(path.display().to_string()),
                                 frames: 0,
                                 bytes: 24,
+                                name: Some(name),
+                                segments: 1,
                                 ..RecordingState::default()
                             })
                         }
                     }
                     AcquisitionRequest::RecordingStop => match recording.take() {
                         None => conflict("not recording"),
-                        Some((file, frames)) => {
-                            Reply::done(json!({"file": file, "frames": frames, "bytes": 24, "duration_s": 1.0}))
-                        }
+                        Some((file, frames, name)) => Reply::done(json!({"file": file, "frames": frames, "bytes": 24,
+                            "duration_s": 1.0, "name": name, "segments": 1})),
                     },
                     AcquisitionRequest::RecordingStatus => Reply::done(RecordingState {
                         active: recording.is_some(),
                         file: recording.as_ref().map(|r| r.0.clone()),
+                        name: recording.as_ref().map(|r| r.2.clone()),
+                        segments: u32::from(recording.is_some()),
                         frames: 0,
                         bytes: 0,
                         ..RecordingState::default()
@@ -317,7 +321,7 @@ fn acquisition(
                                 "expected a magtrack-calibration-refinement version 1 document",
                             )),
                             Some(_) => {
-                                let doc = json!({"format": "magtrack-calibration", "version": 1, "id": "refined"});
+                                let doc = calibration_doc("refined");
                                 calibration = Some(doc.clone());
                                 Reply::done(json!({
                                     "calibration": doc,
@@ -348,6 +352,8 @@ fn acquisition(
                 recording: RecordingState {
                     active: recording.is_some(),
                     file: recording.as_ref().map(|r| r.0.clone()),
+                    name: recording.as_ref().map(|r| r.2.clone()),
+                    segments: u32::from(recording.is_some()),
                     frames: 0,
                     bytes: 0,
                     ..RecordingState::default()
@@ -517,6 +523,15 @@ fn outlets(names: &Names, stop: &AtomicBool, folder: PathBuf, ready: std::sync::
         }
         let _ = node.wait(Duration::from_millis(1));
     }
+}
+
+/// A calibration document the acquisition's rule accepts (8 sensors, identity corrections),
+/// marked with `id`.
+pub fn calibration_doc(id: &str) -> Value {
+    let sensors: Vec<Value> = (0..8)
+        .map(|index| json!({"index": index, "offset_ut": [0.0, 0.0, 0.0], "matrix": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}))
+        .collect();
+    json!({"format": "magtrack-calibration", "version": 1, "created_utc": "2026-01-01T00:00:00Z", "id": id, "sensors": sensors})
 }
 
 /// A plausible pose at time `t` s.

@@ -46,22 +46,48 @@ echo "== (a) websockets client"
 "$venv/bin/python" services/gateway/tests/external/ws_client.py "$base" "$token" || failed=1
 
 echo "== (b) schemathesis"
-# Every operation with every check, except: the WebSocket routes (schemathesis speaks no
-# WebSocket), and on two operations the one check that schema-valid data is accepted, as
-# their rules span fields or are not in the schema yet, so schema-valid data is rightly refused
-# with 400: the gaze reference (a zero `direction` is schema-valid; JSON Schema as utoipa emits
-# it cannot say "not all zero"), the structure (plausibility across fields: |D| from r12 and
-# r22, not coplanar — physics::structure::check_plausible). Those operations get every other
-# check in a second run. (The filter's document has its whole rule in its schema: every check.)
-"$venv/bin/schemathesis" run "$base/api/openapi.json" --checks all -H "Authorization: Bearer $token" \
-    --max-examples 30 --no-color --exclude-path-regex '(/stream/|/tracker/gaze-reference|/tracker/structure)' \
+# Every phase, every check, the token on every request. The stateful phase follows the
+# document's OpenAPI links (`api::openapi::links()`): a recording started → downloaded while
+# written, stopped → downloaded, refined; a refinement job → its progress, cancelled,
+# installed; a calibration session → its progress, cancelled or finished → the document it
+# returned re-installed → removed; identify → the structure read, installed, cancel; a poses
+# file → downloaded, listed, stopped; and read → write → read round trips of the settings
+# (acquisition, mode, filter, each outlet). It runs on its own for 60 s (the other phases
+# would spend a shared --max-time too) with scenarios of up to 25 steps
+# (schemathesis.toml), and has to follow at least 4 in 5 of the links it may (links are
+# chosen at random: which ones are left out varies; the router test
+# `openapi_links_state_the_flows_and_they_work` follows each flow deterministically).
+# Excluded: the WebSocket routes (schemathesis speaks no WebSocket), and on three operations
+# the one check that schema-valid data is accepted, as rules that span fields are not in
+# their schema, so schema-valid data is rightly refused with 400: the gaze reference (a zero
+# `direction` is schema-valid; JSON Schema as utoipa emits it cannot say "not all zero"), the
+# structure (each entry's range is in its schema, but not |D| from r12 and r22, |m2| from
+# r13, r23, r33, nor "not coplanar": physics::structure::check_plausible), the calibration
+# (each offset and matrix entry's range is in its schema, but not the matrix's gains and
+# condition number, nor "each sensor index once": physics::calibration::check_correction,
+# Calibration::from_doc). Those three get every other check, every phase, in a third run
+# with the operations their links lead to. (The filter's document has its whole rule in its
+# schema: every check.)
+st=("$venv/bin/schemathesis" --config-file services/gateway/tests/external/schemathesis.toml run
+    "$base/api/openapi.json" --checks all -H "Authorization: Bearer $token" --no-color)
+rest='^(put_structure|set_gaze|calibration_put|poses|samples)$'
+"${st[@]}" --phases examples,coverage,fuzzing --max-examples 30 --exclude-operation-id-regex "$rest" \
     > "$artifacts/schemathesis.txt" 2>&1 || failed=1
-tail -n 25 "$artifacts/schemathesis.txt"
-"$venv/bin/schemathesis" run "$base/api/openapi.json" --checks all --exclude-checks positive_data_acceptance \
-    -H "Authorization: Bearer $token" --max-examples 30 --no-color \
-    --include-path-regex '(/tracker/gaze-reference|/tracker/structure)' \
+tail -n 20 "$artifacts/schemathesis.txt"
+"${st[@]}" --phases stateful --max-time 60 --exclude-operation-id-regex "$rest" \
+    > "$artifacts/schemathesis-stateful.txt" 2>&1 || failed=1
+tail -n 20 "$artifacts/schemathesis-stateful.txt"
+"${st[@]}" --phases examples,coverage,fuzzing,stateful --max-examples 30 --exclude-checks positive_data_acceptance \
+    --include-operation-id-regex '^(put_structure|set_gaze|calibration_put|get_structure|clear_gaze|identify|calibration_get|calibration_delete|calibration_finish|calibration_start)$' \
     > "$artifacts/schemathesis-gaze.txt" 2>&1 || failed=1
-tail -n 15 "$artifacts/schemathesis-gaze.txt"
+tail -n 20 "$artifacts/schemathesis-gaze.txt"
+for f in schemathesis-stateful schemathesis-gaze; do
+    links="$(grep -m1 'API Links:' "$artifacts/$f.txt" || true)"
+    echo "$f: ${links:-no API Links line}"
+    counts="$(echo "$links" | sed -nE 's/.*API Links: *([0-9]+) covered \/ ([0-9]+) selected.*/\1 \2/p')"
+    read -r covered selected <<< "${counts:-0 1}"
+    [ $((covered * 5)) -ge $((selected * 4)) ] || { echo "$f: only $covered of $selected links followed"; failed=1; }
+done
 
 echo "== (c) playwright + chromium"
 "$venv/bin/python" services/gateway/tests/external/page_test.py "$base" "$token" "$artifacts/page.png" || failed=1
