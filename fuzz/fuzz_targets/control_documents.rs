@@ -1,4 +1,6 @@
-//! The JSON control documents the gateway accepts (issue 15): the first byte picks the kind,
+//! The JSON control documents the gateway accepts (issue 15): the first byte picks the kind
+//! (structure, calibration, acquisition config, filter, OpenTrack, OSC, Zenoh, the outlets
+//! section, tracker request, acquisition request, LSL body, refine request),
 //! the rest is the body, parsed with the serde types and checked with the validators the
 //! gateway's handlers and the services call. Every document they ACCEPT is then held to the
 //! oracle below, written independently of the validators from API.md's ranges: a validator
@@ -10,8 +12,10 @@ use magtrack_acquisition::Calibration;
 use magtrack_physics::Structure;
 use magtrack_physics::filter::{FilterKind, FilterSettings};
 use magtrack_physics::structure::StructureFile;
-use magtrack_wire::control::{AcquisitionRequest, TrackerRequest};
-use magtrack_wire::outlets::{OpenTrackSettings, OscSettings, OutletsRequest, OutletsSettings, ZenohSettings};
+use magtrack_wire::control::{AcquisitionRequest, RefineBody, TrackerRequest};
+use magtrack_wire::outlets::{
+    LslBody, OpenTrackSettings, OscSettings, OutletsRequest, OutletsSettings, ZenohSettings,
+};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use serde_json::Value;
@@ -23,7 +27,7 @@ fuzz_target!(|data: &[u8]| {
     if !value.is_object() {
         return;
     }
-    match kind % 10 {
+    match kind % 12 {
         0 => structure(value),
         1 => calibration(value),
         2 => acquisition_config(value),
@@ -33,7 +37,9 @@ fuzz_target!(|data: &[u8]| {
         6 => outlet::<ZenohSettings>(value, |settings| OutletsRequest::PutZenoh { settings }),
         7 => outlets_settings(value),
         8 => tracker_request(value),
-        _ => acquisition_request(value),
+        9 => acquisition_request(value),
+        10 => lsl(value),
+        _ => refine(value),
     }
 });
 
@@ -82,6 +88,35 @@ fn outlet<T: DeserializeOwned + Serialize>(value: Value, request: fn(T) -> Outle
     }
     assert_outlets_request(&r);
     assert_relayed(&r, OutletsRequest::validate);
+}
+
+/// `PUT /api/v1/outlets/lsl`: the client's `LslBody` (no `library`), the settings it relays,
+/// `OutletsRequest::validate`.
+fn lsl(value: Value) {
+    let refused_library = value.get("library").is_some();
+    let Ok(body) = serde_json::from_value::<LslBody>(value) else { return };
+    assert!(!refused_library, "an LSL body naming a library was accepted: {body:?}");
+    let r = OutletsRequest::PutLsl { settings: body.settings() };
+    if r.validate().is_err() {
+        return;
+    }
+    let OutletsRequest::PutLsl { settings } = &r else { unreachable!() };
+    assert!(settings.library.is_empty(), "a client's LSL settings name a library: {settings:?}");
+    assert_relayed(&r, OutletsRequest::validate);
+}
+
+/// `POST /api/v1/calibration/refine`: `RefineBody`, the `refine_start` it relays, checked by
+/// `AcquisitionRequest::validate` as the acquisition reads it.
+fn refine(value: Value) {
+    let Ok(body) = serde_json::from_value::<RefineBody>(value) else { return };
+    let r = body.request();
+    if r.validate().is_err() {
+        return;
+    }
+    let AcquisitionRequest::RefineStart { recording, fixed_positions } = &r else { unreachable!() };
+    assert_eq!((recording, *fixed_positions), (&body.recording, body.fixed_positions));
+    assert_recording_name(recording, 128);
+    assert_relayed(&r, AcquisitionRequest::validate);
 }
 
 /// The `[outlets]` settings (`OutletsSettings::validate`): every outlet at once.
@@ -194,9 +229,11 @@ fn assert_structure(f: &StructureFile, s: &Structure) {
     assert_eq!([r[(1, 0)], r[(2, 0)], r[(2, 1)]], [0.0; 3], "⟨R⟩ not upper triangular");
 }
 
-/// A calibration: 8 sensors, indices 0–7 once each, finite offsets and matrices, every matrix
-/// invertible (finite inverse, M·M⁻¹ = I), and a field within the sensors' range (±500 µT, the
-/// offsets added) corrected to finite values.
+/// A calibration: 8 sensors, indices 0–7 once each, finite offsets within ±500 µT, every
+/// matrix invertible (finite inverse, M·M⁻¹ = I) with gains 0.5–2 and condition number at most
+/// 3 (API.md; estimated here from the Frobenius norms of M and M⁻¹, which bound the largest
+/// singular values within √3), and a field within the sensors' range (±500 µT, the offsets
+/// added) corrected to finite values.
 fn assert_calibration(cal: &Calibration) {
     let doc = &cal.doc;
     assert_eq!((doc.format.as_str(), doc.version), ("magtrack-calibration", 1));
@@ -226,6 +263,14 @@ fn assert_calibration(cal: &Calibration) {
             "sensor {}: matrix {m:?} has no finite inverse {inv:?}",
             s.index
         );
+        assert!(o.iter().all(|v| v.abs() <= 500.0), "sensor {}: offset {o:?} µT accepted", s.index);
+        let frobenius = |a: &[[f64; 3]; 3]| a.iter().flatten().map(|v| v * v).sum::<f64>().sqrt();
+        // σmax ≤ ‖M‖F ≤ √3 σmax; likewise 1/σmin for M⁻¹.
+        let (hi_max, inv_hi_max) = (frobenius(&m), frobenius(&inv));
+        let tol = 1.0 + 1e-9;
+        assert!(hi_max / 3f64.sqrt() <= 2.0 * tol, "sensor {}: gain above 2 accepted: {m:?}", s.index);
+        assert!(inv_hi_max / 3f64.sqrt() <= 2.0 * tol, "sensor {}: gain below 0.5 accepted: {m:?}", s.index);
+        assert!(hi_max * inv_hi_max / 3.0 <= 3.0 * tol, "sensor {}: condition above 3 accepted: {m:?}", s.index);
         let scale = m.iter().flatten().fold(0.0_f64, |a, v| a.max(v.abs()))
             * inv.iter().flatten().fold(0.0_f64, |a, v| a.max(v.abs()));
         for i in 0..3 {

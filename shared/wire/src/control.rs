@@ -112,6 +112,41 @@ impl AcquisitionRequest {
     }
 }
 
+/// The body of `POST /api/v1/calibration/refine`: refine a recording.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct RefineBody {
+    /// File name of a recording in the recordings folder (its first segment): 1–128 of
+    /// A–Z a–z 0–9 . _ -, not starting with a dot.
+    #[cfg_attr(feature = "openapi", schema(pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$"))]
+    #[serde(deserialize_with = "refine_recording")]
+    pub recording: String,
+    /// Keep the sensors at their configured positions (default false: refine them too).
+    #[serde(default, deserialize_with = "refine_fixed_positions")]
+    pub fixed_positions: bool,
+}
+
+impl RefineBody {
+    /// The request relayed to the acquisition (which checks it: `AcquisitionRequest::validate`).
+    pub fn request(&self) -> AcquisitionRequest {
+        AcquisitionRequest::RefineStart { recording: self.recording.clone(), fixed_positions: self.fixed_positions }
+    }
+}
+
+// serde's own messages for a wrong type do not name the field.
+fn refine_recording<'de, D: serde::Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+    let v = Value::deserialize(d)?;
+    v.as_str()
+        .map(str::to_owned)
+        .ok_or_else(|| serde::de::Error::custom(format!("recording: {v} given; expected the file name of a recording")))
+}
+
+fn refine_fixed_positions<'de, D: serde::Deserializer<'de>>(d: D) -> Result<bool, D::Error> {
+    let v = Value::deserialize(d)?;
+    v.as_bool().ok_or_else(|| serde::de::Error::custom(format!("fixed_positions: {v} given; expected true or false")))
+}
+
 /// Checks the values of a `set_config` (absent ones are kept, so always pass) in wire order
 /// (rate, range, filter): the first bad one is reported.
 pub fn validate_config(rate_hz: Option<u32>, range_ut: Option<u32>, filter: Option<u32>) -> Result<(), ControlError> {

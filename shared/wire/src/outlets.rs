@@ -33,6 +33,35 @@ impl Default for LslSettings {
     }
 }
 
+/// What a client may set of the LSL outlet (the body of `PUT /api/v1/outlets/lsl`): liblsl's
+/// file is the configuration file's alone (`LslSettings::library`), since a client choosing a
+/// library to load would run code. A missing key takes its default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(default, deny_unknown_fields)]
+pub struct LslBody {
+    /// Streaming.
+    pub enabled: bool,
+    /// Stream the pose filter's values where the pose has them (else the raw fit's).
+    pub filtered: bool,
+    /// A third stream of every sample's calibrated field (type MagneticField, µT).
+    pub field: bool,
+}
+
+impl Default for LslBody {
+    fn default() -> Self {
+        let LslSettings { enabled, filtered, field, .. } = LslSettings::default();
+        Self { enabled, filtered, field }
+    }
+}
+
+impl LslBody {
+    /// The settings relayed to the outlets service: an empty library keeps the configured one.
+    pub fn settings(&self) -> LslSettings {
+        LslSettings { enabled: self.enabled, filtered: self.filtered, field: self.field, library: String::new() }
+    }
+}
+
 /// What OpenTrack's six values describe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]

@@ -7,7 +7,7 @@ use axum::extract::State;
 use axum::extract::rejection::BytesRejection;
 use axum::http::StatusCode;
 use magtrack_acquisition::calibration::{Calibration, CalibrationDoc};
-use magtrack_wire::control::{AcquisitionRequest, RefineJob, TrackerRequest};
+use magtrack_wire::control::{AcquisitionRequest, RefineBody, RefineJob, TrackerRequest};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use utoipa::ToSchema;
@@ -33,33 +33,6 @@ pub struct RefinementDoc {
     /// 1.
     #[schema(minimum = 1, maximum = 1)]
     pub version: u32,
-}
-
-/// Refine a recording.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct RefineBody {
-    /// File name of a recording in the recordings folder (its first segment): 1–128 of
-    /// A–Z a–z 0–9 . _ -, not starting with a dot.
-    #[schema(pattern = r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")]
-    #[serde(deserialize_with = "recording")]
-    pub recording: String,
-    /// Keep the sensors at their configured positions (default false: refine them too).
-    #[serde(default, deserialize_with = "fixed_positions")]
-    pub fixed_positions: bool,
-}
-
-// serde's own messages for a wrong type do not name the field.
-fn recording<'de, D: serde::Deserializer<'de>>(d: D) -> Result<String, D::Error> {
-    let v = Value::deserialize(d)?;
-    v.as_str()
-        .map(str::to_owned)
-        .ok_or_else(|| serde::de::Error::custom(format!("recording: {v} given; expected the file name of a recording")))
-}
-
-fn fixed_positions<'de, D: serde::Deserializer<'de>>(d: D) -> Result<bool, D::Error> {
-    let v = Value::deserialize(d)?;
-    v.as_bool().ok_or_else(|| serde::de::Error::custom(format!("fixed_positions: {v} given; expected true or false")))
 }
 
 /// What installing a refinement put in effect.
@@ -137,8 +110,7 @@ pub async fn refine_start(
     State(s): State<AppState>,
     ApiJson(b): ApiJson<RefineBody>,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
-    let request = AcquisitionRequest::RefineStart { recording: b.recording, fixed_positions: b.fixed_positions };
-    acq(&s, request).await.map(|job| (StatusCode::ACCEPTED, job))
+    acq(&s, b.request()).await.map(|job| (StatusCode::ACCEPTED, job))
 }
 
 /// The refinement job: idle, running (with its progress), done (with the document), failed

@@ -7,7 +7,7 @@ use axum::extract::rejection::BytesRejection;
 use axum::extract::{Path, State};
 use axum::response::Response;
 use magtrack_wire::outlets::{
-    LslSettings, OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsStatus, ZenohSettings,
+    LslBody, OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsStatus, ZenohSettings,
 };
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -52,34 +52,11 @@ pub async fn get_outlets(State(s): State<AppState>) -> ApiResult {
     out(&s, OutletsRequest::Get).await
 }
 
-/// What a client may set of the LSL outlet: liblsl's file is the configuration file's alone
-/// (`LslSettings::library`), since a client choosing a library to load would run code.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-#[serde(default, deny_unknown_fields)]
-pub struct LslBody {
-    /// Streaming.
-    pub enabled: bool,
-    /// Stream the pose filter's values where the pose has them (else the raw fit's).
-    pub filtered: bool,
-    /// A third stream of every sample's calibrated field (type MagneticField, µT).
-    pub field: bool,
-}
-
-impl Default for LslBody {
-    fn default() -> Self {
-        let LslSettings { enabled, filtered, field, .. } = LslSettings::default();
-        Self { enabled, filtered, field }
-    }
-}
-
 /// Set the Lab Streaming Layer outlet (enable, disable, filtered, field stream); its counters start afresh.
 #[utoipa::path(put, path = "/api/v1/outlets/lsl", tag = "outlets", request_body = LslBody,
     security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
 pub async fn put_lsl(State(s): State<AppState>, ApiJson(body): ApiJson<LslBody>) -> ApiResult {
-    // An empty library keeps the configured one.
-    let settings =
-        LslSettings { enabled: body.enabled, filtered: body.filtered, field: body.field, library: String::new() };
-    out(&s, OutletsRequest::PutLsl { settings }).await
+    out(&s, OutletsRequest::PutLsl { settings: body.settings() }).await
 }
 
 /// Set the OpenTrack UDP outlet (enable, disable, address, source); its counters start afresh.
