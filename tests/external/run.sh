@@ -28,8 +28,10 @@ if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv" || skip_or_fail "the Python clients" "apt-get install -y python3-venv"
 fi
 if [ -x "$venv/bin/python" ]; then
-  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis playwright python-osc pylsl eclipse-zenoh==1.10.2 \
-    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis playwright python-osc pylsl eclipse-zenoh==1.10.2"
+  # Pinned where a test depends on the version: iceoryx2's payload layout, Zenoh's protocol,
+  # schemathesis's CLI and config file (services/gateway/tests/external/schemathesis.toml).
+  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis==4.32.5 playwright python-osc pylsl eclipse-zenoh==1.10.2 \
+    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis==4.32.5 playwright python-osc pylsl eclipse-zenoh==1.10.2"
 fi
 
 # 1. Against the real system, `magtrack up` on the simulated board: Python's iceoryx2

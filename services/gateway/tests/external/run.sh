@@ -14,7 +14,7 @@ if [ ! -x /usr/bin/chromium ]; then
 fi
 if [ ! -x "$venv/bin/schemathesis" ] || [ ! -x "$venv/bin/playwright" ]; then
     python3 -m venv "$venv"
-    "$venv/bin/pip" install -q websockets schemathesis playwright
+    "$venv/bin/pip" install -q websockets schemathesis==4.32.5 playwright
 fi
 # The workspace's test build (as tests/run.sh made it: nothing is rebuilt), which has the
 # gateway binary and the fake_services example.
