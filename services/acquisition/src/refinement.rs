@@ -55,6 +55,7 @@ fn matrix(r: &[[f64; 3]; 3]) -> Mat3 {
 
 /// One sensor: `corrected = matrix · (reading − offset_ut)`, at `configured + position_mm`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct RefinedSensor {
     /// Sensor index.
@@ -75,13 +76,17 @@ pub struct RefinedSensor {
     pub rms_ut: f64,
 }
 
-/// The document (JSON).
+/// The document (JSON), e.g. one `magtrack calibrate --refine` wrote. Its schema is the
+/// gateway's for `PUT /api/v1/calibration/refine`; `from_value` holds the rest of its rule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct RefinementDoc {
     /// "magtrack-calibration-refinement".
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::format))]
     pub format: String,
     /// 1.
+    #[cfg_attr(feature = "openapi", schema(schema_with = schema::version))]
     pub version: u32,
     /// RFC 3339 UTC.
     pub created_utc: String,
@@ -104,6 +109,20 @@ pub struct RefinementDoc {
     pub sensors: Vec<RefinedSensor>,
     /// Quality figures.
     pub quality: RefineQuality,
+}
+
+/// The format and version, from the constants `from_value` checks.
+#[cfg(feature = "openapi")]
+mod schema {
+    use utoipa::openapi::schema::{ObjectBuilder, Schema, Type};
+
+    pub fn format() -> Schema {
+        ObjectBuilder::new().schema_type(Type::String).enum_values(Some([super::REFINEMENT_FORMAT])).into()
+    }
+    pub fn version() -> Schema {
+        let v = super::REFINEMENT_VERSION;
+        ObjectBuilder::new().schema_type(Type::Integer).minimum(Some(v)).maximum(Some(v)).into()
+    }
 }
 
 impl RefinementDoc {

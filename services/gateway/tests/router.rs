@@ -24,7 +24,7 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("POST", "/api/v1/recordings/stop", None),
         ("POST", "/api/v1/calibration/refine", Some(json!({"recording": "a.mtrec"}))),
         ("DELETE", "/api/v1/calibration/refine", None),
-        ("PUT", "/api/v1/calibration/refine", Some(json!({"format": "magtrack-calibration-refinement", "version": 1}))),
+        ("PUT", "/api/v1/calibration/refine", Some(fakes::refinement_doc())),
         ("PUT", "/api/v1/tracker/mode", Some(json!({"mode": "9"}))),
         ("POST", "/api/v1/tracker/identify", Some(json!({"samples": 10}))),
         ("DELETE", "/api/v1/tracker/identify", None),
@@ -229,6 +229,23 @@ async fn bad_input_is_a_400_naming_the_field() {
             "refinement",
         ),
         ("PUT", "/api/v1/calibration/refine", json!([1]), "body"),
+        // The acquisition's rule, at the gateway: a header alone, a sensor missing.
+        (
+            "PUT",
+            "/api/v1/calibration/refine",
+            json!({"format": "magtrack-calibration-refinement", "version": 1}),
+            "refinement",
+        ),
+        (
+            "PUT",
+            "/api/v1/calibration/refine",
+            {
+                let mut doc = fakes::refinement_doc();
+                doc["sensors"].as_array_mut().unwrap().pop();
+                doc
+            },
+            "7 sensors corrected for 8 positions",
+        ),
         ("POST", "/api/v1/recordings/start", json!([1]), "body"),
         ("PUT", "/api/v1/acquisition/config", json!([null, null]), "body"),
         ("PUT", "/api/v1/tracker/filter", json!({"kind": "one_euro", "beta": 101}), "beta"),
@@ -370,7 +387,7 @@ async fn refinement_jobs_start_run_cancel_and_install() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_refinement_installs_without_the_tracker_and_says_so() {
     let s = setup_with(Some(fakes::Options { tracker: false, ..Default::default() }));
-    let doc = json!({"format": "magtrack-calibration-refinement", "version": 1});
+    let doc = fakes::refinement_doc();
     let (st, v) = call(&s.app, "PUT", "/api/v1/calibration/refine", Some(doc.clone()), Some(TOKEN)).await;
     assert_eq!(st, StatusCode::OK, "{v}");
     assert_eq!(v["calibration"]["id"], "refined", "the acquisition's part is done: {v}");

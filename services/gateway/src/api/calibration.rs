@@ -7,6 +7,7 @@ use axum::extract::State;
 use axum::extract::rejection::BytesRejection;
 use axum::http::StatusCode;
 use magtrack_acquisition::calibration::{Calibration, CalibrationDoc};
+use magtrack_acquisition::refinement::{REFINEMENT_FORMAT, RefinementDoc};
 use magtrack_wire::control::{AcquisitionRequest, RefineBody, RefineJob, TrackerRequest};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -15,25 +16,6 @@ use utoipa::ToSchema;
 use super::{ApiJson, ApiResult, Errors, acq, document, optional_body, trk};
 use crate::AppState;
 use crate::error::ApiError;
-
-/// The `format` of a refinement document.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-pub enum RefinementFormat {
-    /// The only one.
-    #[serde(rename = "magtrack-calibration-refinement")]
-    MagtrackCalibrationRefinement,
-}
-
-/// A refinement document (documented here by its header; the acquisition checks the rest),
-/// e.g. one `magtrack calibrate --refine` wrote.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-pub struct RefinementDoc {
-    /// "magtrack-calibration-refinement".
-    pub format: RefinementFormat,
-    /// 1.
-    #[schema(minimum = 1, maximum = 1)]
-    pub version: u32,
-}
 
 /// What installing a refinement put in effect.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
@@ -134,12 +116,16 @@ pub async fn refine_cancel(State(s): State<AppState>) -> ApiResult {
 /// `tracker_error` says why and the calibration stays installed). 409: no finished job and no
 /// document.
 #[utoipa::path(put, path = "/api/v1/calibration/refine", tag = "calibration", security(("bearer" = [])),
-    request_body(content = Option<RefinementDoc>, description = "A magtrack-calibration-refinement version 1 document, or nothing"),
+    request_body(content = Option<RefinementDoc>, description = "A magtrack-calibration-refinement version 1 document (the acquisition's type), or nothing"),
     responses((status = 200, body = RefineInstalled, description = "What is in effect"), Errors))]
 pub async fn refine_install(State(s): State<AppState>, body: Result<Bytes, BytesRejection>) -> ApiResult {
     let refinement = match optional_body::<Value>(body)? {
         Value::Null => None,
-        v => Some(document(v, "magtrack-calibration-refinement")?),
+        // The acquisition's own rule, before it is relayed (the acquisition checks it again
+        // against its geometry and calibration).
+        v => Some(document(v, REFINEMENT_FORMAT).and_then(|v| {
+            RefinementDoc::from_value(v.clone()).map(|_| v).map_err(|e| ApiError::invalid("refinement", e))
+        })?),
     };
     let Json(installed) = acq(&s, AcquisitionRequest::RefineInstall { refinement }).await?;
     let offsets: Vec<[f64; 3]> = serde_json::from_value(installed["position_offsets_mm"].clone())

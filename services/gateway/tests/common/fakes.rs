@@ -534,6 +534,52 @@ pub fn calibration_doc(id: &str) -> Value {
     json!({"format": "magtrack-calibration", "version": 1, "created_utc": "2026-01-01T00:00:00Z", "id": id, "sensors": sensors})
 }
 
+/// A refinement document the acquisition's rule accepts (`RefinementDoc::from_value`: 8
+/// sensors, identity corrections, in sensor order), made from its own type.
+pub fn refinement_doc() -> Value {
+    use magtrack_acquisition::refinement::{REFINEMENT_FORMAT, REFINEMENT_VERSION, RefinedSensor, RefinementDoc};
+    let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let sensor = |index| RefinedSensor {
+        index,
+        offset_ut: [0.0; 3],
+        matrix: identity,
+        position_mm: [0.0; 3],
+        offset_sd_ut: [0.01; 3],
+        matrix_sd: [[1e-4; 3]; 3],
+        position_sd_mm: [0.01; 3],
+        rms_ut: 0.02,
+    };
+    let quality = magtrack_physics::RefineQuality {
+        samples: 2000,
+        samples_skipped: 0,
+        rms_before_ut: 0.05,
+        rms_after_ut: 0.02,
+        noise_ut: 0.02,
+        fitted_noise_ut: 0.02,
+        iterations: 4,
+        converged: true,
+        free_directions: 100,
+        unexcited: Vec::new(),
+        worst_sd_prior_units: 0.1,
+        gauge: Vec::new(),
+        positions_refined: true,
+    };
+    let doc = RefinementDoc {
+        format: REFINEMENT_FORMAT.into(),
+        version: REFINEMENT_VERSION,
+        created_utc: "2026-01-01T00:00:00Z".into(),
+        field_model: "finite".into(),
+        sensors_mm: (0..8).map(|i| [10.0 * f64::from(i), 0.0, 0.0]).collect(),
+        device_info: None,
+        inputs: vec!["a.mtrec".into()],
+        board_calibration: None,
+        structure: [[1.0, 0.0, 0.3], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        sensors: (0..8).map(sensor).collect(),
+        quality,
+    };
+    serde_json::to_value(doc).unwrap()
+}
+
 /// A plausible pose at time `t` s.
 pub fn pose_at(seq: u64, t: f64) -> Pose {
     let (s, c) = (t * 1.3).sin_cos();

@@ -57,7 +57,7 @@ echo "== (b) schemathesis"
 # (schemathesis.toml), and has to follow at least 4 in 5 of the links it may (links are
 # chosen at random: which ones are left out varies; the router test
 # `openapi_links_state_the_flows_and_they_work` follows each flow deterministically).
-# Excluded: the WebSocket routes (schemathesis speaks no WebSocket), and on three operations
+# Excluded: the WebSocket routes (schemathesis speaks no WebSocket), and on four operations
 # the one check that schema-valid data is accepted, as rules that span fields are not in
 # their schema, so schema-valid data is rightly refused with 400: the gaze reference (a zero
 # `direction` is schema-valid; JSON Schema as utoipa emits it cannot say "not all zero"), the
@@ -65,12 +65,14 @@ echo "== (b) schemathesis"
 # r13, r23, r33, nor "not coplanar": physics::structure::check_plausible), the calibration
 # (each offset and matrix entry's range is in its schema, but not the matrix's gains and
 # condition number, nor "each sensor index once": physics::calibration::check_correction,
-# Calibration::from_doc). Those three get every other check, every phase, in a third run
-# with the operations their links lead to. (The filter's document has its whole rule in its
-# schema: every check.)
+# Calibration::from_doc), and installing a refinement document (its schema is the
+# acquisition's type, but not "one correction per sensor position, in sensor order, each
+# invertible": RefinementDoc::from_value). Those four get every other check, every phase,
+# in a third run with the operations their links lead to. (The filter's document has its
+# whole rule in its schema: every check.)
 st=("$venv/bin/schemathesis" --config-file services/gateway/tests/external/schemathesis.toml run
     "$base/api/openapi.json" --checks all -H "Authorization: Bearer $token" --no-color)
-rest='^(put_structure|set_gaze|calibration_put|poses|samples)$'
+rest='^(put_structure|set_gaze|calibration_put|refine_install|poses|samples)$'
 "${st[@]}" --phases examples,coverage,fuzzing --max-examples 30 --exclude-operation-id-regex "$rest" \
     > "$artifacts/schemathesis.txt" 2>&1 || failed=1
 tail -n 20 "$artifacts/schemathesis.txt"
@@ -78,7 +80,7 @@ tail -n 20 "$artifacts/schemathesis.txt"
     > "$artifacts/schemathesis-stateful.txt" 2>&1 || failed=1
 tail -n 20 "$artifacts/schemathesis-stateful.txt"
 "${st[@]}" --phases examples,coverage,fuzzing,stateful --max-examples 30 --exclude-checks positive_data_acceptance \
-    --include-operation-id-regex '^(put_structure|set_gaze|calibration_put|get_structure|clear_gaze|identify|calibration_get|calibration_delete|calibration_finish|calibration_start)$' \
+    --include-operation-id-regex '^(put_structure|set_gaze|calibration_put|refine_install|get_structure|clear_gaze|identify|calibration_get|calibration_delete|calibration_finish|calibration_start)$' \
     > "$artifacts/schemathesis-gaze.txt" 2>&1 || failed=1
 tail -n 20 "$artifacts/schemathesis-gaze.txt"
 for f in schemathesis-stateful schemathesis-gaze; do

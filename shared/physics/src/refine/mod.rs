@@ -109,6 +109,7 @@ pub struct Refinement {
 
 /// How a refinement went: the figures its document carries.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct RefineQuality {
     /// Samples used (tracked in lock).
