@@ -4,7 +4,9 @@
 //! publication to its OpenTrack datagram's arrival (loopback; median, p99, max).
 //! `cargo bench -p magtrack-outlets --bench outlets`; BENCH_ZENOH=off|poses|all (default all) and
 //! BENCH_WITHOUT=opentrack,osc,file,lsl tell each outlet's share (BENCH_ZENOH=unsubscribed: with no
-//! subscriber); BENCH_OUTLETS_BIN runs another build.
+//! subscriber); BENCH_OUTLETS_BIN runs another build. Then the machine's floor: a bare thread
+//! woken at the same rate that only sends what the outlets send (two loopback datagrams and one
+//! loopback TCP write a pose), its CPU from its own clock; and the user-space encoding a pose.
 
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
@@ -27,6 +29,133 @@ fn cpu_s(pid: u32) -> f64 {
     let f: Vec<&str> = rest.split_whitespace().collect();
     let ticks: f64 = f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap();
     ticks / 100.0
+}
+
+/// The CPU of a thread that, at RATE_HZ for FLOOR_SECONDS, sleeps until a pose is due and then
+/// sends an OpenTrack-sized and an OSC-sized datagram and a pose's JSON over TCP to receivers in
+/// other threads: what the wakes and loopback sends alone cost on this machine, % of one core.
+fn floor_percent() -> f64 {
+    const FLOOR_SECONDS: f64 = 10.0;
+    let receivers: Vec<UdpSocket> = (0..2).map(|_| UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
+    let senders: Vec<UdpSocket> = receivers
+        .iter()
+        .map(|r| {
+            let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+            s.connect(r.local_addr().unwrap()).unwrap();
+            s
+        })
+        .collect();
+    for r in receivers {
+        r.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 256];
+            let until = Instant::now() + Duration::from_secs_f64(FLOOR_SECONDS + 2.0);
+            while Instant::now() < until {
+                let _ = r.recv(&mut buf);
+            }
+        });
+    }
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let mut tcp = std::net::TcpStream::connect(listener.local_addr().unwrap()).unwrap();
+    tcp.set_nodelay(true).unwrap();
+    let (mut peer, _) = listener.accept().unwrap();
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 4096];
+        while std::io::Read::read(&mut peer, &mut buf).is_ok_and(|n| n > 0) {}
+    });
+    let (opentrack, osc, json) = ([0u8; 48], [0u8; 44], vec![b' '; 1500]);
+    std::thread::spawn(move || {
+        let cpu = || rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+        let (c0, t0) = (cpu(), Instant::now());
+        for i in 0..(RATE_HZ * FLOOR_SECONDS) as usize {
+            let due = t0 + Duration::from_secs_f64(i as f64 / RATE_HZ);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+            let _ = senders[0].send(&opentrack);
+            let _ = senders[1].send(&osc);
+            std::io::Write::write_all(&mut tcp, &json).unwrap();
+        }
+        let c1 = cpu();
+        let used_s = (c1.tv_sec - c0.tv_sec) as f64 + (c1.tv_nsec - c0.tv_nsec) as f64 * 1e-9;
+        100.0 * used_s / t0.elapsed().as_secs_f64()
+    })
+    .join()
+    .unwrap()
+}
+
+/// The `i`th pose of the run, published at `now`: locked, with a gaze.
+fn pose(i: usize, now: u64) -> Pose {
+    let t = i as f64 / RATE_HZ;
+    Pose {
+        seq: i as u64,
+        device_time_us: (t * 1e6) as u64,
+        sample_host_monotonic_ns: now,
+        sample_host_utc_ns: magtrack_wire::clock::utc_ns(),
+        sample_published_monotonic_ns: now,
+        sample_stream_index: i as u64,
+        r_mm: [1.0, 2.0, -25.0],
+        quaternion_wxyz: [1.0, 0.0, 0.0, 0.0],
+        gaze: [(t * 2.0).sin() * 0.2, (t * 3.0).cos() * 0.2, -0.95],
+        torsion_deg: t.sin(),
+        rms_nt: 30.0,
+        status: POSE_LOCKED,
+        flags: POSE_GAZE,
+        ..Pose::unfitted(9)
+    }
+}
+
+/// The `i`th sample of the run (8 sensors), published at `now`.
+fn sample(i: usize, now: u64) -> Sample {
+    let t = i as f64 / RATE_HZ;
+    let mut field_ut = [[0.0; 3]; MAX_SENSORS];
+    field_ut[..8].iter_mut().enumerate().for_each(|(k, f)| *f = [20.0 + k as f64, -3.0, t.sin()]);
+    Sample {
+        seq: i as u64,
+        device_time_us: (t * 1e6) as u64,
+        host_monotonic_ns: now,
+        host_utc_ns: magtrack_wire::clock::utc_ns(),
+        published_monotonic_ns: now,
+        stream_index: i as u64,
+        field_ut,
+        raw_counts: [[0; 3]; MAX_SENSORS],
+        sensor_status: [0; MAX_SENSORS],
+        config_epoch: 1,
+        flags: SAMPLE_CALIBRATED,
+        rate_hz: RATE_HZ as u16,
+        range_ut: 800,
+        averaging: 1,
+        sensor_count: 8,
+    }
+}
+
+/// What the outlets make of a pose in user space, without the sends: a poses-file row and the
+/// Zenoh JSON of a pose and of its sample; µs per pose, medians of 7 rounds of 2,000, in a hot
+/// loop (live, after 5 ms asleep, caches are cold and the same work takes longer).
+fn encoding_us() -> (f64, f64, f64) {
+    use magtrack_outlets::pose_file::PoseFile;
+    use magtrack_wire::stream_json::{pose_json, sample_json};
+    let per_pose_us = |work: &mut dyn FnMut(usize)| {
+        let mut rounds: Vec<f64> = (0..7)
+            .map(|r| {
+                let t0 = Instant::now();
+                (0..2000).for_each(|i| work(r * 2000 + i));
+                t0.elapsed().as_secs_f64() * 1e6 / 2000.0
+            })
+            .collect();
+        rounds.sort_by(f64::total_cmp);
+        rounds[3]
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let t0 = Instant::now();
+    let mut file = PoseFile::create(dir.path(), "encoding.csv", t0).unwrap();
+    // The poses' own times: the rows reach the file every 100 ms of them, as live.
+    let row = per_pose_us(&mut |i| {
+        file.push(&pose(i, 0), "finite", t0 + Duration::from_millis(5 * i as u64)).unwrap();
+    });
+    let pose_doc = per_pose_us(&mut |i| drop(std::hint::black_box(pose_json(&pose(i, 0)))));
+    let sample_doc = per_pose_us(&mut |i| drop(std::hint::black_box(sample_json(&sample(i, 0)))));
+    (row, pose_doc, sample_doc)
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -166,44 +295,8 @@ fn main() {
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
-        let t = i as f64 / RATE_HZ;
-        let gaze = [(t * 2.0).sin() * 0.2, (t * 3.0).cos() * 0.2, -0.95];
         let now = monotonic_ns();
-        let pose = Pose {
-            seq: i as u64,
-            device_time_us: (t * 1e6) as u64,
-            sample_host_monotonic_ns: now,
-            sample_host_utc_ns: magtrack_wire::clock::utc_ns(),
-            sample_published_monotonic_ns: now,
-            sample_stream_index: i as u64,
-            r_mm: [1.0, 2.0, -25.0],
-            quaternion_wxyz: [1.0, 0.0, 0.0, 0.0],
-            gaze,
-            torsion_deg: t.sin(),
-            rms_nt: 30.0,
-            status: POSE_LOCKED,
-            flags: POSE_GAZE,
-            ..Pose::unfitted(9)
-        };
-        let mut field_ut = [[0.0; 3]; MAX_SENSORS];
-        field_ut[..8].iter_mut().enumerate().for_each(|(k, f)| *f = [20.0 + k as f64, -3.0, t.sin()]);
-        let sample = Sample {
-            seq: i as u64,
-            device_time_us: (t * 1e6) as u64,
-            host_monotonic_ns: now,
-            host_utc_ns: magtrack_wire::clock::utc_ns(),
-            published_monotonic_ns: now,
-            stream_index: i as u64,
-            field_ut,
-            raw_counts: [[0; 3]; MAX_SENSORS],
-            sensor_status: [0; MAX_SENSORS],
-            config_epoch: 1,
-            flags: SAMPLE_CALIBRATED,
-            rate_hz: RATE_HZ as u16,
-            range_ut: 800,
-            averaging: 1,
-            sensor_count: 8,
-        };
+        let (pose, sample) = (pose(i, now), sample(i, now));
         samples.send(sample).unwrap();
         published.push(monotonic_ns());
         publisher.send(pose).unwrap();
@@ -231,5 +324,14 @@ fn main() {
         percentile(&latency_ms, 0.5),
         percentile(&latency_ms, 0.99),
         latency_ms.last().copied().unwrap_or(f64::NAN),
+    );
+    println!(
+        "the machine's floor (a bare thread woken at {RATE_HZ} Hz sending two loopback datagrams and one \
+         loopback TCP write a pose): CPU {:.2} % of one core",
+        floor_percent()
+    );
+    let (row, pose_doc, sample_doc) = encoding_us();
+    println!(
+        "encoding, µs per pose in a hot loop: poses-file row {row:.2}, Zenoh pose JSON {pose_doc:.2}, Zenoh sample JSON {sample_doc:.2}"
     );
 }
