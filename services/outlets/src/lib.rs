@@ -142,6 +142,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         while let Some(sample) = samples.receive().map_err(|e| anyhow::anyhow!("receive samples: {e:?}"))? {
             outlets.offer_sample(sample.payload(), Instant::now());
         }
+        outlets.flush();
         // The other services' statuses change seldom: read at most every STATUS_READ_EVERY
         // (each receive also walks the port's connections).
         if last_status_read.is_none_or(|t| t.elapsed() >= STATUS_READ_EVERY) {

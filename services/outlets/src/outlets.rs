@@ -21,7 +21,7 @@ use crate::lsl::{Channel, Liblsl, LslOutlet, StreamSpec};
 use crate::mapping::{lsl_gaze_values, lsl_pose_values, opentrack_datagram, opentrack_values, vrchat_pitch_yaw_deg};
 use crate::pose_file::PoseFile;
 use crate::udp::UdpTarget;
-use crate::zenoh_link::{StatusCell, ZenohKeys, ZenohLink};
+use crate::zenoh_link::{StatusCell, ZenohKeys, ZenohLink, ZenohStream};
 
 /// What an outlet did with the poses since it was (re)configured.
 #[derive(Debug, Default, Clone)]
@@ -96,6 +96,8 @@ struct Osc {
     settings: OscSettings,
     udp: UdpTarget,
     counters: Counters,
+    pitch_yaw: OscEncoder,
+    eyes_closed: OscEncoder,
     /// When the eyes' closedness (a constant 0) was last sent; None since the last pose without
     /// a gaze, so a gaze regained sends it at once.
     eyes_closed_sent: Option<Instant>,
@@ -105,16 +107,44 @@ struct Osc {
 /// value, so once a second keeps a restarted receiver right without a second datagram a pose.
 const EYES_CLOSED_EVERY: Duration = Duration::from_secs(1);
 
-/// One OSC message of floats, encoded.
-fn osc_message(address: &str, values: &[f64]) -> Result<Vec<u8>, String> {
-    let message =
-        OscMessage { addr: address.to_owned(), args: values.iter().map(|v| OscType::Float(*v as f32)).collect() };
-    rosc::encoder::encode(&OscPacket::Message(message)).map_err(|e| format!("OSC encoding: {e}"))
+/// One OSC address's message of floats, encoded anew for each pose into the same buffer (a new
+/// message, address and buffer a pose were most of the OSC outlet's own cost).
+#[derive(Debug)]
+struct OscEncoder {
+    /// Always a message (rosc encodes packets).
+    packet: OscPacket,
+    bytes: Vec<u8>,
+}
+
+impl OscEncoder {
+    fn new(address: &str) -> Self {
+        let packet = OscPacket::Message(OscMessage { addr: address.to_owned(), args: Vec::new() });
+        Self { packet, bytes: Vec::with_capacity(64) }
+    }
+
+    /// The message of `values` (as 32-bit floats, OSC's `f`).
+    fn encode(&mut self, values: &[f64]) -> &[u8] {
+        if let OscPacket::Message(message) = &mut self.packet {
+            message.args.clear();
+            message.args.extend(values.iter().map(|v| OscType::Float(*v as f32)));
+        }
+        self.bytes.clear();
+        // Encoding into a Vec cannot fail (its error type is Infallible).
+        let Ok(_) = rosc::encoder::encode_into(&self.packet, &mut self.bytes);
+        &self.bytes
+    }
 }
 
 impl Osc {
     fn new(settings: OscSettings) -> Self {
-        Self { udp: UdpTarget::new(&settings.address), settings, counters: Counters::default(), eyes_closed_sent: None }
+        Self {
+            udp: UdpTarget::new(&settings.address),
+            pitch_yaw: OscEncoder::new(&settings.pitch_yaw_address),
+            eyes_closed: OscEncoder::new(&settings.eyes_closed_address),
+            settings,
+            counters: Counters::default(),
+            eyes_closed_sent: None,
+        }
     }
 
     fn offer(&mut self, pose: &Pose, now: Instant) {
@@ -123,14 +153,14 @@ impl Osc {
             self.counters.count(None);
             return;
         };
-        let sent = osc_message(&self.settings.pitch_yaw_address, &pitch_yaw).and_then(|m| self.udp.send(&m, now));
+        let sent = self.udp.send(self.pitch_yaw.encode(&pitch_yaw), now);
         let due = self.eyes_closed_sent.is_none_or(|t| now.saturating_duration_since(t) >= EYES_CLOSED_EVERY);
         let sent = sent.and_then(|()| {
             if self.settings.eyes_closed_address.is_empty() || !due {
                 return Ok(());
             }
             self.eyes_closed_sent = Some(now);
-            osc_message(&self.settings.eyes_closed_address, &[0.0]).and_then(|m| self.udp.send(&m, now))
+            self.udp.send(self.eyes_closed.encode(&[0.0]), now)
         });
         self.counters.count(Some(sent));
     }
@@ -415,6 +445,8 @@ struct Zenoh {
     retry_at: Option<Instant>,
     /// (a subscriber matches the poses, peers, routers), as of the last `refresh_reach`.
     reach: (bool, usize, usize),
+    /// Publications offered and not yet put (`flush`).
+    pending: Vec<(ZenohStream, String)>,
 }
 
 fn retire_link(link: Option<ZenohLink>) {
@@ -440,6 +472,7 @@ impl Zenoh {
             opening: None,
             retry_at: None,
             reach: (false, 0, 0),
+            pending: Vec::with_capacity(4),
         }
     }
 
@@ -490,9 +523,10 @@ impl Zenoh {
 
     fn offer(&mut self, pose: &Pose) {
         match &self.link {
-            // Enabled and not (yet) open: a pose it had to send.
             None => self.counters.dropped += 1,
-            Some(link) => self.counters.count(Some(link.put_pose(|| pose_json(pose)))),
+            Some(link) if link.wants(ZenohStream::Poses) => self.pending.push((ZenohStream::Poses, pose_json(pose))),
+            // Nobody subscribes: Zenoh would drop it, as any unwatched publication.
+            Some(_) => self.counters.sent += 1,
         }
     }
 
@@ -500,13 +534,36 @@ impl Zenoh {
         if !self.settings.samples {
             return;
         }
-        match self.link.as_ref().map(|l| l.put_sample(|| sample_json(sample))) {
+        match &self.link {
             None => self.counters.samples_dropped += 1,
-            Some(None) => {}
-            Some(Some(Ok(()))) => self.counters.samples_sent += 1,
-            Some(Some(Err(e))) => {
-                self.counters.samples_dropped += 1;
-                self.counters.error(e);
+            Some(link) if link.wants(ZenohStream::Samples) => {
+                self.pending.push((ZenohStream::Samples, sample_json(sample)));
+            }
+            Some(_) => {}
+        }
+    }
+
+    /// Puts the publications offered since the last call, back to back: Zenoh's transmit thread,
+    /// woken by the first, mostly finds the next in the same batch (one TCP write for a pose and
+    /// its sample more often than not).
+    fn flush(&mut self) {
+        let Some(link) = &self.link else {
+            for (stream, _) in self.pending.drain(..) {
+                match stream {
+                    ZenohStream::Poses => self.counters.dropped += 1,
+                    ZenohStream::Samples => self.counters.samples_dropped += 1,
+                }
+            }
+            return;
+        };
+        for (stream, json) in self.pending.drain(..) {
+            match (stream, link.put(stream, json)) {
+                (ZenohStream::Poses, outcome) => self.counters.count(Some(outcome)),
+                (ZenohStream::Samples, Ok(())) => self.counters.samples_sent += 1,
+                (ZenohStream::Samples, Err(e)) => {
+                    self.counters.samples_dropped += 1;
+                    self.counters.error(e);
+                }
             }
         }
     }
@@ -636,6 +693,13 @@ impl Outlets {
             self.lsl.ensure_open(self.rate_hz, now);
             self.lsl.offer_sample(sample);
         }
+    }
+
+    /// Sends what the outlets held back of the poses and samples offered since the last call
+    /// (Zenoh's publications, put together so that they share a write): call it once the
+    /// poses and samples at hand are offered.
+    pub fn flush(&mut self) {
+        self.zenoh.flush();
     }
 
     /// The document the Zenoh status queryable replies with from now on.

@@ -20,17 +20,22 @@ const BUFFER_BYTES: usize = 64 * 1024;
 pub struct PoseFile {
     path: PathBuf,
     file: File,
-    pending: Vec<u8>,
+    /// The rows not yet written, encoded into memory by one writer until they are.
+    pending: csv::Writer<Vec<u8>>,
+    pending_rows: u64,
     rows: u64,
     last_write: Instant,
 }
 
-/// One CSV record as text, with its line end.
-fn encode(record: &[impl AsRef<[u8]>]) -> std::io::Result<Vec<u8>> {
-    // A small buffer: the default 8 KiB, allocated 200 times a second, was most of a row's cost.
-    let mut out = csv::WriterBuilder::new().buffer_capacity(1024).from_writer(Vec::with_capacity(1024));
-    out.write_record(record)?;
-    out.into_inner().map_err(|e| std::io::Error::other(e.to_string()))
+/// A writer of rows into memory: one per write to the file, not one per row (a writer and its
+/// buffers made for every row cost more than the row).
+fn row_writer() -> csv::Writer<Vec<u8>> {
+    csv::Writer::from_writer(Vec::with_capacity(BUFFER_BYTES))
+}
+
+/// The rows `writer` holds, whole (its buffer is flushed into them).
+fn rows_of(writer: csv::Writer<Vec<u8>>) -> std::io::Result<Vec<u8>> {
+    writer.into_inner().map_err(|e| std::io::Error::other(e.to_string()))
 }
 
 impl PoseFile {
@@ -39,8 +44,10 @@ impl PoseFile {
         std::fs::create_dir_all(folder)?;
         let path = folder.join(name);
         let mut file = File::options().write(true).create_new(true).open(&path)?;
-        file.write_all(&encode(&poses_header())?)?;
-        Ok(Self { path, file, pending: Vec::new(), rows: 0, last_write: now })
+        let mut header = row_writer();
+        header.write_record(poses_header())?;
+        file.write_all(&rows_of(header)?)?;
+        Ok(Self { path, file, pending: row_writer(), pending_rows: 0, rows: 0, last_write: now })
     }
 
     /// The file's path.
@@ -55,16 +62,16 @@ impl PoseFile {
 
     /// Adds the row of `pose` (`field_model`: the tracker's); writes the pending rows when due.
     pub fn push(&mut self, pose: &Pose, field_model: &str, now: Instant) -> std::io::Result<()> {
-        let record = pose_record(pose, pose.device_time_us as f64 * 1e-6, field_model);
-        self.pending.extend_from_slice(&encode(&record)?);
+        self.pending.write_record(pose_record(pose, pose.device_time_us as f64 * 1e-6, field_model).fields())?;
+        self.pending_rows += 1;
         self.rows += 1;
         self.write_if_due(now)
     }
 
     /// Writes the pending rows if the oldest has waited `FLUSH_EVERY` or the buffer is full.
     pub fn write_if_due(&mut self, now: Instant) -> std::io::Result<()> {
-        if !self.pending.is_empty()
-            && (now.duration_since(self.last_write) >= FLUSH_EVERY || self.pending.len() >= BUFFER_BYTES)
+        if self.pending_rows > 0
+            && (now.duration_since(self.last_write) >= FLUSH_EVERY || self.pending.get_ref().len() >= BUFFER_BYTES)
         {
             self.write_pending(now)?;
         }
@@ -73,8 +80,9 @@ impl PoseFile {
 
     fn write_pending(&mut self, now: Instant) -> std::io::Result<()> {
         self.last_write = now;
-        let pending = std::mem::take(&mut self.pending);
-        self.file.write_all(&pending)
+        self.pending_rows = 0;
+        let rows = rows_of(std::mem::replace(&mut self.pending, row_writer()))?;
+        self.file.write_all(&rows)
     }
 
     /// Writes what is pending and syncs the file to the disk.

@@ -32,6 +32,15 @@ impl ZenohKeys {
     }
 }
 
+/// What a publication carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ZenohStream {
+    /// `magtrack/poses`.
+    Poses,
+    /// `magtrack/samples`.
+    Samples,
+}
+
 /// A publisher and whether a subscriber matches its key (kept by a matching listener).
 struct Outlet {
     publisher: Publisher<'static>,
@@ -68,13 +77,14 @@ impl Outlet {
         matching
     }
 
-    /// Publishes `json()`, encoded only when a subscriber wants it: with none, Zenoh would drop
-    /// it anyway, and the JSON was most of the cost of an unwatched outlet.
-    fn put(&self, json: impl FnOnce() -> String) -> Result<(), String> {
-        if !self.matched.load(Ordering::Relaxed) {
-            return Ok(());
-        }
-        self.publisher.put(json()).wait().map_err(|e| format!("zenoh put: {}", reason(e)))
+    /// Whether a subscriber matches: with none, Zenoh would drop a put anyway, so the JSON (most
+    /// of an unwatched outlet's cost) is not made.
+    fn wanted(&self) -> bool {
+        self.matched.load(Ordering::Relaxed)
+    }
+
+    fn put(&self, payload: String) -> Result<(), String> {
+        self.publisher.put(payload).wait().map_err(|e| format!("zenoh put: {}", reason(e)))
     }
 }
 
@@ -145,14 +155,22 @@ impl ZenohLink {
         Ok(Self { poses, samples, _status: queryable, session })
     }
 
-    /// Publishes a pose's JSON (made only if a subscriber matches).
-    pub fn put_pose(&self, json: impl FnOnce() -> String) -> Result<(), String> {
-        self.poses.put(json)
+    /// Whether `stream` is published and a subscriber matches its key (so its JSON is worth
+    /// making).
+    pub fn wants(&self, stream: ZenohStream) -> bool {
+        self.outlet(stream).is_some_and(Outlet::wanted)
     }
 
-    /// Publishes a sample's JSON (made only if a subscriber matches), if samples are published.
-    pub fn put_sample(&self, json: impl FnOnce() -> String) -> Option<Result<(), String>> {
-        self.samples.as_ref().map(|p| p.put(json))
+    /// Publishes a JSON document on `stream` (dropped if the stream is not published).
+    pub fn put(&self, stream: ZenohStream, json: String) -> Result<(), String> {
+        self.outlet(stream).map_or(Ok(()), |o| o.put(json))
+    }
+
+    fn outlet(&self, stream: ZenohStream) -> Option<&Outlet> {
+        match stream {
+            ZenohStream::Poses => Some(&self.poses),
+            ZenohStream::Samples => self.samples.as_ref(),
+        }
     }
 
     /// Whether a subscriber matches the poses' key, and the peers and routers connected.

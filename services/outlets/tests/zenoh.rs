@@ -110,6 +110,8 @@ fn a_subscriber_in_another_session_gets_every_pose_and_sample_and_the_status() {
     for i in 0..n {
         outlets.offer_sample(&sample(i), now);
         outlets.offer(&pose(i), "finite", now);
+        // As the service's loop: what a wake brought is put together.
+        outlets.flush();
         if i % 50 == 0 {
             std::thread::sleep(Duration::from_millis(5));
         }

@@ -258,7 +258,7 @@ pub(crate) fn write_poses(
     out.write_record(poses_header())?;
     for ((row, e), ef) in rows.iter().zip(&result.estimates).zip(&result.ef) {
         let pose = Pose { seq: row.seq, ..pose_of(e, ef.as_ref(), gaze) };
-        out.write_record(pose_record(&pose, row.t_s, result.field_model))?;
+        out.write_record(pose_record(&pose, row.t_s, result.field_model).fields())?;
     }
     out.flush()?;
     Ok(())

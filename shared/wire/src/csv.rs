@@ -69,38 +69,99 @@ pub fn poses_header() -> Vec<&'static str> {
     POSE_COLUMNS.iter().chain(&EXTRA_COLUMNS).copied().collect()
 }
 
+/// A poses-CSV record: its fields' text in one buffer (one allocation a row, not one a field:
+/// the live poses file writes 200 rows a second).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Record {
+    text: String,
+    /// Where each field ends in `text`.
+    ends: Vec<usize>,
+}
+
+impl Record {
+    fn with_fields(n: usize) -> Self {
+        Self { text: String::with_capacity(16 * n), ends: Vec::with_capacity(n) }
+    }
+
+    /// Adds a field of `value`'s text.
+    fn field(&mut self, value: impl std::fmt::Display) {
+        use std::fmt::Write as _;
+        let _ = write!(self.text, "{value}");
+        self.ends.push(self.text.len());
+    }
+
+    /// Adds a field of `value` if `ok`, else an empty one.
+    fn when(&mut self, ok: bool, value: impl std::fmt::Display) {
+        if ok {
+            self.field(value);
+        } else {
+            self.ends.push(self.text.len());
+        }
+    }
+
+    /// The fields, in order.
+    pub fn fields(&self) -> impl Iterator<Item = &str> {
+        std::iter::once(0).chain(self.ends.iter().copied()).zip(&self.ends).map(|(start, &end)| &self.text[start..end])
+    }
+}
+
 /// A pose as a poses-CSV record: `t_s` is the sample's time as its source gave it and
 /// `field_model` names the fit's model; `host_utc_ns` is the sample's UTC receive time (empty
 /// where the source had none, e.g. a samples CSV). A value the pose does not
 /// have (not locked, no gaze reference, no e/f, no rotation uncertainty in 15 mode) is empty.
-pub fn pose_record(pose: &Pose, t_s: f64, field_model: &str) -> Vec<String> {
+pub fn pose_record(pose: &Pose, t_s: f64, field_model: &str) -> Record {
     let locked = pose.status == POSE_LOCKED;
-    let num = |v: f64| v.to_string();
-    let when = |ok: bool, v: f64| if ok { num(v) } else { String::new() };
-    let mut rec: Vec<String> = vec![pose.seq.to_string(), num(t_s)];
+    let mut rec = Record::with_fields(POSE_COLUMNS.len() + EXTRA_COLUMNS.len());
+    rec.field(pose.seq);
+    rec.field(t_s);
     for v in [pose.r_mm, pose.b_geo_ut, pose.m1_mam2, pose.d_mm, pose.m2_mam2] {
-        rec.extend(v.iter().map(|x| when(locked, *x)));
+        v.iter().for_each(|x| rec.when(locked, x));
     }
-    rec.extend(pose.quaternion_wxyz.iter().map(|x| when(locked, *x)));
-    rec.push(num(pose.rms_nt));
-    rec.push(pose.status.to_string());
-    rec.push(pose.mode.to_string());
-    rec.push(u8::from(pose.flags & POSE_ACQUIRED != 0).to_string());
-    rec.push(pose.iterations.to_string());
-    rec.extend(pose.euler_zxz_mrad.iter().map(|a| when(locked, *a)));
+    pose.quaternion_wxyz.iter().for_each(|x| rec.when(locked, x));
+    rec.field(pose.rms_nt);
+    rec.field(pose.status);
+    rec.field(pose.mode);
+    rec.field(u8::from(pose.flags & POSE_ACQUIRED != 0));
+    rec.field(pose.iterations);
+    pose.euler_zxz_mrad.iter().for_each(|a| rec.when(locked, a));
     let precision = pose.flags & POSE_PRECISION != 0;
-    rec.extend([when(precision, pose.e), when(precision, pose.f)]);
+    rec.when(precision, pose.e);
+    rec.when(precision, pose.f);
     // 9 mode: r, B_geo, rotation; 15 mode: r, B_geo (its moment uncertainties have no column).
     let sds = if pose.mode == 9 { 9 } else { 6 };
-    rec.extend((0..9).map(|i| when(i < sds && !pose.sd[i].is_nan(), pose.sd[i])));
+    (0..9).for_each(|i| rec.when(i < sds && !pose.sd[i].is_nan(), pose.sd[i]));
     let gaze = locked && pose.flags & POSE_GAZE != 0;
-    rec.extend(pose.gaze.iter().map(|g| when(gaze, *g)));
-    rec.push(when(gaze, pose.torsion_deg));
-    rec.push(field_model.to_owned());
-    rec.push(when_u64(pose.sample_host_utc_ns != 0, pose.sample_host_utc_ns));
+    pose.gaze.iter().for_each(|g| rec.when(gaze, g));
+    rec.when(gaze, pose.torsion_deg);
+    rec.field(field_model);
+    rec.when(pose.sample_host_utc_ns != 0, pose.sample_host_utc_ns);
     rec
 }
 
-fn when_u64(ok: bool, v: u64) -> String {
-    if ok { v.to_string() } else { String::new() }
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_record_has_a_field_per_column_written_as_the_values_display() {
+        let mut pose = Pose::unfitted(9);
+        pose.seq = 7;
+        pose.status = POSE_LOCKED;
+        pose.r_mm = [1.5, -0.25, 1e-7];
+        pose.rms_nt = 31.0;
+        pose.sample_host_utc_ns = 1_765_000_000_000_000_001;
+        let record = pose_record(&pose, 0.005, "finite");
+        let fields: Vec<&str> = record.fields().collect();
+        let header = poses_header();
+        assert_eq!(fields.len(), header.len());
+        let column = |name: &str| fields[header.iter().position(|h| *h == name).unwrap()];
+        assert_eq!((column("seq"), column("t_s")), ("7", "0.005"));
+        assert_eq!(fields[2..5], ["1.5", "-0.25", "0.0000001"]);
+        assert_eq!((column("field_model"), column("host_utc_ns")), ("finite", "1765000000000000001"));
+        assert_eq!(column("torsion_deg"), "", "no gaze reference: empty");
+        pose.status = crate::payload::POSE_NO_LOCK;
+        pose.sample_host_utc_ns = 0;
+        let fields: Vec<String> = pose_record(&pose, 0.005, "finite").fields().map(str::to_owned).collect();
+        assert!(fields[2..5].iter().all(String::is_empty) && fields.last().unwrap().is_empty(), "{fields:?}");
+    }
 }

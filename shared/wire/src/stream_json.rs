@@ -7,6 +7,17 @@ use crate::payload::{POSE_ACQUIRED, POSE_FILTERED, POSE_GAZE, POSE_PRECISION, PO
 use crate::payload::{SAMPLE_CALIBRATED, SAMPLE_READ_ERROR, SAMPLE_REPLAY, SAMPLE_SATURATED};
 use crate::{MAX_SENSORS, Pose, Sample};
 
+/// `value`'s JSON text, written into a buffer of a stream document's size (serde_json's 128
+/// bytes, grown to a pose's 1.5 KB, reallocated four times a pose).
+fn to_json(value: &impl Serialize) -> String {
+    let mut out = Vec::with_capacity(2048);
+    match serde_json::to_writer(&mut out, value) {
+        // serde_json writes UTF-8 only.
+        Ok(()) => String::from_utf8(out).unwrap_or_else(|_| "{}".into()),
+        Err(_) => "{}".into(),
+    }
+}
+
 fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
 }
@@ -109,7 +120,7 @@ pub fn pose_json(p: &Pose) -> String {
             torsion_deg: if gaze { finite(p.filtered_torsion_deg) } else { None },
         }),
     };
-    serde_json::to_string(&out).unwrap_or_else(|_| "{}".into())
+    to_json(&out)
 }
 
 #[derive(Serialize)]
@@ -159,7 +170,7 @@ pub fn sample_json(s: &Sample) -> String {
         range_ut: s.range_ut,
         averaging: s.averaging,
     };
-    serde_json::to_string(&out).unwrap_or_else(|_| "{}".into())
+    to_json(&out)
 }
 
 #[cfg(test)]
