@@ -539,7 +539,8 @@ impl Zenoh {
             Some(link) if link.wants(ZenohStream::Samples) => {
                 self.pending.push((ZenohStream::Samples, sample_json(sample)));
             }
-            Some(_) => {}
+            // As for the poses: unwatched, Zenoh would drop it.
+            Some(_) => self.counters.samples_sent += 1,
         }
     }
 

@@ -96,6 +96,13 @@ fn a_subscriber_in_another_session_gets_every_pose_and_sample_and_the_status() {
     let mut outlets = Outlets::new(settings, &names);
     let state = tick_until(&mut outlets, Duration::from_secs(10), |s| s.enabled);
     assert!(state.enabled, "{state:?}");
+    // Nobody subscribes yet: a pose and a sample count as sent (Zenoh drops what nobody wants),
+    // not as dropped.
+    outlets.offer_sample(&sample(0), Instant::now());
+    outlets.offer(&pose(0), "finite", Instant::now());
+    outlets.flush();
+    let state = zenoh_state(&mut outlets);
+    assert_eq!((state.sent, state.dropped, state.samples_sent, state.samples_dropped), (1, 0, 1, 0), "{state:?}");
 
     let session = subscriber_session(port);
     // Room for the whole burst (the default channel holds 256).
@@ -145,7 +152,11 @@ fn a_subscriber_in_another_session_gets_every_pose_and_sample_and_the_status() {
     assert_eq!(doc["outlets"]["pid"], 1);
 
     let state = zenoh_state(&mut outlets);
-    assert_eq!((state.sent, state.dropped, state.samples_sent, state.samples_dropped), (n, 0, n, 0), "{state:?}");
+    assert_eq!(
+        (state.sent, state.dropped, state.samples_sent, state.samples_dropped),
+        (n + 1, 0, n + 1, 0),
+        "{state:?}"
+    );
     let Reply::Done { value } =
         outlets.request(OutletsRequest::PutZenoh { settings: ZenohSettings::default() }, Instant::now())
     else {
