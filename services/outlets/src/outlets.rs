@@ -523,6 +523,7 @@ impl Zenoh {
 
     fn offer(&mut self, pose: &Pose) {
         match &self.link {
+            // Enabled and not (yet) open: a pose it had to send.
             None => self.counters.dropped += 1,
             Some(link) if link.wants(ZenohStream::Poses) => self.pending.push((ZenohStream::Poses, pose_json(pose))),
             // Nobody subscribes: Zenoh would drop it, as any unwatched publication.
