@@ -1,7 +1,8 @@
-//! The outlets process with every outlet on (OpenTrack, OSC, Zenoh with a subscriber of poses
-//! and samples, a poses file; LSL too when $MAGTRACK_LIBLSL names a liblsl) at 200 poses and
-//! samples/s for 15 s: its CPU (% of one core, from /proc) and the latency from a pose's
-//! publication to its OpenTrack datagram's arrival (loopback; median, p99, max).
+//! The outlets process with every outlet on and read (OpenTrack, OSC, Zenoh with a subscriber of
+//! poses and samples, a poses file; LSL with an inlet on each stream when $MAGTRACK_LIBLSL names
+//! a liblsl) at 200 poses and samples/s for 15 s: its CPU (% of one core, from /proc) and the
+//! latency from a pose's publication to its OpenTrack datagram's arrival (loopback; median, p99,
+//! max).
 //! `cargo bench -p magtrack-outlets --bench outlets`; BENCH_ZENOH=off|poses|all (default all) and
 //! BENCH_WITHOUT=opentrack,osc,file,lsl tell each outlet's share (BENCH_ZENOH=unsubscribed: with no
 //! subscriber); BENCH_OUTLETS_BIN runs another build. Then the machine's floor: a bare thread
@@ -82,6 +83,45 @@ fn floor_percent() -> f64 {
     })
     .join()
     .unwrap()
+}
+
+/// An LSL inlet, through liblsl's C API at `library`, on the stream of content type `kind`, read
+/// until `stop`: the samples it got (0 if no such stream appeared within 10 s).
+#[allow(unsafe_code)]
+fn lsl_inlet(library: &str, kind: &str, stop: &std::sync::atomic::AtomicBool) -> u64 {
+    use std::ffi::{CString, c_char, c_double, c_void};
+    type Handle = *mut c_void;
+    // SAFETY: liblsl's functions called as lsl_c.h declares them; the library outlives the calls.
+    unsafe {
+        let lib = libloading::Library::new(library).unwrap();
+        let resolve: libloading::Symbol<
+            unsafe extern "C" fn(*mut Handle, u32, *const c_char, *const c_char, i32, c_double) -> i32,
+        > = lib.get(b"lsl_resolve_byprop\0").unwrap();
+        let create: libloading::Symbol<unsafe extern "C" fn(Handle, i32, i32, i32) -> Handle> =
+            lib.get(b"lsl_create_inlet\0").unwrap();
+        let open: libloading::Symbol<unsafe extern "C" fn(Handle, c_double, *mut i32)> =
+            lib.get(b"lsl_open_stream\0").unwrap();
+        let pull: libloading::Symbol<unsafe extern "C" fn(Handle, *mut c_double, i32, c_double, *mut i32) -> c_double> =
+            lib.get(b"lsl_pull_sample_d\0").unwrap();
+        let destroy: libloading::Symbol<unsafe extern "C" fn(Handle)> = lib.get(b"lsl_destroy_inlet\0").unwrap();
+        let (prop, value) = (CString::new("type").unwrap(), CString::new(kind).unwrap());
+        let mut info: Handle = std::ptr::null_mut();
+        if resolve(&mut info, 1, prop.as_ptr(), value.as_ptr(), 1, 10.0) < 1 {
+            return 0;
+        }
+        let inlet = create(info, 360, 0, 1);
+        let mut ec = 0;
+        open(inlet, 5.0, &mut ec);
+        // Both streams have 7 channels (liblsl wants the buffer to be exactly that).
+        let (mut buf, mut got) = ([0.0f64; 7], 0);
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            if pull(inlet, buf.as_mut_ptr(), buf.len() as i32, 0.2, &mut ec) != 0.0 {
+                got += 1;
+            }
+        }
+        destroy(inlet);
+        got
+    }
 }
 
 /// The `i`th pose of the run, published at `now`: locked, with a gaze.
@@ -226,12 +266,22 @@ fn main() {
     if file_on {
         ipc::call(&node, &client, &start_file, Duration::from_secs(2)).unwrap();
     }
+    let (mut inlets, inlets_stop) = (Vec::new(), Arc::new(std::sync::atomic::AtomicBool::new(false)));
     if lsl {
         // The LSL streams open once the rate is known: the acquisition's status says it.
         let status = ipc::status(&node, &names.acquisition_status()).unwrap().publisher_builder().create().unwrap();
         let doc = serde_json::json!({"time_monotonic_ns": monotonic_ns(), "config": {"rate_hz": RATE_HZ as u32}});
         let _ = status.send_copy(magtrack_wire::JsonMessage::encode(&doc).unwrap());
         std::mem::forget(status);
+        // An inlet on each stream, as a recorder would: each connected inlet is sent every sample.
+        let library = std::env::var("MAGTRACK_LIBLSL").unwrap();
+        inlets = ["MoCap", "Gaze"]
+            .into_iter()
+            .map(|kind| {
+                let (library, stop) = (library.clone(), inlets_stop.clone());
+                std::thread::spawn(move || lsl_inlet(&library, kind, &stop))
+            })
+            .collect();
     }
 
     // A Zenoh subscriber (another session, in this process) of the poses and samples.
@@ -265,7 +315,9 @@ fn main() {
             .collect();
         (session, subscribers)
     });
-    std::thread::sleep(Duration::from_secs(1));
+    // Time for the LSL inlets to connect (their streams open at the rate's status, read every
+    // 50 ms, and resolving takes a multicast round).
+    std::thread::sleep(Duration::from_secs(if lsl { 3 } else { 1 }));
 
     // Arrival times of the OpenTrack datagrams, in order; the OSC socket is drained.
     let arrivals = Arc::new(Mutex::new(Vec::new()));
@@ -304,18 +356,20 @@ fn main() {
     let elapsed = t0.elapsed().as_secs_f64();
     let cpu = cpu_s(child.id()) - cpu0;
     std::thread::sleep(Duration::from_millis(500));
+    inlets_stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let arrivals = arrivals.lock().unwrap().clone();
     let _ = child.kill();
     let _ = child.wait();
     drop(subscriber);
     let zenoh_messages = zenoh_got.load(std::sync::atomic::Ordering::Relaxed);
+    let lsl_got: Vec<u64> = inlets.into_iter().map(|h| h.join().unwrap()).collect();
     let mut latency_ms: Vec<f64> =
         published.iter().zip(&arrivals).map(|(p, a)| a.saturating_sub(*p) as f64 / 1e6).collect();
     latency_ms.sort_by(f64::total_cmp);
     println!(
         "outlets bench ({} outlets on: opentrack, osc, file{}, zenoh {zenoh_mode}): {total} poses and samples in {elapsed:.1} s; \
-         CPU {:.2} % of one core; {} datagrams, {zenoh_messages} Zenoh messages of {}; publication → datagram \
-         arrival median {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+         CPU {:.2} % of one core; {} datagrams, {zenoh_messages} Zenoh messages of {}, LSL inlets' samples {lsl_got:?}; \
+         publication → datagram arrival median {:.3} ms, p99 {:.3} ms, max {:.3} ms",
         if lsl { 4 } else { 3 } + usize::from(zenoh_on),
         if lsl { ", lsl" } else { "" },
         100.0 * cpu / elapsed,

@@ -6,6 +6,8 @@
 pub mod cli;
 /// Lab Streaming Layer through liblsl, loaded at run time.
 pub mod lsl;
+/// The LSL streams' pushes, on a thread of their own.
+pub mod lsl_pusher;
 /// From a pose to OpenTrack's six values, VRChat's gaze angles and the LSL streams' samples.
 pub mod mapping;
 /// The outlets together, free of IPC.

@@ -11,6 +11,11 @@ use std::sync::Arc;
 pub const LIBLSL_ENV: &str = "MAGTRACK_LIBLSL";
 /// liblsl's channel format `cft_double64` (lsl_c.h).
 const CFT_DOUBLE64: i32 = 2;
+/// liblsl's outlet flag `transp_sync_blocking` (lsl_c.h, liblsl 1.18): a push writes the sample
+/// to every inlet's socket itself, with no queue and no transfer threads in between.
+const TRANSP_SYNC_BLOCKING: i32 = 4;
+/// The first liblsl version whose outlets honour `TRANSP_SYNC_BLOCKING`.
+const SYNC_OUTLETS_SINCE: i32 = 118;
 
 type Handle = *mut c_void;
 
@@ -23,6 +28,8 @@ struct Functions {
     append_child: unsafe extern "C" fn(Handle, *const c_char) -> Handle,
     append_child_value: unsafe extern "C" fn(Handle, *const c_char, *const c_char) -> Handle,
     create_outlet: unsafe extern "C" fn(Handle, i32, i32) -> Handle,
+    /// Absent before liblsl 1.14.
+    create_outlet_ex: Option<unsafe extern "C" fn(Handle, i32, i32, i32) -> Handle>,
     destroy_outlet: unsafe extern "C" fn(Handle),
     push_sample_dtp: unsafe extern "C" fn(Handle, *const c_double, c_double, i32) -> i32,
     have_consumers: unsafe extern "C" fn(Handle) -> i32,
@@ -85,6 +92,8 @@ impl Liblsl {
             append_child: function!(b"lsl_append_child\0"),
             append_child_value: function!(b"lsl_append_child_value\0"),
             create_outlet: function!(b"lsl_create_outlet\0"),
+            // SAFETY: as above, when the symbol is there.
+            create_outlet_ex: unsafe { library.get(b"lsl_create_outlet_ex\0") }.ok().map(|f| *f),
             destroy_outlet: function!(b"lsl_destroy_outlet\0"),
             push_sample_dtp: function!(b"lsl_push_sample_dtp\0"),
             have_consumers: function!(b"lsl_have_consumers\0"),
@@ -104,6 +113,13 @@ impl Liblsl {
     pub fn version(&self) -> i32 {
         // SAFETY: no arguments, no state.
         unsafe { (self.functions.library_version)() }
+    }
+
+    /// Whether its outlets are synchronous: each push writes to the inlets' sockets and returns
+    /// when written (liblsl ≥ 1.18). An asynchronous outlet hands every sample to a transfer
+    /// thread per inlet, which cost more than the rest of the outlets together.
+    pub fn sync_outlets(&self) -> bool {
+        self.functions.create_outlet_ex.is_some() && self.version() >= SYNC_OUTLETS_SINCE
     }
 }
 
@@ -177,8 +193,12 @@ impl LslOutlet {
             (f.append_child_value)(acquisition, c("manufacturer").as_ptr(), c("magtrack").as_ptr());
             (f.append_child_value)(acquisition, c("model").as_ptr(), c("two-magnet assembly tracker").as_ptr());
             (f.append_child_value)(acquisition, c("version").as_ptr(), c(env!("CARGO_PKG_VERSION")).as_ptr());
-            // Chunk size 0 (the sender's), buffer 10 s: a consumer that stalls that long loses the oldest.
-            let outlet = (f.create_outlet)(info, 0, 10);
+            // Chunk size 0 (the sender's), buffer 10 s (an asynchronous outlet's: a consumer that
+            // stalls that long loses the oldest).
+            let outlet = match f.create_outlet_ex {
+                Some(create) if lib.sync_outlets() => create(info, 0, 10, TRANSP_SYNC_BLOCKING),
+                _ => (f.create_outlet)(info, 0, 10),
+            };
             (f.destroy_streaminfo)(info);
             if outlet.is_null() {
                 return Err(format!("liblsl could not open the stream {:?}", spec.name));
@@ -205,8 +225,8 @@ impl LslOutlet {
 }
 
 // SAFETY: liblsl's outlets may be used and destroyed from any thread (its C API is thread-safe);
-// the outlets service destroys them on a thread of their own, since destroying one that has a
-// consumer waits for its transmission to end (seconds).
+// the outlets service moves them to the pusher's thread, the one thread that then calls them (a
+// synchronous outlet's pushes must come from one thread at a time), and that destroys them.
 unsafe impl Send for LslOutlet {}
 
 impl Drop for LslOutlet {

@@ -18,6 +18,7 @@ use magtrack_wire::{Names, Pose, Sample};
 use rosc::{OscMessage, OscPacket, OscType};
 
 use crate::lsl::{Channel, Liblsl, LslOutlet, StreamSpec};
+use crate::lsl_pusher::{LslPusher, Offered, PushCounts};
 use crate::mapping::{lsl_gaze_values, lsl_pose_values, opentrack_datagram, opentrack_values, vrchat_pitch_yaw_deg};
 use crate::pose_file::PoseFile;
 use crate::udp::UdpTarget;
@@ -218,10 +219,10 @@ impl DeviceClock {
 #[derive(Debug)]
 struct LslStreams {
     lib: Arc<Liblsl>,
-    pose: LslOutlet,
-    gaze: LslOutlet,
-    /// The field stream and its sensor count, opened at the first sample (which tells the count).
-    field: Option<(LslOutlet, usize)>,
+    /// The thread that pushes to the pose and gaze streams and the field stream.
+    pusher: LslPusher,
+    /// The field stream's sensor count, once opened at the first sample (which tells the count).
+    field_sensors: Option<usize>,
     rate_hz: f64,
     /// LSL's clock minus CLOCK_MONOTONIC, s (0 on Linux, where LSL's clock is the monotonic one).
     clock_offset_s: f64,
@@ -287,19 +288,11 @@ const GAZE_CHANNELS: [Channel; 7] = [
 /// How long after a failure to load liblsl or open the streams the LSL outlet tries again.
 const LSL_RETRY: std::time::Duration = std::time::Duration::from_secs(5);
 
-/// Closes `streams` on a thread of its own: liblsl waits for a connected consumer's transmission
-/// to end (seconds), which must not hold up the poses or a control reply.
-fn retire(streams: Option<LslStreams>) {
-    if let Some(s) = streams {
-        let _ = std::thread::Builder::new().name("lsl-close".into()).spawn(move || drop(s));
-    }
-}
-
-impl Drop for Lsl {
-    fn drop(&mut self) {
-        retire(self.streams.take());
-    }
-}
+/// How long the pushes may be held up before poses are dropped: liblsl's `SyncSendTimeout`
+/// (15 s unless lsl_api.cfg says otherwise) bounds one blocked push of a synchronous outlet,
+/// then it disconnects the inlet that stopped reading; twice that keeps every sample for the
+/// inlets that do read.
+const LSL_QUEUE_S: f64 = 30.0;
 
 impl Lsl {
     fn new(settings: LslSettings, source_prefix: &str) -> Self {
@@ -321,8 +314,59 @@ impl Lsl {
         let gaze =
             LslOutlet::open(&lib, &stream_spec(&self.source_prefix, "gaze", "Gaze", rate_hz, GAZE_CHANNELS.to_vec()))?;
         let clock_offset_s = lib.local_clock() - monotonic_ns() as f64 * 1e-9;
-        tracing::info!(library = %lib.path, version = lib.version(), rate_hz, "LSL streams open");
-        Ok(LslStreams { lib, pose, gaze, field: None, rate_hz, clock_offset_s })
+        let pusher = LslPusher::spawn(pose, gaze, (rate_hz * LSL_QUEUE_S).ceil() as usize)?;
+        tracing::info!(library = %lib.path, version = lib.version(), sync = lib.sync_outlets(), rate_hz, "LSL streams open");
+        Ok(LslStreams { lib, pusher, field_sensors: None, rate_hz, clock_offset_s })
+    }
+
+    /// Closes the streams (their pusher destroys them, off this thread: liblsl waits for a
+    /// connected inlet's transmission to end, seconds), their counts kept.
+    fn retire(&mut self) {
+        if let Some(s) = self.streams.take() {
+            let PushCounts { sent, failed, samples_sent, samples_failed, .. } = s.pusher.counts();
+            let c = &mut self.counters;
+            c.sent += sent;
+            c.dropped += failed;
+            c.samples_sent += samples_sent;
+            c.samples_dropped += samples_failed;
+        }
+    }
+
+    /// The counts of the streams closed and of those open.
+    fn counters(&self) -> Counters {
+        let mut c = self.counters.clone();
+        if let Some(s) = &self.streams {
+            let pushed = s.pusher.counts();
+            c.sent += pushed.sent;
+            c.dropped += pushed.failed;
+            c.samples_sent += pushed.samples_sent;
+            c.samples_dropped += pushed.samples_failed;
+            if let Some(e) = pushed.last_error {
+                c.last_error.get_or_insert((e, Instant::now()));
+            }
+        }
+        c
+    }
+
+    /// Counts what became of a pose or sample offered to the pusher (which counts the queued).
+    fn count_offered(counters: &mut Counters, offered: Offered, sample: bool) {
+        let (sent, dropped) = match sample {
+            false => (&mut counters.sent, &mut counters.dropped),
+            true => (&mut counters.samples_sent, &mut counters.samples_dropped),
+        };
+        match offered {
+            Offered::Queued => {}
+            Offered::NoConsumer => *sent += 1,
+            Offered::Full => {
+                *dropped += 1;
+                counters.last_error = Some((
+                    format!(
+                        "LSL: {LSL_QUEUE_S} s of samples queued (an inlet that stopped reading holds the pushes up)"
+                    ),
+                    Instant::now(),
+                ));
+            }
+        }
     }
 
     /// Pushes `sample`'s field to the field stream (if asked for), opening it for the sample's
@@ -336,34 +380,29 @@ impl Lsl {
             return;
         };
         let fields = sample.fields_ut();
-        if s.field.as_ref().is_none_or(|(_, n)| *n != fields.len()) {
+        if s.field_sensors != Some(fields.len()) {
             let spec =
                 stream_spec(&self.source_prefix, "field", "MagneticField", s.rate_hz, field_channels(fields.len()));
-            match LslOutlet::open(&s.lib, &spec) {
-                Ok(outlet) => s.field = Some((outlet, fields.len())),
-                Err(e) => {
-                    self.counters.samples_dropped += 1;
-                    self.counters.error(e);
-                    return;
-                }
-            }
-        }
-        let Some((outlet, _)) = &s.field else { return };
-        let t = self.sample_clock.host_ns(sample.device_time_us, sample.host_monotonic_ns) * 1e-9 + s.clock_offset_s;
-        let values: Vec<f64> = fields.iter().flatten().copied().collect();
-        match outlet.push(&values, t) {
-            Ok(()) => self.counters.samples_sent += 1,
-            Err(e) => {
+            let handed = LslOutlet::open(&s.lib, &spec).and_then(|outlet| match s.pusher.field_outlet(outlet) {
+                true => Ok(()),
+                false => Err("LSL: the field stream could not be handed to the pusher (its queue is full)".into()),
+            });
+            if let Err(e) = handed {
                 self.counters.samples_dropped += 1;
                 self.counters.error(e);
+                return;
             }
+            s.field_sensors = Some(fields.len());
         }
+        let t = self.sample_clock.host_ns(sample.device_time_us, sample.host_monotonic_ns) * 1e-9 + s.clock_offset_s;
+        let values: Vec<f64> = fields.iter().flatten().copied().collect();
+        Self::count_offered(&mut self.counters, s.pusher.field(values, t), true);
     }
 
     /// Opens the streams if enabled and not open at `rate_hz` (none before the rate is known).
     fn ensure_open(&mut self, rate_hz: Option<f64>, now: Instant) {
         if !self.settings.enabled {
-            retire(self.streams.take());
+            self.retire();
             return;
         }
         let Some(rate_hz) = rate_hz else { return };
@@ -371,7 +410,7 @@ impl Lsl {
             return;
         }
         // A new rate: the streams are opened again (same source ids: a recorder reconnects).
-        retire(self.streams.take());
+        self.retire();
         if self.retry_at.is_some_and(|t| now < t) {
             return;
         }
@@ -395,33 +434,28 @@ impl Lsl {
             return;
         };
         let t = self.pose_clock.host_ns(pose.device_time_us, pose.sample_host_monotonic_ns) * 1e-9 + s.clock_offset_s;
-        let sent = s
-            .pose
-            .push(&lsl_pose_values(pose, self.settings.filtered), t)
-            .and_then(|()| s.gaze.push(&lsl_gaze_values(pose, self.settings.filtered), t));
-        self.counters.count(Some(sent));
+        let offered = s.pusher.pose(
+            lsl_pose_values(pose, self.settings.filtered),
+            lsl_gaze_values(pose, self.settings.filtered),
+            t,
+        );
+        Self::count_offered(&mut self.counters, offered, false);
     }
 
     fn target(&self) -> String {
         let p = &self.source_prefix;
         match &self.streams {
             Some(s) => format!(
-                "{} (streams {p}-pose, {p}-gaze{} at {} Hz; {})",
+                "{} (streams {p}-pose, {p}-gaze{} at {} Hz; {}{})",
                 s.lib.path,
-                match &s.field {
-                    Some((_, n)) => format!(", {p}-field ({n} sensors)"),
+                match s.field_sensors {
+                    Some(n) => format!(", {p}-field ({n} sensors)"),
                     None if self.settings.field => format!(", {p}-field (at the first sample)"),
                     None => String::new(),
                 },
                 s.rate_hz,
-                if s.pose.has_consumers()
-                    || s.gaze.has_consumers()
-                    || s.field.as_ref().is_some_and(|f| f.0.has_consumers())
-                {
-                    "consumers connected"
-                } else {
-                    "no consumer"
-                },
+                if s.lib.sync_outlets() { "synchronous; " } else { "" },
+                if s.pusher.consumers() { "consumers connected" } else { "no consumer" },
             ),
             None => format!("{}-pose, {}-gaze (not open)", self.source_prefix, self.source_prefix),
         }
@@ -756,7 +790,7 @@ impl Outlets {
             None => self.file.folder.display().to_string(),
         };
         vec![
-            self.lsl.counters.state("lsl", self.lsl.streams.is_some(), self.lsl.target()),
+            self.lsl.counters().state("lsl", self.lsl.streams.is_some(), self.lsl.target()),
             self.opentrack.counters.state(
                 "opentrack",
                 self.settings.opentrack.enabled,
