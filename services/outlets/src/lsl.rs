@@ -16,6 +16,10 @@ const CFT_DOUBLE64: i32 = 2;
 const TRANSP_SYNC_BLOCKING: i32 = 4;
 /// The first liblsl version whose outlets honour `TRANSP_SYNC_BLOCKING`.
 const SYNC_OUTLETS_SINCE: i32 = 118;
+/// How long one push to a synchronous outlet may block on an inlet that stopped reading before
+/// liblsl disconnects that inlet, s (liblsl's `[tuning] SyncSendTimeout`, 15 s unless set): the
+/// other inlets of the stream wait that long. Set unless the user's lsl_api.cfg sets it.
+pub const SYNC_SEND_TIMEOUT_S: f64 = 0.5;
 
 type Handle = *mut c_void;
 
@@ -33,6 +37,8 @@ struct Functions {
     destroy_outlet: unsafe extern "C" fn(Handle),
     push_sample_dtp: unsafe extern "C" fn(Handle, *const c_double, c_double, i32) -> i32,
     have_consumers: unsafe extern "C" fn(Handle) -> i32,
+    /// Absent before liblsl 1.17.7.
+    set_config_content: Option<unsafe extern "C" fn(*const c_char)>,
     local_clock: unsafe extern "C" fn() -> c_double,
     library_version: unsafe extern "C" fn() -> i32,
 }
@@ -97,10 +103,35 @@ impl Liblsl {
             destroy_outlet: function!(b"lsl_destroy_outlet\0"),
             push_sample_dtp: function!(b"lsl_push_sample_dtp\0"),
             have_consumers: function!(b"lsl_have_consumers\0"),
+            // SAFETY: as above, when the symbol is there.
+            set_config_content: unsafe { library.get(b"lsl_set_config_content\0") }.ok().map(|f| *f),
             local_clock: function!(b"lsl_local_clock\0"),
             library_version: function!(b"lsl_library_version\0"),
         };
-        Ok(Self { functions, path, _library: library })
+        let lib = Self { functions, path, _library: library };
+        lib.configure_once();
+        Ok(lib)
+    }
+
+    /// Gives liblsl, before its first stream, the user's configuration with `SyncSendTimeout`
+    /// added (liblsl reads one configuration once per process: the content set here, or else
+    /// the first lsl_api.cfg found, which is what is read here).
+    fn configure_once(&self) {
+        static CONFIGURED: std::sync::Once = std::sync::Once::new();
+        let Some(set) = self.functions.set_config_content.filter(|_| self.sync_outlets()) else { return };
+        CONFIGURED.call_once(|| {
+            let user = user_config();
+            if let Some(content) = config_with_sync_timeout(user.as_ref().map(|(_, text)| text.as_str())) {
+                let content = c(&content);
+                // SAFETY: a NUL-terminated string alive for the call; liblsl copies it.
+                unsafe { set(content.as_ptr()) };
+                tracing::info!(
+                    from = %user.map_or("no lsl_api.cfg".into(), |(p, _)| p.display().to_string()),
+                    timeout_s = SYNC_SEND_TIMEOUT_S,
+                    "liblsl configured with SyncSendTimeout"
+                );
+            }
+        });
     }
 
     /// LSL's clock, s (CLOCK_MONOTONIC on Linux).
@@ -121,6 +152,29 @@ impl Liblsl {
     pub fn sync_outlets(&self) -> bool {
         self.functions.create_outlet_ex.is_some() && self.version() >= SYNC_OUTLETS_SINCE
     }
+}
+
+/// The lsl_api.cfg liblsl would read (its search order: $LSLAPICFG, ./lsl_api.cfg,
+/// ~/lsl_api/lsl_api.cfg, /etc/lsl_api/lsl_api.cfg) and its text.
+fn user_config() -> Option<(std::path::PathBuf, String)> {
+    let mut paths: Vec<std::path::PathBuf> = std::env::var_os("LSLAPICFG").map(Into::into).into_iter().collect();
+    paths.push("lsl_api.cfg".into());
+    if let Some(home) = std::env::var_os("HOME") {
+        paths.push(std::path::Path::new(&home).join("lsl_api").join("lsl_api.cfg"));
+    }
+    paths.push("/etc/lsl_api/lsl_api.cfg".into());
+    paths.into_iter().find_map(|p| std::fs::read_to_string(&p).ok().map(|text| (p, text)))
+}
+
+/// The configuration to give liblsl: the user's `text` with `[tuning] SyncSendTimeout` added;
+/// `None` (liblsl reads the user's file itself) when it sets SyncSendTimeout already.
+pub fn config_with_sync_timeout(text: Option<&str>) -> Option<String> {
+    let text = text.unwrap_or_default();
+    if text.lines().any(|l| l.trim_start().to_ascii_lowercase().starts_with("syncsendtimeout")) {
+        return None;
+    }
+    // A section may appear again: liblsl's INI reader keys each value by the last header.
+    Some(format!("{text}\n[tuning]\nSyncSendTimeout = {SYNC_SEND_TIMEOUT_S}\n"))
 }
 
 /// One channel: its label, unit and type as the XDF meta-data conventions name them.
@@ -239,6 +293,16 @@ impl Drop for LslOutlet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_users_configuration_is_kept_and_the_sync_timeout_added_unless_it_sets_one() {
+        let user = "[multicast]\nResolveScope = machine\n[tuning]\nWatchdogTimeThreshold = 10\n";
+        let given = config_with_sync_timeout(Some(user)).unwrap();
+        assert!(given.starts_with(user), "{given}");
+        assert!(given.ends_with("[tuning]\nSyncSendTimeout = 0.5\n"), "{given}");
+        assert!(config_with_sync_timeout(None).unwrap().contains("SyncSendTimeout = 0.5"));
+        assert_eq!(config_with_sync_timeout(Some("[tuning]\n  SyncSendTimeout=3\n")), None);
+    }
 
     #[test]
     fn a_missing_library_is_named_with_how_to_get_one() {
