@@ -60,7 +60,7 @@ struct Tally {
     failed: AtomicU64,
     samples_sent: AtomicU64,
     samples_failed: AtomicU64,
-    last_error: Mutex<Option<String>>,
+    last_error: Mutex<Option<(String, Instant)>>,
 }
 
 /// A copy of the pusher's counts.
@@ -74,8 +74,8 @@ pub struct PushCounts {
     pub samples_sent: u64,
     /// Field samples liblsl refused (or with no field stream open).
     pub samples_failed: u64,
-    /// The last refusal.
-    pub last_error: Option<String>,
+    /// The last refusal, and when.
+    pub last_error: Option<(String, Instant)>,
 }
 
 /// The handle to the pusher's thread; dropping it ends the thread, which then destroys the
@@ -162,7 +162,7 @@ fn push_until_closed<O: StreamOut>(queue: &Receiver<Job<O>>, pose: O, gaze: O, t
     let fail = |count: &AtomicU64, e: String| {
         count.fetch_add(1, Ordering::Relaxed);
         if let Ok(mut last) = tally.last_error.lock() {
-            *last = Some(e);
+            *last = Some((e, Instant::now()));
         }
     };
     let check = |field: &Option<O>| {

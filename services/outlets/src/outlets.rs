@@ -288,6 +288,19 @@ const GAZE_CHANNELS: [Channel; 7] = [
 /// How long after a failure to load liblsl or open the streams the LSL outlet tries again.
 const LSL_RETRY: std::time::Duration = std::time::Duration::from_secs(5);
 
+/// Adds a pusher's counts to `c`; the later of the two failures is the last.
+fn add_pushed(c: &mut Counters, pushed: PushCounts) {
+    c.sent += pushed.sent;
+    c.dropped += pushed.failed;
+    c.samples_sent += pushed.samples_sent;
+    c.samples_dropped += pushed.samples_failed;
+    if let Some((e, at)) = pushed.last_error
+        && c.last_error.as_ref().is_none_or(|(_, ours)| *ours < at)
+    {
+        c.last_error = Some((e, at));
+    }
+}
+
 /// How long the pushes may be held up before poses are dropped: liblsl's `SyncSendTimeout`
 /// (15 s unless lsl_api.cfg says otherwise) bounds one blocked push of a synchronous outlet,
 /// then it disconnects the inlet that stopped reading; twice that keeps every sample for the
@@ -323,12 +336,7 @@ impl Lsl {
     /// connected inlet's transmission to end, seconds), their counts kept.
     fn retire(&mut self) {
         if let Some(s) = self.streams.take() {
-            let PushCounts { sent, failed, samples_sent, samples_failed, .. } = s.pusher.counts();
-            let c = &mut self.counters;
-            c.sent += sent;
-            c.dropped += failed;
-            c.samples_sent += samples_sent;
-            c.samples_dropped += samples_failed;
+            add_pushed(&mut self.counters, s.pusher.counts());
         }
     }
 
@@ -336,14 +344,7 @@ impl Lsl {
     fn counters(&self) -> Counters {
         let mut c = self.counters.clone();
         if let Some(s) = &self.streams {
-            let pushed = s.pusher.counts();
-            c.sent += pushed.sent;
-            c.dropped += pushed.failed;
-            c.samples_sent += pushed.samples_sent;
-            c.samples_dropped += pushed.samples_failed;
-            if let Some(e) = pushed.last_error {
-                c.last_error.get_or_insert((e, Instant::now()));
-            }
+            add_pushed(&mut c, s.pusher.counts());
         }
         c
     }
@@ -925,6 +926,27 @@ mod tests {
             flags: POSE_GAZE,
             ..Pose::unfitted(9)
         }
+    }
+
+    #[test]
+    fn a_pushers_counts_add_up_and_its_later_failure_is_the_last() {
+        let t0 = Instant::now();
+        let mut c = Counters { sent: 5, dropped: 1, last_error: Some(("ours".into(), t0)), ..Counters::default() };
+        let later = t0 + std::time::Duration::from_millis(1);
+        let pushed = PushCounts {
+            sent: 7,
+            failed: 2,
+            samples_sent: 3,
+            samples_failed: 1,
+            last_error: Some(("the pusher's".into(), later)),
+        };
+        add_pushed(&mut c, pushed.clone());
+        assert_eq!((c.sent, c.dropped, c.samples_sent, c.samples_dropped), (12, 3, 3, 1));
+        assert_eq!(c.last_error.as_ref().map(|(e, _)| e.as_str()), Some("the pusher's"));
+        // An older failure of the pusher's does not replace a newer one of ours.
+        let mut c = Counters { last_error: Some(("ours".into(), later)), ..Counters::default() };
+        add_pushed(&mut c, PushCounts { last_error: Some(("old".into(), t0)), ..pushed });
+        assert_eq!(c.last_error.as_ref().map(|(e, _)| e.as_str()), Some("ours"));
     }
 
     #[test]
