@@ -86,16 +86,6 @@ pub struct LslPusher<O: StreamOut = LslOutlet> {
     tally: Arc<Tally>,
 }
 
-impl<O> std::fmt::Debug for Job<O> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Job::Pose { .. } => "Pose",
-            Job::FieldOutlet(_) => "FieldOutlet",
-            Job::Field { .. } => "Field",
-        })
-    }
-}
-
 impl<O: StreamOut> LslPusher<O> {
     /// Starts the thread that pushes to `pose` and `gaze` (and the field stream it is given),
     /// with room for `capacity` jobs queued.
