@@ -693,15 +693,17 @@ impl Outlets {
             self.missed += stream_gap(last, pose.sample_stream_index).saturating_sub(pose.skipped);
         }
         self.last_index = Some(pose.sample_stream_index);
-        if self.settings.lsl.enabled {
-            self.lsl.ensure_open(self.rate_hz, now);
-            self.lsl.offer(pose);
-        }
+        // The datagrams first: they are the outlets whose latency is counted, and the LSL and
+        // Zenoh offers wake threads that would run before them.
         if self.settings.opentrack.enabled {
             self.opentrack.offer(pose, now);
         }
         if self.settings.osc.enabled {
             self.osc.offer(pose, now);
+        }
+        if self.settings.lsl.enabled {
+            self.lsl.ensure_open(self.rate_hz, now);
+            self.lsl.offer(pose);
         }
         if self.settings.zenoh.enabled {
             self.zenoh.ensure_open(now);
