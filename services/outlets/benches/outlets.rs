@@ -7,7 +7,8 @@
 //! BENCH_WITHOUT=opentrack,osc,file,lsl tell each outlet's share (BENCH_ZENOH=unsubscribed: with no
 //! subscriber); BENCH_OUTLETS_BIN runs another build. Then the machine's floor: a bare thread
 //! woken at the same rate that only sends what the outlets send (two loopback datagrams and one
-//! loopback TCP write a pose), its CPU from its own clock; and the user-space encoding a pose.
+//! loopback TCP write a pose; then two TCP writes more, LSL's), its CPU from its own clock; and
+//! the user-space encoding a pose.
 
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
@@ -33,9 +34,10 @@ fn cpu_s(pid: u32) -> f64 {
 }
 
 /// The CPU of a thread that, at RATE_HZ for FLOOR_SECONDS, sleeps until a pose is due and then
-/// sends an OpenTrack-sized and an OSC-sized datagram and a pose's JSON over TCP to receivers in
-/// other threads: what the wakes and loopback sends alone cost on this machine, % of one core.
-fn floor_percent() -> f64 {
+/// sends an OpenTrack-sized and an OSC-sized datagram and one TCP write of each of `tcp_bytes`,
+/// each to a reader of its own in another thread: what the wakes and loopback sends alone cost on
+/// this machine, % of one core.
+fn floor_percent(tcp_bytes: &[usize]) -> f64 {
     const FLOOR_SECONDS: f64 = 10.0;
     let receivers: Vec<UdpSocket> = (0..2).map(|_| UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
     let senders: Vec<UdpSocket> = receivers
@@ -57,14 +59,20 @@ fn floor_percent() -> f64 {
         });
     }
     let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    let mut tcp = std::net::TcpStream::connect(listener.local_addr().unwrap()).unwrap();
-    tcp.set_nodelay(true).unwrap();
-    let (mut peer, _) = listener.accept().unwrap();
-    std::thread::spawn(move || {
-        let mut buf = [0u8; 4096];
-        while std::io::Read::read(&mut peer, &mut buf).is_ok_and(|n| n > 0) {}
-    });
-    let (opentrack, osc, json) = ([0u8; 48], [0u8; 44], vec![b' '; 1500]);
+    let mut writes: Vec<(std::net::TcpStream, Vec<u8>)> = tcp_bytes
+        .iter()
+        .map(|&bytes| {
+            let tcp = std::net::TcpStream::connect(listener.local_addr().unwrap()).unwrap();
+            tcp.set_nodelay(true).unwrap();
+            let (mut peer, _) = listener.accept().unwrap();
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 4096];
+                while std::io::Read::read(&mut peer, &mut buf).is_ok_and(|n| n > 0) {}
+            });
+            (tcp, vec![b' '; bytes])
+        })
+        .collect();
+    let (opentrack, osc) = ([0u8; 48], [0u8; 44]);
     std::thread::spawn(move || {
         let cpu = || rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
         let (c0, t0) = (cpu(), Instant::now());
@@ -75,7 +83,9 @@ fn floor_percent() -> f64 {
             }
             let _ = senders[0].send(&opentrack);
             let _ = senders[1].send(&osc);
-            std::io::Write::write_all(&mut tcp, &json).unwrap();
+            for (tcp, bytes) in &mut writes {
+                std::io::Write::write_all(tcp, bytes).unwrap();
+            }
         }
         let c1 = cpu();
         let used_s = (c1.tv_sec - c0.tv_sec) as f64 + (c1.tv_nsec - c0.tv_nsec) as f64 * 1e-9;
@@ -379,10 +389,13 @@ fn main() {
         percentile(&latency_ms, 0.99),
         latency_ms.last().copied().unwrap_or(f64::NAN),
     );
+    // Zenoh's pose and sample mostly share a write of about 1.5 KB; an LSL sample is 65 bytes.
     println!(
-        "the machine's floor (a bare thread woken at {RATE_HZ} Hz sending two loopback datagrams and one \
-         loopback TCP write a pose): CPU {:.2} % of one core",
-        floor_percent()
+        "the machine's floor (a bare thread woken at {RATE_HZ} Hz sending, a pose, two loopback datagrams and \
+         one loopback TCP write to a reader): CPU {:.2} % of one core; and with the LSL streams' two more \
+         TCP writes, to a reader each, as every outlet read needs: {:.2} %",
+        floor_percent(&[1500]),
+        floor_percent(&[1500, 65, 65])
     );
     let (row, pose_doc, sample_doc) = encoding_us();
     println!(
