@@ -56,6 +56,8 @@ pub enum Offered {
 #[derive(Debug, Default)]
 struct Tally {
     consumers: AtomicBool,
+    /// The thread has pushed its last job.
+    finished: AtomicBool,
     sent: AtomicU64,
     failed: AtomicU64,
     samples_sent: AtomicU64,
@@ -95,7 +97,10 @@ impl<O: StreamOut> LslPusher<O> {
         let shared = tally.clone();
         std::thread::Builder::new()
             .name("lsl-push".into())
-            .spawn(move || push_until_closed(&queue, pose, gaze, &shared))
+            .spawn(move || {
+                push_until_closed(&queue, pose, gaze, &shared);
+                shared.finished.store(true, Ordering::Release);
+            })
             .map_err(|e| format!("cannot start the LSL pusher: {e}"))?;
         Ok(Self { jobs, tally })
     }
@@ -106,14 +111,21 @@ impl<O: StreamOut> LslPusher<O> {
         self.tally.consumers.load(Ordering::Relaxed)
     }
 
-    /// Offers a pose's samples.
-    pub fn pose(&self, pose: [f64; 7], gaze: [f64; 7], t_s: f64) -> Offered {
-        self.offer(Job::Pose { pose, gaze, t_s })
+    /// Offers a pose's samples (`make`: the pose's and the gaze's values and their stamp, made
+    /// only if an inlet is connected).
+    pub fn pose(&self, make: impl FnOnce() -> ([f64; 7], [f64; 7], f64)) -> Offered {
+        self.offer(|| {
+            let (pose, gaze, t_s) = make();
+            Job::Pose { pose, gaze, t_s }
+        })
     }
 
-    /// Offers a field sample.
-    pub fn field(&self, values: Vec<f64>, t_s: f64) -> Offered {
-        self.offer(Job::Field { values, t_s })
+    /// Offers a field sample (`make`: its values and stamp, made only if an inlet is connected).
+    pub fn field(&self, make: impl FnOnce() -> (Vec<f64>, f64)) -> Offered {
+        self.offer(|| {
+            let (values, t_s) = make();
+            Job::Field { values, t_s }
+        })
     }
 
     /// Hands the field stream over (queued behind what is queued; false if the queue is full,
@@ -122,11 +134,11 @@ impl<O: StreamOut> LslPusher<O> {
         self.jobs.try_send(Job::FieldOutlet(outlet)).is_ok()
     }
 
-    fn offer(&self, job: Job<O>) -> Offered {
+    fn offer(&self, job: impl FnOnce() -> Job<O>) -> Offered {
         if !self.consumers() {
             return Offered::NoConsumer;
         }
-        match self.jobs.try_send(job) {
+        match self.jobs.try_send(job()) {
             Ok(()) => Offered::Queued,
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => Offered::Full,
         }
@@ -134,7 +146,39 @@ impl<O: StreamOut> LslPusher<O> {
 
     /// The counts so far.
     pub fn counts(&self) -> PushCounts {
-        let t = &self.tally;
+        self.tally.counts()
+    }
+
+    /// Takes no more jobs: the thread pushes those queued, then destroys the outlets and ends;
+    /// the handle returned goes on counting them.
+    pub fn close(self) -> ClosedPusher {
+        let Self { jobs, tally } = self;
+        drop(jobs);
+        ClosedPusher { tally }
+    }
+}
+
+/// A pusher that takes no more jobs and may still be pushing those it had.
+#[derive(Debug)]
+pub struct ClosedPusher {
+    tally: Arc<Tally>,
+}
+
+impl ClosedPusher {
+    /// The counts so far.
+    pub fn counts(&self) -> PushCounts {
+        self.tally.counts()
+    }
+
+    /// Whether every job it had is pushed (or failed) and counted: its counts are final.
+    pub fn finished(&self) -> bool {
+        self.tally.finished.load(Ordering::Acquire)
+    }
+}
+
+impl Tally {
+    fn counts(&self) -> PushCounts {
+        let t = self;
         PushCounts {
             sent: t.sent.load(Ordering::Relaxed),
             failed: t.failed.load(Ordering::Relaxed),
@@ -222,13 +266,13 @@ mod tests {
         let stream = Stalling::default();
         let pusher = LslPusher::spawn(stream.clone(), stream.clone(), 10).unwrap();
         // No inlet: nothing queued, nothing pushed.
-        assert_eq!(pusher.pose([0.0; 7], [0.0; 7], 1.0), Offered::NoConsumer);
+        assert_eq!(pusher.pose(|| ([0.0; 7], [0.0; 7], 1.0)), Offered::NoConsumer);
         stream.consumers.store(true, Ordering::Relaxed);
         wait_for(|| pusher.consumers());
         // The pushes stall: the offers return at once, queued up to the capacity, then dropped.
         stream.held.store(true, Ordering::Relaxed);
         let t0 = Instant::now();
-        let offered: Vec<Offered> = (0..15).map(|i| pusher.pose([0.0; 7], [0.0; 7], f64::from(i))).collect();
+        let offered: Vec<Offered> = (0..15).map(|i| pusher.pose(|| ([0.0; 7], [0.0; 7], f64::from(i)))).collect();
         assert!(t0.elapsed() < Duration::from_millis(100), "an offer waited for a stalled push");
         let queued = offered.iter().filter(|o| **o == Offered::Queued).count();
         // The queue's 10, and the one the pusher took before it stalled.
@@ -239,5 +283,23 @@ mod tests {
         wait_for(|| pusher.counts().sent == queued as u64);
         assert_eq!(stream.pushed.load(Ordering::Relaxed), 2 * queued);
         assert_eq!(pusher.counts().failed, 0);
+    }
+
+    #[test]
+    fn a_closed_pusher_pushes_and_counts_what_it_had_queued() {
+        let stream = Stalling::default();
+        stream.consumers.store(true, Ordering::Relaxed);
+        let pusher = LslPusher::spawn(stream.clone(), stream.clone(), 10).unwrap();
+        wait_for(|| pusher.consumers());
+        stream.held.store(true, Ordering::Relaxed);
+        let queued = (0..5).filter(|&i| pusher.pose(|| ([0.0; 7], [0.0; 7], f64::from(i))) == Offered::Queued).count();
+        assert_eq!(queued, 5);
+        let closed = pusher.close();
+        std::thread::sleep(Duration::from_millis(20));
+        assert!(!closed.finished(), "finished while its pushes were held");
+        stream.held.store(false, Ordering::Relaxed);
+        wait_for(|| closed.finished());
+        assert_eq!(closed.counts().sent, 5);
+        assert_eq!(stream.pushed.load(Ordering::Relaxed), 10);
     }
 }

@@ -18,7 +18,7 @@ use magtrack_wire::{Names, Pose, Sample};
 use rosc::{OscMessage, OscPacket, OscType};
 
 use crate::lsl::{Channel, Liblsl, LslOutlet, StreamSpec};
-use crate::lsl_pusher::{LslPusher, Offered, PushCounts};
+use crate::lsl_pusher::{ClosedPusher, LslPusher, Offered, PushCounts};
 use crate::mapping::{lsl_gaze_values, lsl_pose_values, opentrack_datagram, opentrack_values, vrchat_pitch_yaw_deg};
 use crate::pose_file::PoseFile;
 use crate::udp::UdpTarget;
@@ -174,6 +174,8 @@ struct Lsl {
     source_prefix: String,
     counters: Counters,
     streams: Option<LslStreams>,
+    /// Pushers of streams closed that still push what they had queued.
+    closing: Vec<ClosedPusher>,
     /// No new attempt to load liblsl or open the streams before this.
     retry_at: Option<Instant>,
     /// One clock per stream: the poses come after their samples, so one clock fed both saw its
@@ -314,6 +316,7 @@ impl Lsl {
             source_prefix: source_prefix.to_owned(),
             counters: Counters::default(),
             streams: None,
+            closing: Vec::new(),
             retry_at: None,
             pose_clock: DeviceClock::default(),
             sample_clock: DeviceClock::default(),
@@ -332,17 +335,31 @@ impl Lsl {
         Ok(LslStreams { lib, pusher, field_sensors: None, rate_hz, clock_offset_s })
     }
 
-    /// Closes the streams (their pusher destroys them, off this thread: liblsl waits for a
-    /// connected inlet's transmission to end, seconds), their counts kept.
+    /// Closes the streams: their pusher pushes what it has queued and destroys them, off this
+    /// thread (liblsl waits for a connected inlet's transmission to end, seconds); it is counted
+    /// until it is done.
     fn retire(&mut self) {
         if let Some(s) = self.streams.take() {
-            add_pushed(&mut self.counters, s.pusher.counts());
+            self.closing.push(s.pusher.close());
+        }
+        self.fold_finished();
+    }
+
+    /// Keeps the final counts of the pushers that are done, and lets them go.
+    fn fold_finished(&mut self) {
+        let (done, busy): (Vec<_>, Vec<_>) = self.closing.drain(..).partition(ClosedPusher::finished);
+        self.closing = busy;
+        for pusher in done {
+            add_pushed(&mut self.counters, pusher.counts());
         }
     }
 
-    /// The counts of the streams closed and of those open.
+    /// The counts of the streams closed, closing and open.
     fn counters(&self) -> Counters {
         let mut c = self.counters.clone();
+        for pusher in &self.closing {
+            add_pushed(&mut c, pusher.counts());
+        }
         if let Some(s) = &self.streams {
             add_pushed(&mut c, s.pusher.counts());
         }
@@ -395,9 +412,10 @@ impl Lsl {
             }
             s.field_sensors = Some(fields.len());
         }
+        // The clock follows every frame, read or not.
         let t = self.sample_clock.host_ns(sample.device_time_us, sample.host_monotonic_ns) * 1e-9 + s.clock_offset_s;
-        let values: Vec<f64> = fields.iter().flatten().copied().collect();
-        Self::count_offered(&mut self.counters, s.pusher.field(values, t), true);
+        let offered = s.pusher.field(|| (fields.iter().flatten().copied().collect(), t));
+        Self::count_offered(&mut self.counters, offered, true);
     }
 
     /// Opens the streams if enabled and not open at `rate_hz` (none before the rate is known).
@@ -434,12 +452,10 @@ impl Lsl {
             self.counters.dropped += 1;
             return;
         };
+        // The clock follows every pose, read or not.
         let t = self.pose_clock.host_ns(pose.device_time_us, pose.sample_host_monotonic_ns) * 1e-9 + s.clock_offset_s;
-        let offered = s.pusher.pose(
-            lsl_pose_values(pose, self.settings.filtered),
-            lsl_gaze_values(pose, self.settings.filtered),
-            t,
-        );
+        let filtered = self.settings.filtered;
+        let offered = s.pusher.pose(|| (lsl_pose_values(pose, filtered), lsl_gaze_values(pose, filtered), t));
         Self::count_offered(&mut self.counters, offered, false);
     }
 
