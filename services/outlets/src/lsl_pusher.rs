@@ -270,10 +270,26 @@ mod tests {
         stream.consumers.store(true, Ordering::Relaxed);
         wait_for(|| pusher.consumers());
         // The pushes stall: the offers return at once, queued up to the capacity, then dropped.
+        // They run on another thread so that an offer held by the stalled push fails the test
+        // rather than hanging it.
         stream.held.store(true, Ordering::Relaxed);
-        let t0 = Instant::now();
-        let offered: Vec<Offered> = (0..15).map(|i| pusher.pose(|| ([0.0; 7], [0.0; 7], f64::from(i)))).collect();
-        assert!(t0.elapsed() < Duration::from_millis(100), "an offer waited for a stalled push");
+        let (done, offers) = std::sync::mpsc::channel();
+        let got = std::thread::scope(|scope| {
+            scope.spawn(|| {
+                let t0 = Instant::now();
+                let offered: Vec<Offered> =
+                    (0..15).map(|i| pusher.pose(|| ([0.0; 7], [0.0; 7], f64::from(i)))).collect();
+                done.send((offered, t0.elapsed())).unwrap();
+            });
+            let got = offers.recv_timeout(Duration::from_secs(2));
+            if got.is_err() {
+                // Let the held offer through so that the scope can end, then fail.
+                stream.held.store(false, Ordering::Relaxed);
+            }
+            got
+        });
+        let (offered, took) = got.expect("an offer waited for a stalled push");
+        assert!(took < Duration::from_millis(100), "an offer waited {took:?} for a stalled push");
         let queued = offered.iter().filter(|o| **o == Offered::Queued).count();
         // The queue's 10, and the one the pusher took before it stalled.
         assert!((10..=11).contains(&queued), "{offered:?}");
