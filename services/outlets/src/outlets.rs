@@ -709,8 +709,8 @@ impl Outlets {
             self.missed += stream_gap(last, pose.sample_stream_index).saturating_sub(pose.skipped);
         }
         self.last_index = Some(pose.sample_stream_index);
-        // The datagrams first: they are the outlets whose latency is counted, and the LSL and
-        // Zenoh offers wake threads that would run before them.
+        // The datagrams first: they are the outlets whose latency is counted, and the LSL offer
+        // wakes its pusher, which could run before them (Zenoh's puts wait for `flush`).
         if self.settings.opentrack.enabled {
             self.opentrack.offer(pose, now);
         }
