@@ -178,13 +178,12 @@ impl ClosedPusher {
 
 impl Tally {
     fn counts(&self) -> PushCounts {
-        let t = self;
         PushCounts {
-            sent: t.sent.load(Ordering::Relaxed),
-            failed: t.failed.load(Ordering::Relaxed),
-            samples_sent: t.samples_sent.load(Ordering::Relaxed),
-            samples_failed: t.samples_failed.load(Ordering::Relaxed),
-            last_error: t.last_error.lock().ok().and_then(|e| e.clone()),
+            sent: self.sent.load(Ordering::Relaxed),
+            failed: self.failed.load(Ordering::Relaxed),
+            samples_sent: self.samples_sent.load(Ordering::Relaxed),
+            samples_failed: self.samples_failed.load(Ordering::Relaxed),
+            last_error: self.last_error.lock().ok().and_then(|e| e.clone()),
         }
     }
 }

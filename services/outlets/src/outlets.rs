@@ -377,11 +377,8 @@ impl Lsl {
             Offered::NoConsumer => *sent += 1,
             Offered::Full => {
                 *dropped += 1;
-                counters.last_error = Some((
-                    format!(
-                        "LSL: {LSL_QUEUE_S} s of samples queued (an inlet that stopped reading holds the pushes up)"
-                    ),
-                    Instant::now(),
+                counters.error(format!(
+                    "LSL: {LSL_QUEUE_S} s of samples queued (an inlet that stopped reading holds the pushes up)"
                 ));
             }
         }
