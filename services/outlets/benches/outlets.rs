@@ -2,7 +2,7 @@
 //! poses and samples, a poses file; LSL with an inlet on each stream when $MAGTRACK_LIBLSL names
 //! a liblsl) at 200 poses and samples/s for 15 s: its CPU (% of one core, from /proc) and the
 //! latency from a pose's publication to its OpenTrack datagram's arrival (loopback; median, p99,
-//! max).
+//! max), and each thread's share of that CPU.
 //! `cargo bench -p magtrack-outlets --bench outlets`; BENCH_ZENOH=off|poses|all (default all) and
 //! BENCH_WITHOUT=opentrack,osc,file,lsl tell each outlet's share (BENCH_ZENOH=unsubscribed: with no
 //! subscriber); BENCH_OUTLETS_BIN runs another build. Then the machine's floor: a bare thread
@@ -10,6 +10,7 @@
 //! loopback TCP write a pose; then two TCP writes more, LSL's), its CPU from its own clock; and
 //! the user-space encoding a pose.
 
+use std::collections::{BTreeMap, HashMap};
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -25,12 +26,45 @@ const SECONDS: f64 = 15.0;
 
 /// utime + stime of `pid`, s.
 fn cpu_s(pid: u32) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    stat_cpu_s(&std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap())
+}
+
+/// utime + stime, s, of a `/proc/…/stat` line.
+fn stat_cpu_s(stat: &str) -> f64 {
     // Fields after the command's closing parenthesis: state is the 3rd field, utime the 14th.
     let rest = &stat[stat.rfind(')').unwrap() + 2..];
     let f: Vec<&str> = rest.split_whitespace().collect();
     let ticks: f64 = f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap();
     ticks / 100.0
+}
+
+/// Each thread's name and utime + stime, s, by thread id.
+type ThreadCpu = HashMap<u32, (String, f64)>;
+
+/// The threads of `pid` and their CPU so far.
+fn thread_cpu_s(pid: u32) -> ThreadCpu {
+    let mut threads = HashMap::new();
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else { return threads };
+    for task in tasks.flatten() {
+        let Ok(tid) = task.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(stat) = std::fs::read_to_string(task.path().join("stat")) else { continue };
+        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else { continue };
+        threads.insert(tid, (stat[open + 1..close].to_owned(), stat_cpu_s(&stat)));
+    }
+    threads
+}
+
+/// The CPU each thread name took between two `thread_cpu_s` readings, % of one core over
+/// `elapsed_s`, the largest first (a thread started in between counts from zero).
+fn per_thread_percent(before: &ThreadCpu, after: &ThreadCpu, elapsed_s: f64) -> Vec<(String, f64)> {
+    let mut by_name: BTreeMap<String, f64> = BTreeMap::new();
+    for (tid, (name, cpu)) in after {
+        let start = before.get(tid).map_or(0.0, |(_, c)| *c);
+        *by_name.entry(name.clone()).or_default() += 100.0 * (cpu - start) / elapsed_s;
+    }
+    let mut shares: Vec<(String, f64)> = by_name.into_iter().filter(|(_, p)| *p > 0.0).collect();
+    shares.sort_by(|a, b| b.1.total_cmp(&a.1));
+    shares
 }
 
 /// The CPU of a thread that, at RATE_HZ for FLOOR_SECONDS, sleeps until a pose is due and then
@@ -349,7 +383,7 @@ fn main() {
             let _ = osc.recv(&mut buf);
         }
     });
-    let cpu0 = cpu_s(child.id());
+    let (cpu0, threads0) = (cpu_s(child.id()), thread_cpu_s(child.id()));
     let t0 = Instant::now();
     let mut published = Vec::with_capacity(total);
     for i in 0..total {
@@ -365,6 +399,7 @@ fn main() {
     }
     let elapsed = t0.elapsed().as_secs_f64();
     let cpu = cpu_s(child.id()) - cpu0;
+    let threads = per_thread_percent(&threads0, &thread_cpu_s(child.id()), elapsed);
     std::thread::sleep(Duration::from_millis(500));
     inlets_stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let arrivals = arrivals.lock().unwrap().clone();
@@ -389,6 +424,8 @@ fn main() {
         percentile(&latency_ms, 0.99),
         latency_ms.last().copied().unwrap_or(f64::NAN),
     );
+    let shares: Vec<String> = threads.iter().map(|(name, p)| format!("{name} {p:.2} %")).collect();
+    println!("its threads (by name, % of one core): {}", shares.join(", "));
     // Zenoh's pose and sample mostly share a write of about 1.5 KB; an LSL sample is 65 bytes.
     println!(
         "the machine's floor (a bare thread woken at {RATE_HZ} Hz sending, a pose, two loopback datagrams and \
