@@ -55,7 +55,8 @@ fn thread_cpu_s(pid: u32) -> ThreadCpu {
 }
 
 /// The CPU each thread name took between two `thread_cpu_s` readings, % of one core over
-/// `elapsed_s`, the largest first (a thread started in between counts from zero).
+/// `elapsed_s`, the largest first (a thread started in between counts from zero; one that ended
+/// in between is missing, its CPU only in the process's total).
 fn per_thread_percent(before: &ThreadCpu, after: &ThreadCpu, elapsed_s: f64) -> Vec<(String, f64)> {
     let mut by_name: BTreeMap<String, f64> = BTreeMap::new();
     for (tid, (name, cpu)) in after {
