@@ -7,8 +7,9 @@
 //! BENCH_WITHOUT=opentrack,osc,file,lsl tell each outlet's share (BENCH_ZENOH=unsubscribed: with no
 //! subscriber); BENCH_OUTLETS_BIN runs another build. Then the machine's floor: a bare thread
 //! woken at the same rate that only sends what the outlets send (two loopback datagrams and one
-//! loopback TCP write a pose; then two TCP writes more, LSL's), its CPU from its own clock; and
-//! the user-space encoding a pose.
+//! loopback TCP write a pose; then two TCP writes more, LSL's), its CPU from its own clock; the
+//! same sends split over three threads as the outlets' are (woken by a datagram, LSL's and Zenoh's
+//! writes handed on); and the user-space encoding a pose.
 
 use std::collections::{BTreeMap, HashMap};
 use std::net::UdpSocket;
@@ -68,12 +69,17 @@ fn per_thread_percent(before: &ThreadCpu, after: &ThreadCpu, elapsed_s: f64) -> 
     shares
 }
 
-/// The CPU of a thread that, at RATE_HZ for FLOOR_SECONDS, sleeps until a pose is due and then
-/// sends an OpenTrack-sized and an OSC-sized datagram and one TCP write of each of `tcp_bytes`,
-/// each to a reader of its own in another thread: what the wakes and loopback sends alone cost on
-/// this machine, % of one core.
-fn floor_percent(tcp_bytes: &[usize]) -> f64 {
-    const FLOOR_SECONDS: f64 = 10.0;
+const FLOOR_SECONDS: f64 = 10.0;
+
+/// The CPU time of the calling thread so far, s.
+fn this_thread_cpu_s() -> f64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// The OpenTrack-sized and OSC-sized datagrams' senders, each connected to a reader of its own
+/// in another thread (reading until the floor's run ends).
+fn floor_datagrams() -> impl FnMut() {
     let receivers: Vec<UdpSocket> = (0..2).map(|_| UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
     let senders: Vec<UdpSocket> = receivers
         .iter()
@@ -93,6 +99,15 @@ fn floor_percent(tcp_bytes: &[usize]) -> f64 {
             }
         });
     }
+    let (opentrack, osc) = ([0u8; 48], [0u8; 44]);
+    move || {
+        let _ = senders[0].send(&opentrack);
+        let _ = senders[1].send(&osc);
+    }
+}
+
+/// One loopback TCP write of each of `tcp_bytes`, each connection to a reader of its own.
+fn floor_writes(tcp_bytes: &[usize]) -> impl FnMut() + Send + use<> {
     let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let mut writes: Vec<(std::net::TcpStream, Vec<u8>)> = tcp_bytes
         .iter()
@@ -107,27 +122,81 @@ fn floor_percent(tcp_bytes: &[usize]) -> f64 {
             (tcp, vec![b' '; bytes])
         })
         .collect();
-    let (opentrack, osc) = ([0u8; 48], [0u8; 44]);
+    move || {
+        for (tcp, bytes) in &mut writes {
+            std::io::Write::write_all(tcp, bytes).unwrap();
+        }
+    }
+}
+
+/// The CPU of a thread that, at RATE_HZ for FLOOR_SECONDS, sleeps until a pose is due and then
+/// sends an OpenTrack-sized and an OSC-sized datagram and one TCP write of each of `tcp_bytes`:
+/// what the wakes and loopback sends alone cost on this machine, % of one core.
+fn floor_percent(tcp_bytes: &[usize]) -> f64 {
+    let mut datagrams = floor_datagrams();
+    let mut writes = floor_writes(tcp_bytes);
     std::thread::spawn(move || {
-        let cpu = || rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
-        let (c0, t0) = (cpu(), Instant::now());
+        let (c0, t0) = (this_thread_cpu_s(), Instant::now());
         for i in 0..(RATE_HZ * FLOOR_SECONDS) as usize {
             let due = t0 + Duration::from_secs_f64(i as f64 / RATE_HZ);
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
-            let _ = senders[0].send(&opentrack);
-            let _ = senders[1].send(&osc);
-            for (tcp, bytes) in &mut writes {
-                std::io::Write::write_all(tcp, bytes).unwrap();
-            }
+            datagrams();
+            writes();
         }
-        let c1 = cpu();
-        let used_s = (c1.tv_sec - c0.tv_sec) as f64 + (c1.tv_nsec - c0.tv_nsec) as f64 * 1e-9;
-        100.0 * used_s / t0.elapsed().as_secs_f64()
+        100.0 * (this_thread_cpu_s() - c0) / t0.elapsed().as_secs_f64()
     })
     .join()
     .unwrap()
+}
+
+/// The same sends in the outlets' threads: a thread woken by a Unix datagram from a thread not
+/// counted (as iceoryx2 wakes the service) sends the two datagrams and hands a pose, through a
+/// channel each, to a thread writing `lsl_bytes` (the LSL pusher's place) and one writing
+/// `zenoh_bytes` (Zenoh's transmit task's): the three threads' CPU, % of one core (the woken one,
+/// the LSL writer, the Zenoh writer).
+fn handed_floor_percent(lsl_bytes: &[usize], zenoh_bytes: &[usize]) -> [f64; 3] {
+    let mut datagrams = floor_datagrams();
+    let writer = |mut writes: Box<dyn FnMut() + Send>| {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<()>(64);
+        let cpu = std::thread::spawn(move || {
+            let c0 = this_thread_cpu_s();
+            while rx.recv().is_ok() {
+                writes();
+            }
+            this_thread_cpu_s() - c0
+        });
+        (tx, cpu)
+    };
+    let (lsl, lsl_cpu) = writer(Box::new(floor_writes(lsl_bytes)));
+    let (zenoh, zenoh_cpu) = writer(Box::new(floor_writes(zenoh_bytes)));
+    let (wake, woken) = std::os::unix::net::UnixDatagram::pair().unwrap();
+    let t0 = Instant::now();
+    let waker = std::thread::spawn(move || {
+        for i in 0..(RATE_HZ * FLOOR_SECONDS) as usize {
+            let due = t0 + Duration::from_secs_f64(i as f64 / RATE_HZ);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+            wake.send(b"p").unwrap();
+        }
+        wake.send(b"q").unwrap();
+    });
+    let woken_cpu = std::thread::spawn(move || {
+        let (c0, mut buf) = (this_thread_cpu_s(), [0u8; 8]);
+        while woken.recv(&mut buf).is_ok_and(|n| n == 1 && buf[0] == b'p') {
+            datagrams();
+            lsl.send(()).unwrap();
+            zenoh.send(()).unwrap();
+        }
+        this_thread_cpu_s() - c0
+    })
+    .join()
+    .unwrap();
+    waker.join().unwrap();
+    let elapsed_s = t0.elapsed().as_secs_f64();
+    [woken_cpu, lsl_cpu.join().unwrap(), zenoh_cpu.join().unwrap()].map(|used_s| 100.0 * used_s / elapsed_s)
 }
 
 /// An LSL inlet, through liblsl's C API at `library`, on the stream of content type `kind`, read
@@ -428,12 +497,19 @@ fn main() {
     let shares: Vec<String> = threads.iter().map(|(name, p)| format!("{name} {p:.2} %")).collect();
     println!("its threads (by name, % of one core): {}", shares.join(", "));
     // Zenoh's pose and sample mostly share a write of about 1.5 KB; an LSL sample is 65 bytes.
+    let handed = handed_floor_percent(&[65, 65], &[1500]);
     println!(
         "the machine's floor (a bare thread woken at {RATE_HZ} Hz sending, a pose, two loopback datagrams and \
          one loopback TCP write to a reader): CPU {:.2} % of one core; and with the LSL streams' two more \
-         TCP writes, to a reader each, as every outlet read needs: {:.2} %",
+         TCP writes, to a reader each, as every outlet read needs: {:.2} %; the same sends from the outlets' \
+         three threads (woken by a datagram, handing the LSL and the Zenoh writes each to a thread of its own): \
+         {:.2} % ({:.2} % the woken one, {:.2} % LSL's, {:.2} % Zenoh's)",
         floor_percent(&[1500]),
-        floor_percent(&[1500, 65, 65])
+        floor_percent(&[1500, 65, 65]),
+        handed.iter().sum::<f64>(),
+        handed[0],
+        handed[1],
+        handed[2],
     );
     let (row, pose_doc, sample_doc) = encoding_us();
     println!(
