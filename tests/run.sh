@@ -56,9 +56,11 @@ echo "== the reliability suite"
 for case in "${reliability[@]}"; do
   IFS=: read -r package test name <<<"$case"
   log="target/reliability-$test.log"
-  cargo test --locked -p "$package" --test "$test" -- --exact "$name" --nocapture >"$log" 2>&1 || {
+  # --workspace, not -p "$package": -p resolves features for that package alone and rebuilt
+  # ~4 min of dependencies in CI; the test names are unique in the workspace.
+  cargo test --locked --workspace --test "$test" -- --exact "$name" --nocapture >"$log" 2>&1 || {
     cat "$log"
-    echo "reliability case $test FAILED (log above)" >&2
+    echo "reliability case $test ($package) FAILED (log above)" >&2
     exit 1
   }
   grep -E '^(losses|kills|disk full|link|reliability|crowd|50 clients)' "$log" | sed "s/^/[$test] /" >>"$figures" || true

@@ -37,8 +37,10 @@ pub struct Config {
     /// Deadline of an HTTP request, s (identify and gaze-reference requests get up to 125 s).
     #[arg(long, default_value_t = 10)]
     pub request_timeout_s: u64,
-    /// Per-client WebSocket queue, messages (latest wins: the oldest is dropped when full).
-    #[arg(long, default_value_t = 64)]
+    /// Per-client WebSocket queue, messages (latest wins: the oldest is dropped when full). By
+    /// default as deep as the gateway's iceoryx2 buffer (1.28 s at 200 Sa/s): a stall of the
+    /// gateway that iceoryx2 rides out ends in a burst that would otherwise overflow here.
+    #[arg(long, default_value_t = magtrack_wire::ipc::STREAM_BUFFER)]
     pub queue: usize,
     /// A WebSocket client whose queue stays full, or whose send blocks, this long is closed
     /// (1008), ms.
@@ -64,7 +66,7 @@ impl Default for Config {
             allowed_hosts: Vec::new(),
             control_timeout_ms: 2000,
             request_timeout_s: 10,
-            queue: 64,
+            queue: magtrack_wire::ipc::STREAM_BUFFER,
             stall_ms: 5000,
             max_clients: 256,
             max_concurrent: 64,

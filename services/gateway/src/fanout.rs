@@ -147,6 +147,17 @@ mod tests {
     }
 
     #[test]
+    fn a_burst_as_long_as_the_gateways_iceoryx2_buffer_reaches_a_default_client_whole() {
+        // After a stall of the gateway its subscriber hands over up to STREAM_BUFFER messages at
+        // once, faster than any client's task can send them.
+        let hub = Hub::default();
+        let q = hub.subscribe(crate::Config::default().queue, 1);
+        feed(&hub, &[0; magtrack_wire::ipc::STREAM_BUFFER]);
+        assert_eq!(drain(&q), (magtrack_wire::ipc::STREAM_BUFFER as u64, 0));
+        assert_eq!(hub.dropped.load(Ordering::Relaxed), 0);
+    }
+
+    #[test]
     fn decimation_leaves_messages_out_but_keeps_their_losses() {
         let hub = Hub::default();
         let q = hub.subscribe(100, 3);

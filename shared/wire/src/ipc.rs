@@ -170,12 +170,17 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> StreamPublisher<T> {
     }
 }
 
-/// Sleeps until a stream's publisher notifies, or `timeout` passes.
+/// Sleeps until a stream's publisher notifies, or `timeout` passes, or a signal interrupts the
+/// wait: an interrupted wait is an early return, not a failure (a process stopped and continued,
+/// e.g. Ctrl-Z and `fg`, has its socket waits end in EINTR even without a signal handler).
 pub fn wait_for_wake(
     listener: &iceoryx2::port::listener::Listener<Service>,
     timeout: Duration,
 ) -> Result<(), WireError> {
-    listener.timed_wait(|_| {}, timeout).map(|_| ()).map_err(WireError::ipc)
+    match listener.timed_wait(|_| {}, timeout) {
+        Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(WireError::ipc(e)),
+    }
 }
 
 /// Sends `request` and waits up to `timeout` for the reply. `Err` when no server answered
