@@ -71,6 +71,14 @@ fn per_thread_percent(before: &ThreadCpu, after: &ThreadCpu, elapsed_s: f64) -> 
 
 const FLOOR_SECONDS: f64 = 10.0;
 
+/// Sleeps until the `i`th pose of a run started at `t0` is due (at RATE_HZ).
+fn sleep_until_pose(t0: Instant, i: usize) {
+    let due = t0 + Duration::from_secs_f64(i as f64 / RATE_HZ);
+    if let Some(wait) = due.checked_duration_since(Instant::now()) {
+        std::thread::sleep(wait);
+    }
+}
+
 /// The CPU time of the calling thread so far, s.
 fn this_thread_cpu_s() -> f64 {
     let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
@@ -138,10 +146,7 @@ fn floor_percent(tcp_bytes: &[usize]) -> f64 {
     std::thread::spawn(move || {
         let (c0, t0) = (this_thread_cpu_s(), Instant::now());
         for i in 0..(RATE_HZ * FLOOR_SECONDS) as usize {
-            let due = t0 + Duration::from_secs_f64(i as f64 / RATE_HZ);
-            if let Some(wait) = due.checked_duration_since(Instant::now()) {
-                std::thread::sleep(wait);
-            }
+            sleep_until_pose(t0, i);
             datagrams();
             writes();
         }
@@ -175,10 +180,7 @@ fn handed_floor_percent(lsl_bytes: &[usize], zenoh_bytes: &[usize]) -> [f64; 3] 
     let t0 = Instant::now();
     let waker = std::thread::spawn(move || {
         for i in 0..(RATE_HZ * FLOOR_SECONDS) as usize {
-            let due = t0 + Duration::from_secs_f64(i as f64 / RATE_HZ);
-            if let Some(wait) = due.checked_duration_since(Instant::now()) {
-                std::thread::sleep(wait);
-            }
+            sleep_until_pose(t0, i);
             wake.send(b"p").unwrap();
         }
         wake.send(b"q").unwrap();
@@ -457,10 +459,7 @@ fn main() {
     let t0 = Instant::now();
     let mut published = Vec::with_capacity(total);
     for i in 0..total {
-        let due = t0 + Duration::from_secs_f64(i as f64 / RATE_HZ);
-        if let Some(wait) = due.checked_duration_since(Instant::now()) {
-            std::thread::sleep(wait);
-        }
+        sleep_until_pose(t0, i);
         let now = monotonic_ns();
         let (pose, sample) = (pose(i, now), sample(i, now));
         samples.send(sample).unwrap();
