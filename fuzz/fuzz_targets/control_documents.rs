@@ -3,7 +3,7 @@
 //! section, tracker request, acquisition request, LSL body, refine request),
 //! the rest is the body, parsed with the serde types and checked with the validators the
 //! gateway's handlers and the services call. Every document they ACCEPT is then held to the
-//! oracle below, written independently of the validators from API.md's ranges: a validator
+//! oracle below, written independently of the validators from docs/src/reference/api.md's ranges: a validator
 //! that lets an absurd value through makes the fuzzer crash.
 #![no_main]
 
@@ -231,7 +231,7 @@ fn assert_structure(f: &StructureFile, s: &Structure) {
 
 /// A calibration: 8 sensors, indices 0–7 once each, finite offsets within ±500 µT, every
 /// matrix invertible (finite inverse, M·M⁻¹ = I) with gains 0.5–2 and condition number at most
-/// 3 (API.md; estimated here from the Frobenius norms of M and M⁻¹, which bound the largest
+/// 3 (docs/src/reference/api.md; estimated here from the Frobenius norms of M and M⁻¹, which bound the largest
 /// singular values within √3), and a field within the sensors' range (±500 µT, the offsets
 /// added) corrected to finite values.
 fn assert_calibration(cal: &Calibration) {

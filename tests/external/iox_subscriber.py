@@ -1,7 +1,7 @@
 """A third-party client: subscribe to magtrack/samples and magtrack/poses with the PyPI iceoryx2
 package and check what arrives. Prints one JSON summary line; exit 1 on failure.
 
-usage: iox_subscriber.py NAMESPACE [--count N] [--timeout S] [--truth-r X,Y,Z --tolerance-mm T]
+usage: iox_subscriber.py NAMESPACE [--count N] [--timeout S]
 """
 
 import argparse

@@ -24,15 +24,7 @@ skip_or_fail() { # $1: what, $2: how to install
   echo "SKIPPED: $1 — install with: $2"
 }
 
-if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv" || skip_or_fail "the Python clients" "apt-get install -y python3-venv"
-fi
-if [ -x "$venv/bin/python" ]; then
-  # Pinned where a test depends on the version: iceoryx2's payload layout, Zenoh's protocol,
-  # schemathesis's CLI and config file (services/gateway/tests/external/schemathesis.toml).
-  "$venv/bin/pip" install --quiet --disable-pip-version-check iceoryx2==0.10.0 websockets schemathesis==4.32.5 playwright python-osc pylsl eclipse-zenoh==1.10.2 \
-    || skip_or_fail "the Python clients" "$venv/bin/pip install iceoryx2==0.10.0 websockets schemathesis==4.32.5 playwright python-osc pylsl eclipse-zenoh==1.10.2"
-fi
+"$root/tests/external/setup.sh" || skip_or_fail "the Python clients or chromium" "tests/external/setup.sh (its output names the part)"
 
 # 1. Against the real system, `magtrack up` on the simulated board: Python's iceoryx2
 #    subscribes to samples and poses; Playwright drives the page in chromium, and a rate change
@@ -91,6 +83,34 @@ if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/n
     fi
   else
     skip_or_fail "the Zenoh test" "$venv/bin/pip install eclipse-zenoh==1.10.2"
+  fi
+  # The guide's recipes, run as written (docs/examples/, included in the guide's pages): each
+  # turns its outlet on over REST, prints a few poses as a user would see them, and exits 0.
+  free_port() { "$venv/bin/python" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+  recipe() { # $1: what it needs importable, then the command (run in docs/examples)
+    local needs="$1"; shift
+    if [ -z "$url" ] || ! "$venv/bin/python" -c "import $needs" 2>/dev/null; then
+      skip_or_fail "the recipe $1" "$venv/bin/pip install $needs"; return
+    fi
+    if out="$(cd docs/examples && PYTHONPATH="$root/tests/external" timeout 60 "$venv/bin/python" "$@" 2>&1)"; then
+      echo "recipe $1: $(echo "$out" | tail -1)"; passed=$((passed + 1))
+    else
+      echo "recipe $1 FAILED:"; echo "$out" | tail -20; failed=$((failed + 1))
+    fi
+  }
+  recipe websockets websocket_poses.py "$url" 5
+  recipe iceoryx2 iceoryx2_poses.py "$ns" 5
+  recipe pythonosc osc_receiver.py "$url" "$token" 0 5
+  recipe websockets opentrack_receiver.py "$url" "$token" 0 5
+  if [ -f "$MAGTRACK_LIBLSL" ]; then recipe pylsl lsl_poses.py "$url" "$token" 5; else skip_or_fail "the recipe lsl_poses.py" "$venv/bin/pip install pylsl"; fi
+  recipe zenoh zenoh_poses.py "$url" "$token" "tcp/127.0.0.1:$(free_port)" 5
+  if "$venv/bin/python" -c "import zenoh" 2>/dev/null; then
+    router="tcp/127.0.0.1:$(free_port)"
+    (cd docs/examples && exec "$venv/bin/python" zenoh_router.py "$router" >/dev/null 2>&1) &
+    router_pid=$!
+    sleep 1
+    recipe zenoh zenoh_poses.py "$url" "$token" "$router" --router 5
+    kill $router_pid 2>/dev/null || true; wait $router_pid 2>/dev/null || true
   fi
   if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null && [ -n "$url" ]; then
     mkdir -p target/artifacts

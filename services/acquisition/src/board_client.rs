@@ -1,6 +1,6 @@
 //! Commands to the board and their replies: one command outstanding, a fresh request id per
 //! command, replies matched by id, a 250 ms timeout and up to two resends of the same command
-//! with the same id (every command is idempotent, PROTOCOL.md §7). Everything else that
+//! with the same id (every command is idempotent, docs/src/reference/protocol.md §7). Everything else that
 //! arrives meanwhile (DATA, stray replies, corrupt frames) goes to a callback, so no frame is
 //! lost while a command is in flight.
 
@@ -187,7 +187,7 @@ impl BoardClient {
         }
     }
 
-    /// The connection sequence of PROTOCOL.md §7: 0x00, STOP, INFO_GET, CONFIG_SET (streaming
+    /// The connection sequence of docs/src/reference/protocol.md §7: 0x00, STOP, INFO_GET, CONFIG_SET (streaming
     /// off), CONFIG_GET to confirm, then START if `config` streams.
     pub fn connect(
         &mut self,

@@ -395,7 +395,7 @@ mod tests {
             (diag(0.4, 0.4, 0.4), [0.0; 3], "gains"),
             (diag(2.1, 2.1, 2.1), [0.0; 3], "gains"),
             ([[1.0, 1.0, 0.0], [1.0, 1.0 + 1e-9, 0.0], [0.0, 0.0, 1.0]], [0.0; 3], "gains"),
-            (diag(1.0, 1.0, 1.0), [0.0, 501.0, 0.0], "offset_ut 501"),
+            (diag(1.0, 1.0, 1.0), [0.0, 501.0, 0.0], "offset_ut: 501"),
             (diag(1.0, 1.0, 1.0), [f64::NAN, 0.0, 0.0], "not finite"),
         ] {
             let e = Calibration::from_doc(doc(matrix, offset)).unwrap_err();

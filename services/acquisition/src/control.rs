@@ -252,7 +252,7 @@ impl Acquisition {
         // ⟨R⟩ was refined jointly with the corrections (the common gain is in its scale): the
         // corrected stream fits it, not a structure identified before.
         let r = &doc.structure;
-        let structure = Structure { r: Mat3::from_fn(|i, j| r[i][j]) }
+        let structure = Structure::new(Mat3::from_fn(|i, j| r[i][j]))
             .to_file(Some("refined"), u64::try_from(doc.quality.samples).ok());
         info!(created_utc = doc.created_utc, "refinement installed");
         Reply::done(json!({"calibration": calibration, "position_offsets_mm": offsets, "structure": structure}))

@@ -8,7 +8,7 @@ use magtrack_wire::Sample;
 use magtrack_wire::clock::{monotonic_ns, utc_ns};
 use magtrack_wire::control::{AcquisitionConfig, ControlError, FrameCounters, RecordingState};
 use serde_json::{Value, json};
-use tracing::{debug, info, warn};
+use tracing::{debug, error, info};
 
 use crate::calibration::{Calibration, Collector, rfc3339};
 use crate::recorder::{Ended, Recorder};
@@ -157,30 +157,26 @@ impl Pipeline {
                 }
             }
             Event::Corrupt { .. } | Event::Closed { .. } => {}
-            Event::ReplayHeader { header } => {
-                if let Ok(c) = serde_json::from_value::<AcquisitionConfig>(header.config.clone()) {
-                    self.set_config(c);
-                }
+            // The replay thread checked these (a malformed one ends the replay, `spawn_replay`).
+            Event::ReplayHeader { config, calibration } => {
+                self.set_config(config);
                 if !self.calibration_fixed {
-                    let cal = header.calibration.clone().and_then(|v| Calibration::from_recorded(v).ok().flatten());
-                    self.set_calibration(cal);
+                    self.set_calibration(calibration.map(|c| *c));
                 }
             }
-            Event::Replay { record } => match record {
-                Record::Data { host_utc_ns, frame, .. } => self.on_frame(&frame, monotonic_ns(), host_utc_ns, publish),
-                Record::Config(v) => {
-                    if let Ok(c) = serde_json::from_value::<AcquisitionConfig>(v["config"].clone()) {
-                        self.set_config(c);
-                    }
+            Event::ReplayConfig { config } => self.set_config(config),
+            Event::ReplayCalibration { calibration } => {
+                if !self.calibration_fixed {
+                    self.set_calibration(calibration.map(|c| *c));
                 }
-                Record::Calibration(v) if !self.calibration_fixed => {
-                    let cal = Calibration::from_recorded(v["calibration"].clone()).ok().flatten();
-                    self.set_calibration(cal);
+            }
+            Event::Replay { record } => {
+                if let Record::Data { host_utc_ns, frame, .. } = record {
+                    self.on_frame(&frame, monotonic_ns(), host_utc_ns, publish);
                 }
-                _ => {}
-            },
+            }
             Event::ReplayEnd { ignored, error } => match error {
-                Some(e) => warn!("replay failed: {e}"),
+                Some(e) => error!("replay failed: {e}"),
                 None => info!(frames = self.stats.counters.frames, ignored_bytes = ignored, "replay finished"),
             },
         }

@@ -82,13 +82,12 @@ impl Ports {
             n += 1;
             let reply = match request.payload().decode::<AcquisitionRequest>() {
                 Ok(req) => handle(req),
-                Err(e) => Reply::Error(ControlError {
-                    kind: ErrorKind::InvalidValue,
-                    field: Some("op".into()),
-                    detail: format!(
+                Err(e) => Reply::Error(ControlError::invalid(
+                    "op",
+                    format!(
                         "not an acquisition request ({e}); allowed ops: get_config, set_config, start, stop, calibration_start, calibration_finish, calibration_get, calibration_load, calibration_clear, recording_start, recording_stop, recording_status, recording_list, refine_start, refine_status, refine_cancel, refine_install"
                     ),
-                }),
+                )),
             };
             let message = JsonMessage::encode(&reply).unwrap_or_else(|e| {
                 JsonMessage::encode(&Reply::Error(ControlError::new(

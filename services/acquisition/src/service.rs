@@ -96,7 +96,13 @@ impl Acquisition {
         if let SourceConfig::Replay { path, as_fast_as_possible } = &config.source {
             pipe.settings.replay = true;
             let stop = Arc::new(AtomicBool::new(false));
-            let thread = source::spawn_replay(path.clone(), *as_fast_as_possible, tx.clone(), stop.clone())?;
+            let thread = source::spawn_replay(
+                path.clone(),
+                *as_fast_as_possible,
+                !pipe.calibration_fixed,
+                tx.clone(),
+                stop.clone(),
+            )?;
             replay = Some(Replay { stop, thread: Some(thread) });
         }
         let now = Instant::now();

@@ -16,6 +16,10 @@ use magtrack_wire::clock::{monotonic_ns, utc_ns};
 use serialport::TTYPort;
 use tracing::debug;
 
+use magtrack_wire::control::AcquisitionConfig;
+use serde_json::Value;
+
+use crate::calibration::Calibration;
 use crate::recording::{Reader, Record};
 
 /// How long a serial read blocks before it looks at the stop flag.
@@ -31,9 +35,13 @@ pub enum Event {
     Corrupt { link: u64, reason: CorruptReason },
     /// The device went away (read error, EOF, hang-up).
     Closed { link: u64, why: String },
-    /// The header of the replayed recording (sent first).
-    ReplayHeader { header: Box<crate::recording::Header> },
-    /// A record of the replayed recording.
+    /// The settings in force at a replayed segment's start (its header's; sent first).
+    ReplayHeader { config: AcquisitionConfig, calibration: Option<Box<Calibration>> },
+    /// A configuration record of the replayed recording.
+    ReplayConfig { config: AcquisitionConfig },
+    /// A calibration record of the replayed recording (`None`: the calibration was cleared).
+    ReplayCalibration { calibration: Option<Box<Calibration>> },
+    /// Any other record of the replayed recording.
     Replay { record: Record },
     /// The replay reached the end of the recording (`ignored` bytes of torn tail).
     ReplayEnd { ignored: u64, error: Option<String> },
@@ -137,11 +145,26 @@ fn send_or_stop(events: &SyncSender<Event>, mut event: Event, stop: &AtomicBool)
     }
 }
 
+/// A recorded configuration, checked.
+fn recorded_config(value: Value) -> Result<AcquisitionConfig, String> {
+    serde_json::from_value(value).map_err(|e| format!("not an acquisition configuration: {e}"))
+}
+
+/// A recorded calibration (null: none), checked by the rule every calibration passes.
+fn recorded_calibration(value: Value) -> Result<Option<Box<Calibration>>, String> {
+    Calibration::from_recorded(value).map(|c| c.map(Box::new)).map_err(|e| format!("an invalid calibration: {e}"))
+}
+
 /// Replays `path` (every segment of its recording) on a thread: every record in order, DATA records paced by their recorded
-/// host monotonic times unless `fast`. Ends with `ReplayEnd`.
+/// host monotonic times unless `fast`. Ends with `ReplayEnd`. A malformed recorded configuration
+/// or calibration (the header's or a record's) ends the replay there with an error naming the
+/// file and the record: going on with the previous settings would publish wrongly converted or
+/// uncalibrated samples that look right, which a lab must not get unnoticed. Without
+/// `recorded_calibrations` (a `--calibration` given overrides them) they are neither read nor checked.
 pub fn spawn_replay(
     path: PathBuf,
     fast: bool,
+    recorded_calibrations: bool,
     events: SyncSender<Event>,
     stop: Arc<AtomicBool>,
 ) -> std::io::Result<JoinHandle<()>> {
@@ -158,14 +181,39 @@ pub fn spawn_replay(
                     return;
                 }
             };
-            if !send_or_stop(&events, Event::ReplayHeader { header: Box::new(reader.header.clone()) }, &stop) {
+            let fail = |what: String| {
+                let _ = events.send(Event::ReplayEnd { ignored, error: Some(format!("{}: {what}", file.display())) });
+            };
+            let header = &reader.header;
+            let calibration = header.calibration.clone().filter(|_| recorded_calibrations).unwrap_or(Value::Null);
+            let settings = recorded_config(header.config.clone())
+                .and_then(|config| recorded_calibration(calibration).map(|c| (config, c)));
+            let (config, calibration) = match settings {
+                Ok(s) => s,
+                Err(why) => return fail(format!("the header's settings: {why}; the replay stops")),
+            };
+            if !send_or_stop(&events, Event::ReplayHeader { config, calibration }, &stop) {
                 return;
             }
-            for record in reader.by_ref() {
+            for (index, record) in reader.by_ref().enumerate() {
                 if stop.load(Ordering::Relaxed) {
                     return;
                 }
-                if let (false, Record::Data { host_monotonic_ns, .. }) = (fast, &record) {
+                let event = match record {
+                    Record::Config(v) => recorded_config(v["config"].clone())
+                        .map(|config| Event::ReplayConfig { config })
+                        .map_err(|why| ("configuration", why)),
+                    Record::Calibration(v) if recorded_calibrations => recorded_calibration(v["calibration"].clone())
+                        .map(|calibration| Event::ReplayCalibration { calibration })
+                        .map_err(|why| ("calibration", why)),
+                    record => Ok(Event::Replay { record }),
+                };
+                let event = match event {
+                    Ok(e) => e,
+                    // Records are numbered from 1 after the header, as a reader of the format counts them.
+                    Err((kind, why)) => return fail(format!("record {} ({kind}): {why}; the replay stops", index + 1)),
+                };
+                if let (false, Event::Replay { record: Record::Data { host_monotonic_ns, .. } }) = (fast, &event) {
                     let t0 = *first.get_or_insert(*host_monotonic_ns);
                     let due = start + host_monotonic_ns.saturating_sub(t0);
                     loop {
@@ -176,7 +224,7 @@ pub fn spawn_replay(
                         std::thread::sleep(Duration::from_nanos((due - now).min(50_000_000)));
                     }
                 }
-                if !send_or_stop(&events, Event::Replay { record }, &stop) {
+                if !send_or_stop(&events, event, &stop) {
                     return;
                 }
             }
@@ -184,4 +232,46 @@ pub fn spawn_replay(
         }
         let _ = events.send(Event::ReplayEnd { ignored, error: None });
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    use super::*;
+    use crate::recording::{KIND_CALIBRATION, KIND_CONFIG, KIND_NOTE, Writer, test_header};
+
+    /// The replay of a recording whose third record is `bad` (of `kind`): its last event.
+    fn replay_end(kind: u8, bad: Value, recorded_calibrations: bool) -> (PathBuf, Option<String>) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mtrec");
+        let config = json!({"rate_hz": 100, "range_ut": 200, "filter": 1, "streaming": true});
+        let mut w =
+            Writer::create(&path, &crate::recording::Header { config: config.clone(), ..test_header() }).unwrap();
+        w.write_json(KIND_NOTE, &json!({"text": "start"})).unwrap();
+        w.write_json(KIND_CONFIG, &json!({"epoch": 1, "config": config})).unwrap();
+        w.write_json(kind, &bad).unwrap();
+        w.finish().unwrap();
+        let (tx, rx) = std::sync::mpsc::sync_channel(64);
+        spawn_replay(path.clone(), true, recorded_calibrations, tx, Arc::default()).unwrap().join().unwrap();
+        let events: Vec<Event> = rx.try_iter().collect();
+        match events.last() {
+            Some(Event::ReplayEnd { error, .. }) => (path, error.clone()),
+            other => panic!("the replay ends with ReplayEnd: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_malformed_recorded_calibration_or_configuration_stops_the_replay_naming_it() {
+        let bad_calibration = json!({"epoch": 2, "calibration": {"format": "magtrack-calibration", "version": 1}});
+        let (path, error) = replay_end(KIND_CALIBRATION, bad_calibration.clone(), true);
+        let error = error.expect("the replay fails");
+        assert!(error.contains(&path.display().to_string()) && error.contains("record 3 (calibration)"), "{error}");
+        let (_, error) = replay_end(KIND_CONFIG, json!({"epoch": 2, "config": {"rate_hz": "fast"}}), true);
+        assert!(error.as_deref().is_some_and(|e| e.contains("record 3 (configuration)")), "{error:?}");
+        // A --calibration given overrides the recorded ones: they are not read.
+        assert_eq!(replay_end(KIND_CALIBRATION, bad_calibration, false).1, None);
+        // A cleared calibration (null) is no error.
+        assert_eq!(replay_end(KIND_CALIBRATION, json!({"epoch": 2, "calibration": null}), true).1, None);
+    }
 }

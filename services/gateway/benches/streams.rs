@@ -2,7 +2,7 @@
 //! ≤ 5 ms on loopback, and a stalled client changes the others' p99 by at most 2× (or 5 ms).
 //! Run: `cargo bench -p magtrack-gateway --bench streams` (exits non-zero if a target is missed).
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/gateway/common/mod.rs"]
 mod common;
 
 fn main() {

@@ -2,7 +2,7 @@
 //! (`tests/external/run.sh`): `fake_services NAMESPACE RECORDINGS_DIR [POSE_HZ]`.
 //! Prints `fakes ready`, then every control request it receives, until SIGTERM/SIGINT.
 
-#[path = "../tests/common/fakes.rs"]
+#[path = "../tests/gateway/common/fakes.rs"]
 mod fakes;
 
 #[tokio::main(flavor = "current_thread")]

@@ -1,5 +1,5 @@
 //! The one error type of the gateway: every failure becomes `{"error": code, "detail": text}`
-//! with a status code (see API.md for the table).
+//! with a status code (see docs/src/reference/api.md for the table).
 
 use axum::Json;
 use axum::extract::rejection::JsonRejection;
@@ -82,8 +82,10 @@ impl ApiError {
 
 impl From<ControlError> for ApiError {
     fn from(e: ControlError) -> Self {
-        let detail = match &e.field {
-            Some(f) if !e.detail.starts_with(f.as_str()) => format!("{f}: {}", e.detail),
+        let detail = match (&e.field, e.cancelled) {
+            // A REST client cancels by a route, not by the control operation the detail names.
+            (_, Some(c)) => format!("cancelled by {}", crate::api::cancellation_route(c)),
+            (Some(f), None) if !e.detail.starts_with(f.as_str()) => format!("{f}: {}", e.detail),
             _ => e.detail.clone(),
         };
         let (status, code) = match e.kind {
@@ -165,5 +167,20 @@ mod tests {
             (507, "insufficient_storage", "disk full: no space")
         );
         assert_eq!(code_for(StatusCode::INSUFFICIENT_STORAGE), "insufficient_storage");
+    }
+
+    #[test]
+    fn a_cancelled_collection_names_the_route_that_cancelled_it() {
+        use magtrack_wire::control::Cancellation;
+        for (c, route) in [
+            (Cancellation::CancelIdentify, "DELETE /api/v1/tracker/identify"),
+            (Cancellation::ClearGazeReference, "DELETE /api/v1/tracker/gaze-reference"),
+            (Cancellation::ResetLock, "POST /api/v1/tracker/reset"),
+            (Cancellation::SetGazeReference, "POST /api/v1/tracker/gaze-reference"),
+        ] {
+            let e = ApiError::from(c.error());
+            assert_eq!((e.status.as_u16(), e.code), (409, "conflict"));
+            assert_eq!(e.detail, format!("cancelled by {route}"));
+        }
     }
 }

@@ -1,6 +1,6 @@
 //! magtrack-gateway: magtrack's iceoryx2 services as a local HTTP/WebSocket API — REST under
 //! `/api/v1` (OpenAPI at `/api/openapi.json`, Swagger UI at `/api/docs`), pose and sample
-//! streams over WebSocket, and a browser page at `/`. See API.md.
+//! streams over WebSocket, and a browser page at `/`. See docs/src/reference/api.md.
 //!
 //! This file assembles the application (`app`: routes, limits, auth, CORS) and runs it
 //! (`run`). The parts:

@@ -1,5 +1,5 @@
 //! The WebSocket streams `/api/v1/stream/poses` and `/api/v1/stream/samples`: JSON text
-//! messages (API.md), one bounded latest-wins queue per client, stuck clients closed (1008),
+//! messages (docs/src/reference/api.md), one bounded latest-wins queue per client, stuck clients closed (1008),
 //! every client closed with 1001 at shutdown.
 //!
 //! A client that stops reading is found by its pongs, not by its socket: the kernel buffers
@@ -78,7 +78,7 @@ async fn stream(
 #[utoipa::path(get, path = "/api/v1/stream/poses", tag = "streams",
     params(("decimate" = Option<u32>, Query, minimum = 1, maximum = 1000, description = "Send every Nth pose"),
            ("token" = Option<String>, Query, description = "Optional; a wrong token is refused")),
-    responses((status = 101, description = "WebSocket of pose messages (API.md)"),
+    responses((status = 101, description = "WebSocket of pose messages (docs/src/reference/api.md)"),
               (status = 400, description = "Not a WebSocket handshake, or a bad parameter", body = crate::error::ErrorBody),
               (status = 401, description = "Wrong token", body = crate::error::ErrorBody),
               (status = 403, description = "Origin not allowed", body = crate::error::ErrorBody),
@@ -97,7 +97,7 @@ pub async fn poses(
 #[utoipa::path(get, path = "/api/v1/stream/samples", tag = "streams",
     params(("decimate" = Option<u32>, Query, minimum = 1, maximum = 1000, description = "Send every Nth sample"),
            ("token" = Option<String>, Query, description = "Optional; a wrong token is refused")),
-    responses((status = 101, description = "WebSocket of sample messages (API.md)"),
+    responses((status = 101, description = "WebSocket of sample messages (docs/src/reference/api.md)"),
               (status = 400, description = "Not a WebSocket handshake, or a bad parameter", body = crate::error::ErrorBody),
               (status = 401, description = "Wrong token", body = crate::error::ErrorBody),
               (status = 403, description = "Origin not allowed", body = crate::error::ErrorBody),
@@ -144,12 +144,14 @@ async fn serve_client(state: AppState, queue: Arc<ClientQueue>, socket: WebSocke
         })
     };
     let mut reader = reader;
-    let close = |code, reason: &'static str| Message::Close(Some(CloseFrame { code, reason: reason.into() }));
+    let close = |code, reason: String| Message::Close(Some(CloseFrame { code, reason: reason.into() }));
+    // The reason of a stuck client's close names the limit in effect (`--stall-ms`).
+    let stuck = |why: &str| close(close_code::POLICY, format!("{why} for {} s", stall.as_secs_f64()));
     let outcome: Option<Message> = 'serve: loop {
         let mut ping_due = false;
         tokio::select! {
             biased;
-            _ = shutdown.wait_for(|s| *s) => break 'serve Some(close(close_code::AWAY, "gateway shutting down")),
+            _ = shutdown.wait_for(|s| *s) => break 'serve Some(close(close_code::AWAY, "gateway shutting down".into())),
             _ = &mut reader => break 'serve None,
             _ = ping_tick.tick() => ping_due = true,
             _ = queue.notify.notified() => {}
@@ -161,11 +163,11 @@ async fn serve_client(state: AppState, queue: Arc<ClientQueue>, socket: WebSocke
         }
         if pings.front().is_some_and(|(_, sent)| sent.elapsed() > stall) {
             counters.ws_closed_stuck.fetch_add(1, Ordering::Relaxed);
-            break 'serve Some(close(close_code::POLICY, "client not reading: a ping unanswered for 5 s"));
+            break 'serve Some(stuck("client not reading: a ping unanswered"));
         }
         if queue.stuck(stall) {
             counters.ws_closed_stuck.fetch_add(1, Ordering::Relaxed);
-            break 'serve Some(close(close_code::POLICY, "client too slow: queue full for 5 s"));
+            break 'serve Some(stuck("client too slow: queue full"));
         }
         if ping_due {
             pings.push_back((next_ping, Instant::now()));
@@ -176,7 +178,7 @@ async fn serve_client(state: AppState, queue: Arc<ClientQueue>, socket: WebSocke
                 Ok(Err(_)) => break 'serve None,
                 Err(_) => {
                     counters.ws_closed_stuck.fetch_add(1, Ordering::Relaxed);
-                    break 'serve Some(close(close_code::POLICY, "client too slow: send blocked for 5 s"));
+                    break 'serve Some(stuck("client too slow: send blocked"));
                 }
             }
         }
@@ -195,7 +197,7 @@ async fn serve_client(state: AppState, queue: Arc<ClientQueue>, socket: WebSocke
                 Ok(Err(_)) => break 'serve None,
                 Err(_) => {
                     counters.ws_closed_stuck.fetch_add(1, Ordering::Relaxed);
-                    break 'serve Some(close(close_code::POLICY, "client too slow: send blocked for 5 s"));
+                    break 'serve Some(stuck("client too slow: send blocked"));
                 }
             }
         }

@@ -1,5 +1,5 @@
 //! `magtrack up`: the whole system as separate processes — the simulated (or a real) board,
-//! acquisition, tracker and gateway — checked before anything starts (`preflight`), then
+//! acquisition, tracker, outlets and gateway — checked before anything starts (`preflight`), then
 //! supervised: a crashed child is restarted with backoff, one failing on its configuration
 //! stops the system, Ctrl-C or SIGTERM stops the children in turn (consumers first).
 //! The children are this same executable (`magtrack __service NAME …`), so one build has them.
@@ -17,7 +17,7 @@ use serde::Deserialize;
 
 /// What `--scenario` says (a test checks it names every built-in scenario).
 const SCENARIO_HELP: &str = "The simulated board's scenario: static, circular, helical, eye, calibration, refine, \
-refine-eye, or a scenario TOML file (services/simulator/SCENARIOS.md) [default: helical]";
+refine-eye, eye-real-magnets, or a scenario TOML file (docs/src/reference/scenarios.md) [default: helical]";
 
 /// Arguments of `magtrack up` (each overrides its key of the configuration file).
 #[derive(Debug, clap::Args)]
@@ -385,6 +385,21 @@ fn preflight(config: &UpConfig) -> anyhow::Result<NamespaceLock> {
     Ok(lock)
 }
 
+/// What `up` says once at start when a real board is tracked with the shipped geometry (no
+/// `geometry` configured): a board of another geometry would track wrongly with no other hint.
+/// The tracker's status says the same (`geometry: "shipped default"`).
+fn shipped_geometry_note(config: &UpConfig) -> Option<String> {
+    (!config.board.device.is_empty() && config.geometry.is_empty()).then(|| {
+        format!(
+            "magtrack: note: no geometry configured; the {} geometry (shared/physics/defaults.toml: its \
+             sensor array and magnets) is used for {}: if your board or magnets differ, set `geometry` in \
+             the configuration file (--config)",
+            magtrack_wire::control::SHIPPED_GEOMETRY,
+            config.board.device
+        )
+    })
+}
+
 /// One supervised child.
 struct Supervised {
     name: &'static str,
@@ -480,6 +495,9 @@ fn terminate(child: &Child) {
 pub fn run(args: &UpArgs) -> anyhow::Result<()> {
     let config = UpConfig::load(args)?;
     let _lock = preflight(&config)?;
+    if let Some(note) = shipped_geometry_note(&config) {
+        eprintln!("{note}");
+    }
     let shutdown = Shutdown::on_signals().context("cannot install the signal handler")?;
     std::fs::create_dir_all(&config.run_dir).with_context(|| format!("cannot create {}", config.run_dir.display()))?;
     std::fs::create_dir_all(&config.acquisition.recordings)
@@ -630,6 +648,41 @@ mod tests {
         assert!(gateway.windows(2).any(|w| w[0] == "--allowed-host" && w[1] == "tracker.lab:8750"), "{gateway:?}");
     }
 
+    /// A headless lab (the guide's docs/src/operations/systemd.md) runs what `up` runs with a
+    /// real board: every such service has its unit in deploy/, wanted by the target, and its
+    /// binary in the guide's install line.
+    #[test]
+    fn every_service_up_starts_for_a_real_board_has_a_systemd_unit_wanted_by_the_target() {
+        let deploy = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy");
+        let read = |name: &str| std::fs::read_to_string(deploy.join(name)).unwrap_or_default();
+        let target = read("magtrack.target");
+        let wants: Vec<&str> =
+            target.lines().filter_map(|l| l.strip_prefix("Wants=")).flat_map(str::split_whitespace).collect();
+        let guide =
+            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/src/operations/systemd.md"))
+                .unwrap_or_default();
+        let install = guide.lines().find(|l| l.contains("install -m755")).unwrap_or_default();
+        let real = UpConfig {
+            board: BoardSection { device: "/dev/magtrack-board".into(), ..BoardSection::default() },
+            ..UpConfig::default()
+        };
+        let names: Vec<&str> = real.children().iter().map(|(name, _)| *name).collect();
+        assert!(names.contains(&"outlets"), "{names:?}");
+        for name in names {
+            let unit = format!("magtrack-{name}.service");
+            let text = read(&unit);
+            assert!(
+                text.lines().any(|l| l.starts_with(&format!("ExecStart=/usr/local/bin/magtrack-{name} "))),
+                "deploy/{unit} starts magtrack-{name}"
+            );
+            assert!(wants.contains(&unit.as_str()), "magtrack.target wants {unit}: {wants:?}");
+            assert!(
+                install.contains(&format!(",-{name}")),
+                "the guide's systemd page installs magtrack-{name}: {install}"
+            );
+        }
+    }
+
     #[test]
     fn the_scenario_help_names_every_built_in_scenario() {
         for name in magtrack_simulator::scenario::PRESETS {
@@ -663,6 +716,17 @@ mod tests {
         };
         let e = config.listen_addr().unwrap_err().to_string();
         assert!(e.contains("\"8751\"") && e.contains("IP:PORT"), "{e}");
+    }
+
+    #[test]
+    fn a_real_board_without_a_geometry_is_told_the_shipped_default_is_used() {
+        let board = |device: &str| BoardSection { device: device.into(), ..BoardSection::default() };
+        let real = UpConfig { board: board("/dev/ttyACM0"), ..UpConfig::default() };
+        let note = shipped_geometry_note(&real).expect("a note for a real board without a geometry");
+        assert!(note.contains("shipped default") && note.contains("/dev/ttyACM0"), "{note}");
+        assert_eq!(shipped_geometry_note(&UpConfig { geometry: "array.toml".into(), ..real }), None);
+        // The simulated board is made of the same shipped geometry: nothing to say.
+        assert_eq!(shipped_geometry_note(&UpConfig::default()), None);
     }
 
     #[test]

@@ -15,7 +15,8 @@ use magtrack_process::Shutdown;
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Cli {
-    /// Built-in scenario (static, circular, helical, eye, calibration, refine, refine-eye) or a
+    /// Built-in scenario (static, circular, helical, eye, calibration, refine, refine-eye,
+    /// eye-real-magnets) or a
     /// scenario TOML file.
     #[arg(long, default_value = "static")]
     scenario: String,

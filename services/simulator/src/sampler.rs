@@ -3,6 +3,7 @@
 //! reading; averaging N takes N conversions spread evenly over the sample period, each with its
 //! own noise, and reports their mean.
 
+use magtrack_physics::magnet::real_triplet;
 use magtrack_physics::rotation::quaternion;
 use magtrack_physics::{Config, DualDipole, Geometry, Mat3, RealMagnets, Vec3};
 use nalgebra::Rotation3;
@@ -23,7 +24,16 @@ pub struct Sampler {
     /// Point dipoles on the TRUE sensor positions (configured + position errors): the field is
     /// always computed where the sensors really are.
     dipoles: Geometry,
+    /// The true triplet (m1, D, m2) in the NOMINAL intrinsic frame (the motion's U maps it to
+    /// the array): the configured structure for ideal magnets.
+    moments_nominal_frame: Mat3,
+    /// R of the true triplet (its own intrinsic frame), what the truth file records.
     structure: Mat3,
+    /// True intrinsic frame → nominal intrinsic frame (I for ideal magnets): the true rotation is
+    /// U · this.
+    to_nominal: Rotation3<f64>,
+    /// Each cylinder's axis in the true intrinsic frame, where the magnets have shapes.
+    axes_xi: Option<[Vec3; 2]>,
     magnets: bool,
     pub model: SensorModel,
     scenario_name: String,
@@ -53,7 +63,7 @@ impl Sampler {
     /// factory imperfections and residuals from the seed. The residuals are the same either way.
     pub fn new(scenario: &Scenario, physics: &Config, seed: u64, calibrated: bool) -> anyhow::Result<Sampler> {
         let geometry = physics.geometry()?;
-        let structure = physics.assembly.structure()?;
+        let nominal = physics.assembly.structure()?;
         let reference = physics.reference_rigid_pose();
         let noise_ut = scenario.sensors.noise_ut.unwrap_or(geometry.noise_ut());
         let model = if calibrated {
@@ -61,12 +71,19 @@ impl Sampler {
         } else {
             SensorModel::draw(&scenario.sensors, geometry.len(), noise_ut, seed)
         };
-        let motion = Motion::new(&scenario.motion, &reference, &structure, scenario.sensors.drift_ut_per_min, seed)
+        let motion = Motion::new(&scenario.motion, &reference, &nominal, scenario.sensors.drift_ut_per_min, seed)
             .with_dropouts(&scenario.faults, seed);
-        let real_magnets = match scenario.magnets.field {
-            TrueField::Exact => physics.assembly.real_magnets()?,
+        let imperfections = scenario.magnets.imperfections();
+        let real = match scenario.magnets.field {
+            TrueField::Exact => physics.assembly.real_assembly(&imperfections)?,
             TrueField::Dipole => None,
         };
+        let (structure, to_nominal) = match &real {
+            Some(real) => (real.structure, real.to_nominal),
+            None => real_triplet(&nominal, &imperfections)?,
+        };
+        let axes_xi = real.as_ref().map(|r| r.axes_xi);
+        let real_magnets = real.map(|r| r.magnets);
         let dipoles = Geometry::new(geometry.sensors_mm().to_vec(), geometry.noise_ut())?
             .with_sensors_moved(&model.position_errors_mm())?;
         Ok(Sampler {
@@ -74,7 +91,10 @@ impl Sampler {
             real_magnets,
             dipoles,
             geometry,
+            moments_nominal_frame: to_nominal.matrix() * structure,
             structure,
+            to_nominal,
+            axes_xi,
             magnets: !matches!(scenario.motion, MotionSpec::Calibration(_)),
             model,
             scenario_name: scenario.name.clone(),
@@ -115,8 +135,10 @@ impl Sampler {
         let mut first = None;
         for j in 0..n {
             let t = t0 + j as f64 * period_us * 1e-6 / n as f64;
-            let state = self.motion.state(t);
-            let dual = state.dual(&self.structure);
+            let mut state = self.motion.state(t);
+            let dual = state.dual(&self.moments_nominal_frame);
+            // The true frame is the true triplet's: U_true = U · to_nominal.
+            state.rotation *= self.to_nominal;
             let field = match &self.real_magnets {
                 Some(magnets) => {
                     self.true_sensors_mm().iter().map(|s| magnets.field_ut(&dual, &state.rotation, s)).collect()
@@ -164,6 +186,7 @@ impl Sampler {
                 .map(|(i, (p, (e, r)))| TruthSensor::new(i, p, e, r))
                 .collect(),
             structure: rows(&self.structure),
+            magnet_axes_xi: self.axes_xi.map(|a| a.map(|v| v.into())),
             magnets: self.magnets,
             magnet_field: self.magnet_field().to_owned(),
         }

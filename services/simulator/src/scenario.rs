@@ -4,10 +4,12 @@
 use std::path::Path;
 
 use anyhow::{Context, bail};
+use magtrack_physics::Imperfection;
 use serde::{Deserialize, Serialize};
 
 /// Names of the built-in presets, in `--scenario` order.
-pub const PRESETS: [&str; 7] = ["static", "circular", "helical", "eye", "calibration", "refine", "refine-eye"];
+pub const PRESETS: [&str; 8] =
+    ["static", "circular", "helical", "eye", "calibration", "refine", "refine-eye", "eye-real-magnets"];
 
 /// The TOML text of a built-in preset.
 pub fn preset_toml(name: &str) -> Option<&'static str> {
@@ -19,6 +21,7 @@ pub fn preset_toml(name: &str) -> Option<&'static str> {
         "calibration" => include_str!("../scenarios/calibration.toml"),
         "refine" => include_str!("../scenarios/refine.toml"),
         "refine-eye" => include_str!("../scenarios/refine-eye.toml"),
+        "eye-real-magnets" => include_str!("../scenarios/eye-real-magnets.toml"),
         _ => return None,
     })
 }
@@ -48,6 +51,20 @@ pub struct MagnetFieldSpec {
     /// shapes); `dipole`: point dipoles always.
     #[serde(default)]
     pub field: TrueField,
+    /// m1's magnetisation as made: tilt off its nominal direction (an axial magnet's cylinder
+    /// axis) and strength factor; absent: ideal.
+    #[serde(default)]
+    pub m1: Imperfection,
+    /// m2's.
+    #[serde(default)]
+    pub m2: Imperfection,
+}
+
+impl MagnetFieldSpec {
+    /// Both magnets' imperfections, m1's first.
+    pub fn imperfections(&self) -> [Imperfection; 2] {
+        [self.m1, self.m2]
+    }
 }
 
 /// The true field of the magnets.
@@ -107,6 +124,8 @@ impl Scenario {
         ensure_range("sensors.residual_offset_sd_ut", s.residual_offset_sd_ut, 0.0, 100.0)?;
         ensure_range("sensors.residual_misalignment_sd_deg", s.residual_misalignment_sd_deg, 0.0, 10.0)?;
         ensure_range("sensors.position_sd_mm", s.position_sd_mm, 0.0, 5.0)?;
+        self.magnets.m1.validate("magnets.m1")?;
+        self.magnets.m2.validate("magnets.m2")?;
         let f = &self.faults;
         ensure_range("faults.drop_rate", f.drop_rate, 0.0, 1.0)?;
         ensure_range("faults.corrupt_byte_rate", f.corrupt_byte_rate, 0.0, 1.0)?;
@@ -405,6 +424,7 @@ mod tests {
             ("calibration", "calibration"),
             ("refine", "helical"),
             ("refine-eye", "eye"),
+            ("eye-real-magnets", "eye"),
         ];
         assert_eq!(kinds.map(|(name, _)| name), PRESETS);
         for (name, kind) in kinds {
@@ -412,6 +432,24 @@ mod tests {
             assert_eq!(s.motion.kind(), kind, "{name}");
             assert_eq!(s.name, name);
         }
+    }
+
+    #[test]
+    fn magnets_default_to_ideal_and_are_checked() {
+        for name in ["static", "circular", "helical", "eye", "calibration", "refine", "refine-eye"] {
+            let m = Scenario::preset(name).unwrap().magnets;
+            assert_eq!(m.imperfections(), [Imperfection::IDEAL; 2], "{name}");
+        }
+        let real = Scenario::preset("eye-real-magnets").unwrap().magnets;
+        assert_eq!(real.m1, Imperfection { tilt_deg: 2.5, tilt_azimuth_deg: 30.0, strength: 1.035 });
+        assert_eq!(real.m2.tilt_deg, 3.0);
+        for (key, bad) in [("tilt_deg", "-1"), ("tilt_deg", "31"), ("tilt_azimuth_deg", "400"), ("strength", "2")] {
+            let text = format!("[motion]\nkind = \"static\"\n[magnets]\nm2 = {{ {key} = {bad} }}\n");
+            let err = Scenario::from_toml(&text).unwrap_err();
+            assert!(format!("{err:#}").contains(key) && format!("{err:#}").contains("magnets.m2"), "{err:#}");
+        }
+        let err = Scenario::from_toml("[motion]\nkind = \"static\"\n[magnets]\nm1 = { tilt = 1 }\n").unwrap_err();
+        assert!(format!("{err:#}").contains("tilt"), "{err:#}");
     }
 
     #[test]

@@ -39,8 +39,14 @@ pub struct TruthHeader {
     /// factory imperfection (live), noise; counts = round(raw / LSB) clamped.
     pub model: String,
     pub sensors: Vec<TruthSensor>,
-    /// Structure R of the assembly (rows), zero-moment columns absent in calibration.
+    /// Structure R of the assembly (rows): the real magnets' triplet (m1, D, m2) in its own
+    /// intrinsic frame, the frame of the poses' quaternions. Zero-moment columns absent in
+    /// calibration.
     pub structure: [[f64; 3]; 3],
+    /// Each magnet's cylinder axis (unit, m1's first) in the same frame, where the magnets have
+    /// shapes (exact field): an axial magnet's moment is tilted from it by its imperfection.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub magnet_axes_xi: Option<[[f64; 3]; 2]>,
     pub magnets: bool,
     /// "exact": the magnets' field is that of their cylinders; "dipole": point dipoles.
     #[serde(default)]

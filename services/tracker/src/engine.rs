@@ -10,7 +10,7 @@ use magtrack_physics::{
     Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
 };
 use magtrack_wire::control::{
-    ControlError, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest, TrackerState,
+    Cancellation, ControlError, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest, TrackerState,
     collect_limit_s,
 };
 use magtrack_wire::payload::{POSE_ACQUIRED, POSE_FILTERED, POSE_GAZE, POSE_LOCKED};
@@ -71,9 +71,9 @@ fn running(kind: &str, collected: usize, wanted: usize, started: std::time::Inst
     }
 }
 
-/// The reply of a collection that ended before it was done.
-fn ended(why: &str) -> Reply {
-    Reply::Error(ControlError::new(ErrorKind::Conflict, why))
+/// The reply of a collection over its time bound (`collect_limit_s`).
+fn timed_out() -> ControlError {
+    ControlError::new(ErrorKind::Conflict, "timeout: too few locked samples arrived in time")
 }
 
 /// The engine.
@@ -235,8 +235,13 @@ impl Engine {
             // buffer) are no such gap: the board measured throughout, and only the jump rule
             // judges the warm start. Counting them as gaps made a tracker that fell behind lock
             // afresh at every pose and fall further behind (a debug build: 78 poses in 40 s).
+            // The time is kept all the same: the next sample's gap is judged from this one.
             let at = SampleTime { seq: sample.seq, device_time_us: sample.device_time_us };
-            Some(if skipped > 0 { self.tracker.update(&field) } else { self.tracker.update_at(&field, at) })
+            Some(if skipped > 0 {
+                self.tracker.update_at_after_skipped(&field, at)
+            } else {
+                self.tracker.update_at(&field, at)
+            })
         } else {
             None
         };
@@ -270,6 +275,9 @@ impl Engine {
             && self.identify.is_none()
             && let Some(d) = qr(&m)
         {
+            // ⟨R⟩ only: the magnets' axes (physics::identify) take ≈0.15 s for 400 samples, which
+            // on the tracker's thread skipped 23 samples under the reliability suite's load; the
+            // live tracker takes them from a v2 document (PUT /tracker/structure) instead.
             self.stability.push(d.r);
             if let Some(s) = self.stability.stable() {
                 self.structure = Some(s);
@@ -406,12 +414,15 @@ impl Engine {
                     self.structure = Some(s);
                     Outcome::Now(Reply::done(s.to_file(None, None)))
                 }
-                Err(e) => Outcome::Now(invalid("structure", format!("{e}; expected a magtrack-structure v1 document"))),
+                Err(e) => Outcome::Now(invalid(
+                    "structure",
+                    format!("{e}; expected a magtrack-structure document (version 1, or 2 with the axes)"),
+                )),
             },
             TrackerRequest::SetGazeReference { samples, direction } => {
                 let u = Vec3::from(direction);
                 let id = self.id();
-                let cancelled = self.cancel_gaze_collect("cancelled: a new gaze reference was requested");
+                let cancelled = self.cancel_gaze_collect(Cancellation::SetGazeReference.error());
                 self.gaze_collect = Some(GazeCollect {
                     id,
                     wanted: samples as usize,
@@ -424,13 +435,13 @@ impl Engine {
             }
             TrackerRequest::ClearGazeReference => {
                 self.gaze = None;
-                let cancelled = self.cancel_gaze_collect("cancelled by DELETE /api/v1/tracker/gaze-reference");
+                let cancelled = self.cancel_gaze_collect(Cancellation::ClearGazeReference.error());
                 let names: Vec<&str> = cancelled.iter().map(|_| "gaze_reference").collect();
                 self.ended.extend(cancelled);
                 Outcome::Now(Reply::done(json!({"gaze_reference": null, "cancelled": names})))
             }
             TrackerRequest::CancelIdentify => {
-                let cancelled = self.cancel_identify("cancelled by DELETE /api/v1/tracker/identify");
+                let cancelled = self.cancel_identify(Cancellation::CancelIdentify.error());
                 let names: Vec<&str> = cancelled.iter().map(|_| "identify").collect();
                 self.ended.extend(cancelled);
                 Outcome::Now(Reply::done(json!({"cancelled": names})))
@@ -438,10 +449,10 @@ impl Engine {
             TrackerRequest::ResetLock => {
                 self.tracker.reset();
                 self.state = TrackerState::Acquiring;
-                let why = "cancelled by POST /api/v1/tracker/reset";
+                let why = Cancellation::ResetLock.error();
                 let mut names = Vec::new();
                 for (name, c) in
-                    [("identify", self.cancel_identify(why)), ("gaze_reference", self.cancel_gaze_collect(why))]
+                    [("identify", self.cancel_identify(why.clone())), ("gaze_reference", self.cancel_gaze_collect(why))]
                 {
                     if let Some(c) = c {
                         names.push(name);
@@ -468,13 +479,13 @@ impl Engine {
     }
 
     /// Ends a running identification with `why`; its completion, if one ran.
-    fn cancel_identify(&mut self, why: &str) -> Option<Completion> {
-        self.identify.take().map(|c| Completion { id: c.id, reply: ended(why) })
+    fn cancel_identify(&mut self, why: ControlError) -> Option<Completion> {
+        self.identify.take().map(|c| Completion { id: c.id, reply: Reply::Error(why) })
     }
 
     /// Ends a running gaze collection with `why`; its completion, if one ran.
-    fn cancel_gaze_collect(&mut self, why: &str) -> Option<Completion> {
-        self.gaze_collect.take().map(|g| Completion { id: g.id, reply: ended(why) })
+    fn cancel_gaze_collect(&mut self, why: ControlError) -> Option<Completion> {
+        self.gaze_collect.take().map(|g| Completion { id: g.id, reply: Reply::Error(why) })
     }
 
     /// The replies of collections that ended without their samples (cancelled, or over their
@@ -484,12 +495,12 @@ impl Engine {
             started.elapsed().as_secs_f64() > collect_limit_s(wanted as u32)
         };
         if self.identify.as_ref().is_some_and(|c| over(c.started, c.wanted))
-            && let Some(c) = self.cancel_identify("timeout: too few locked samples arrived in time")
+            && let Some(c) = self.cancel_identify(timed_out())
         {
             self.ended.push(c);
         }
         if self.gaze_collect.as_ref().is_some_and(|g| over(g.started, g.wanted))
-            && let Some(g) = self.cancel_gaze_collect("timeout: too few locked samples arrived in time")
+            && let Some(g) = self.cancel_gaze_collect(timed_out())
         {
             self.ended.push(g);
         }

@@ -76,7 +76,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 tracing::info!("{note}");
             }
         }
-        let configured = Structure { r: physics.assembly.structure()? };
+        let configured = Structure::new(physics.assembly.structure()?);
         let mut engine = Engine::new(&geometry, configured, config.mode);
         if let Some(path) = &config.structure {
             let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -89,6 +89,10 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         Ok((geometry, engine))
     })()
     .map_err(|e| magtrack_process::ConfigError::new(format!("{e:#}")))?;
+    let geometry_source = config
+        .geometry
+        .as_ref()
+        .map_or_else(|| magtrack_wire::control::SHIPPED_GEOMETRY.to_owned(), |p| p.display().to_string());
     let names = config.namespace.as_deref().map(Names::new).unwrap_or_else(Names::from_env);
     let node = ipc::node("magtrack-tracker")?;
     let subscriber = ipc::samples(&node, &names.samples())?
@@ -179,6 +183,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 gaze_reference: engine.gaze_reference(),
                 poses,
                 field_model: geometry.field_model().name().as_str().to_owned(),
+                geometry: geometry_source.clone(),
                 sensor_offsets_mm: engine.sensor_offsets_mm().map(<[_]>::to_vec),
                 operations: engine.operations(),
                 filter: engine.filter_settings(),

@@ -1,5 +1,5 @@
 //! The board's side of the command/response rules as a pure state machine, so the
-//! simulator, the tests and PROTOCOL.md share one rule for every reply and NACK code.
+//! simulator, the tests and docs/src/reference/protocol.md share one rule for every reply and NACK code.
 
 use crate::config::{BoardConfig, RawConfig};
 use crate::frame::{CorruptReason, Decoded};

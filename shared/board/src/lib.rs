@@ -2,7 +2,7 @@
 //! framing, a chunking-independent streaming decoder, and the board's command rules.
 //! Pure library (no I/O, no threads) shared by the acquisition service and the simulator.
 //!
-//! The wire format is specified in `PROTOCOL.md` next to this crate's `Cargo.toml`; the
+//! The wire format is specified in the guide's `docs/src/reference/protocol.md`; the
 //! byte layouts there are checked against this code by the crate's tests.
 //!
 //! ```

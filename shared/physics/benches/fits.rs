@@ -1,6 +1,8 @@
 //! Benchmarks of the hot paths: the warm 9- and 15-parameter fits (as in tracking: the previous
 //! output, ≈1° and ≈0.1 mm away, is the guess for a noisy sample of the real disks' exact field)
-//! with the finite-magnet model (the default) and with point dipoles, and the first-point lock.
+//! with the finite-magnet model (the default) and with point dipoles, the 9-parameter fit with
+//! identified axes (real magnets, 3° off their moments), the first-point lock, and the structure's
+//! identification (⟨R⟩ and the axes) over a 400-sample window.
 
 use std::hint::black_box;
 
@@ -58,7 +60,7 @@ fn cases(n: usize) -> (Config, Vec<Case>) {
 fn benches(c: &mut Criterion) {
     let (config, cases) = cases(256);
     let geometry = config.geometry().unwrap();
-    let structure = config.assembly.structure().unwrap();
+    let structure = magtrack_physics::Structure::new(config.assembly.structure().unwrap());
     let options = FitOptions::default();
     let minpack = FitOptions { solver: Solver::Minpack, ..options };
     let mut i = 0;
@@ -91,6 +93,37 @@ fn benches(c: &mut Criterion) {
             })
         });
     }
+    // Identified axes 3° off the moments: the general form of the field and its rotation block.
+    let axes = geometry.field_model().axes_in_frame(&structure.r).map(|a| {
+        let across = a.cross(&Vec3::new(0.0, 0.6, 0.8)).normalize();
+        a * 3f64.to_radians().cos() + across * 3f64.to_radians().sin()
+    });
+    let with_axes = magtrack_physics::Structure::with_axes(structure.r, axes);
+    c.bench_function("warm_fit9_direct_finite_axes", |b| {
+        b.iter(|| {
+            i = (i + 1) % cases.len();
+            black_box(fit9(&geometry, &cases[i].sample, &with_axes, &cases[i].guess9, &options))
+        })
+    });
+    // A 400-sample window of helical and eye-like motion (the self-calibration's), by the fits'
+    // model with the tilted axes plus noise; identified from ⟨R⟩ as configured.
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let window: Vec<Vec<Vec3>> = window_poses(&config, 400)
+        .iter()
+        .map(|p| {
+            geometry
+                .predict_rigid(&with_axes, p)
+                .into_iter()
+                .map(|b| b + gaussian(&mut rng) * geometry.noise_ut())
+                .collect()
+        })
+        .collect();
+    let options_id = magtrack_physics::IdentifyOptions::default();
+    c.bench_function("identify_400_samples_with_axes", |b| {
+        b.iter(|| {
+            black_box(magtrack_physics::identify(&geometry, &window, &structure, &options_id, &mut |_| true).unwrap())
+        })
+    });
     let locker = Locker::new(&geometry, LockOptions::for_noise(geometry.noise_ut()));
     c.bench_function("first_point_lock", |b| {
         b.iter(|| {
@@ -104,6 +137,33 @@ fn benches(c: &mut Criterion) {
             black_box(locker.multistart(&cases[i].sample, 50, i as u64))
         })
     });
+}
+
+/// `n` poses: every 10th of a 200 Sa/s run, half helical, half eye-like (as the tests' `motion`).
+fn window_poses(config: &Config, n: usize) -> Vec<RigidPose> {
+    let reference = config.reference_rigid_pose();
+    let eye_centre = reference.r_mm + Vec3::new(0.0, 0.0, 12.0);
+    (0..n)
+        .map(|i| {
+            let t = (10 * i) as f64 / 200.0;
+            let turn = if i < n / 2 {
+                let axis = Vec3::new(3f64.to_radians().sin(), 0.0, 3f64.to_radians().cos());
+                exp_so3(&(axis * 60f64.to_radians() * t))
+            } else {
+                exp_so3(&Vec3::new(
+                    15f64.to_radians() * (0.9 * t).sin(),
+                    15f64.to_radians() * (1.3 * t + 0.5).sin(),
+                    1f64.to_radians() * (std::f64::consts::PI * t).sin(),
+                ))
+            };
+            let pivot = if i < n / 2 { reference.r_mm } else { eye_centre };
+            RigidPose {
+                r_mm: pivot + turn * (reference.r_mm - pivot),
+                b_geo_ut: reference.b_geo_ut,
+                rotation: turn * reference.rotation,
+            }
+        })
+        .collect()
 }
 
 criterion_group! {

@@ -2,7 +2,7 @@
 //! helical and eye-like motion on one core, with the process's peak memory after each size.
 //! Run: `cargo bench -p magtrack-physics --bench refine`. Target: 12,000 samples ≤ 30 s.
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/physics/common/mod.rs"]
 mod common;
 
 use std::time::Instant;

@@ -16,7 +16,8 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use crate::{Mat3, Vec3};
+use crate::error::invalid;
+use crate::{Error, Mat3, Vec3};
 
 /// One sensor's correction: `corrected = matrix · (raw − offset_ut)`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -59,25 +60,27 @@ pub const MAX_CONDITION: f64 = 3.0;
 /// condition number at most `MAX_CONDITION` (so invertible). The acquisition applies it to
 /// every calibration document (`PUT /api/v1/calibration`, its `--calibration` file, a
 /// refinement composed with the board's).
-pub fn check_correction(c: &SensorCorrection) -> Result<(), String> {
+pub fn check_correction(c: &SensorCorrection) -> Result<(), Error> {
     if c.matrix.iter().chain(c.offset_ut.iter()).any(|v| !v.is_finite()) {
-        return Err("matrix or offset_ut not finite".into());
+        return Err(invalid("matrix or offset_ut", "not finite"));
     }
     if let Some(o) = c.offset_ut.iter().find(|o| o.abs() > MAX_OFFSET_UT) {
-        return Err(format!("offset_ut {o} µT given; allowed within ±{MAX_OFFSET_UT} µT per axis"));
+        return Err(invalid("offset_ut", format!("{o} µT given; allowed within ±{MAX_OFFSET_UT} µT per axis")));
     }
     let sv = c.matrix.singular_values();
     let (lo, hi) = (sv.min(), sv.max());
     if !(GAIN.contains(&lo) && GAIN.contains(&hi)) {
-        return Err(format!(
-            "matrix gains (singular values) {lo:.4}–{hi:.4} given; allowed {}–{}",
-            GAIN.start(),
-            GAIN.end()
+        return Err(invalid(
+            "matrix",
+            format!("gains (singular values) {lo:.4}–{hi:.4} given; allowed {}–{}", GAIN.start(), GAIN.end()),
         ));
     }
     let condition = hi / lo;
     if !(condition <= MAX_CONDITION) {
-        return Err(format!("matrix condition number {condition:.3} given; allowed at most {MAX_CONDITION}"));
+        return Err(invalid(
+            "matrix",
+            format!("condition number {condition:.3} given; allowed at most {MAX_CONDITION}"),
+        ));
     }
     Ok(())
 }
@@ -272,18 +275,23 @@ impl Directions {
     }
 }
 
+/// `fit_ellipsoid`'s failure for too little orientation coverage.
+fn not_ellipsoid(why: &str) -> Error {
+    invalid("readings", format!("{why}: no ellipsoid (too little orientation coverage)"))
+}
+
 /// The ellipsoid through `points`: offset `o` and symmetric positive-definite `C₀` with
 /// `|C₀(p − o)| ≈ 1`. Algebraic least squares of `pᵀMp + bᵀp = 1` (9 unknowns) on centred and
 /// scaled points, for conditioning.
-pub fn fit_ellipsoid(points: &[Vec3]) -> Result<(Vec3, Mat3), String> {
+pub fn fit_ellipsoid(points: &[Vec3]) -> Result<(Vec3, Mat3), Error> {
     if points.len() < 9 {
-        return Err(format!("{} points; an ellipsoid needs at least 9", points.len()));
+        return Err(Error::NotEnoughData(format!("{} points; an ellipsoid needs at least 9", points.len())));
     }
     let n = points.len() as f64;
     let mean = points.iter().sum::<Vec3>() / n;
     let spread = (points.iter().map(|p| (p - mean).norm_squared()).sum::<f64>() / n).sqrt();
     if !(spread > 0.0) || !spread.is_finite() {
-        return Err("the readings do not vary".into());
+        return Err(invalid("readings", "they do not vary"));
     }
     let mut ata = SMatrix::<f64, 9, 9>::zeros();
     let mut atb = SVector::<f64, 9>::zeros();
@@ -304,20 +312,19 @@ pub fn fit_ellipsoid(points: &[Vec3]) -> Result<(Vec3, Mat3), String> {
         ata += row * row.transpose();
         atb += row;
     }
-    let sol =
-        ata.cholesky().ok_or("the readings do not span an ellipsoid (too little orientation coverage)")?.solve(&atb);
+    let sol = ata.cholesky().ok_or_else(|| not_ellipsoid("the readings do not span one"))?.solve(&atb);
     let m = Mat3::new(sol[0], sol[3], sol[4], sol[3], sol[1], sol[5], sol[4], sol[5], sol[2]);
     let g = Vec3::new(sol[6], sol[7], sol[8]);
-    let m_inv = m.try_inverse().ok_or("the fitted quadric is singular")?;
+    let m_inv = m.try_inverse().ok_or_else(|| invalid("readings", "the fitted quadric is singular"))?;
     let centre = -(m_inv * g);
     // (q − c)ᵀ M (q − c) = 1 + cᵀ M c
     let k = 1.0 + centre.dot(&(m * centre));
     if !(k > 0.0) {
-        return Err("the fitted quadric is not an ellipsoid".into());
+        return Err(invalid("readings", "the fitted quadric is not an ellipsoid"));
     }
     let eig = (m / k).symmetric_eigen();
     if eig.eigenvalues.iter().any(|l| !(*l > 0.0)) {
-        return Err("the fitted quadric is not an ellipsoid (too little orientation coverage)".into());
+        return Err(not_ellipsoid("the fitted quadric is not one"));
     }
     let sqrt = eig.eigenvectors * Mat3::from_diagonal(&eig.eigenvalues.map(f64::sqrt)) * eig.eigenvectors.transpose();
     let offset = mean + centre * spread;
@@ -364,7 +371,8 @@ pub fn calibrate(samples: &[Vec<Vec3>], options: &CalibrationOptions) -> Result<
     }
     let mut fits = Vec::with_capacity(sensors);
     for k in 0..sensors {
-        let (o, c0) = fit_ellipsoid(&column(k)).map_err(|detail| CalibrationError::Degenerate { sensor: k, detail })?;
+        let (o, c0) =
+            fit_ellipsoid(&column(k)).map_err(|e| CalibrationError::Degenerate { sensor: k, detail: e.to_string() })?;
         fits.push((o, c0));
     }
     let count = (samples.len() * sensors) as f64;

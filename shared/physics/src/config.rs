@@ -6,7 +6,7 @@ use serde::Deserialize;
 
 use crate::error::{Error, invalid};
 use crate::field_model::{FieldModel, ModelName};
-use crate::magnet::{MAX_POLARISATION_T, MagnetSpec, RealMagnets};
+use crate::magnet::{Imperfection, MAX_POLARISATION_T, MagnetSpec, RealAssembly, RealMagnets};
 use crate::model::{DualDipole, Geometry, RigidPose};
 use crate::rotation::EulerZxz;
 use crate::structure::MIN_NON_COPLANARITY;
@@ -146,6 +146,12 @@ impl Assembly {
     /// The real magnets (what the simulator's exact field is made of), when described.
     pub fn real_magnets(&self) -> Result<Option<RealMagnets>, Error> {
         self.magnet_specs()?.map(|specs| RealMagnets::new(specs, &self.structure()?)).transpose()
+    }
+
+    /// The real magnets with `imperfections` (what the simulator's exact field is made of), when
+    /// described.
+    pub fn real_assembly(&self, imperfections: &[Imperfection; 2]) -> Result<Option<RealAssembly>, Error> {
+        self.magnet_specs()?.map(|specs| RealAssembly::new(specs, &self.structure()?, imperfections)).transpose()
     }
 
     /// One line per magnet: its cylinder and the polarisation J = µ0|m|/V its moment implies, with

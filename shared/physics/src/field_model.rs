@@ -2,8 +2,10 @@
 //! magnets (each a dipole plus its l = 3 and l = 5 terms, see [`crate::finite`]), and the per-sensor
 //! fields and Jacobian blocks of the 15- and 9-parameter problems.
 //!
-//! An axial magnet's axis is its moment's direction in both problems. A diametral magnet's axis is
-//! known only with a structure: the 9-parameter problem rotates the configured axis with U; the
+//! An axial magnet's axis is its moment's direction in the 15-parameter problem, and in the
+//! 9-parameter one unless the structure holds identified axes (real magnets are magnetised a few
+//! degrees off their cylinder's axis). A diametral magnet's axis is known only with a structure:
+//! the 9-parameter problem rotates the configured (or identified) axis with U; the
 //! 15-parameter one uses the part of the shape terms that is the same for every axis across the
 //! moment (their exact average), so its residual keeps the axis-dependent part.
 
@@ -13,6 +15,7 @@ use crate::finite::{self, Derivatives, Shape};
 use crate::magnet::{MagnetSpec, Magnetisation, axes_in_frame};
 use crate::model::DualDipole;
 use crate::rotation::skew;
+use crate::structure::Structure;
 use crate::{Error, Mat3, Vec3};
 
 /// `model = "dipole" | "finite"` in `[assembly]`.
@@ -103,6 +106,12 @@ impl FieldModel {
         })
     }
 
+    /// Each magnet's unit axis in the ξηζ frame of `structure`: its identified axes, else the
+    /// rule of [`FieldModel::axes_in_frame`].
+    pub fn structure_axes(&self, structure: &Structure) -> [Vec3; 2] {
+        structure.axes_xi.unwrap_or_else(|| self.axes_in_frame(&structure.r))
+    }
+
     /// One magnet in the 15-parameter problem: field, ∂B/∂d and the total ∂B/∂m (the axis follows m).
     #[inline]
     fn magnet15(&self, i: usize, m: &Vec3, d: &Vec3) -> (Vec3, Mat3, Mat3) {
@@ -164,7 +173,13 @@ impl FieldModel {
         let magnet = |i: usize, m: &Vec3, axis: &Vec3, d: &Vec3| -> (Vec3, Mat3, Mat3) {
             let model = &self.magnets[i];
             let norm = m.norm();
-            if model.axial && !model.shape.is_point() && norm > 0.0 {
+            // The axial form needs the axis along the moment; an identified axis off it takes the
+            // general form, whose rotation block moves the axis too.
+            if model.axial
+                && !model.shape.is_point()
+                && norm > 0.0
+                && (axis * norm - m).norm_squared() <= 1e-20 * norm * norm
+            {
                 let der = finite::axial_derivatives(&model.shape, m, d);
                 (der.field, der.by_offset, -(der.by_direction / norm) * skew(m))
             } else {

@@ -54,7 +54,7 @@ pub enum FilterKind {
 /// first 5–10 ms of a 22–47 ms saccade (the shortest, 4–5 samples, set it: at beta 10 their peak
 /// velocity came out 14 % low), a quick speed low-pass (`d_cutoff_hz`) for the same reason, both
 /// as high as the fixation noise target (≤ 1/3 of the raw, torsion the binding one) allows;
-/// `min_cutoff_hz` to follow slow torsion. See tests/filter.rs for the figures they give.
+/// `min_cutoff_hz` to follow slow torsion. See tests/physics/filter.rs for the figures they give.
 pub const DEFAULT_MIN_CUTOFF_HZ: f64 = 2.0;
 /// See [`DEFAULT_MIN_CUTOFF_HZ`].
 pub const DEFAULT_BETA: f64 = 17.0;

@@ -1,5 +1,6 @@
 //! The 15-parameter (r, B_geo, m1, D, m2) and 9-parameter (r, B_geo, rotation of a known ⟨R⟩)
-//! least-squares problems with analytic Jacobians, solved by the levenberg-marquardt crate.
+//! least-squares problems with analytic Jacobians, solved by default by the direct solver of
+//! [`crate::solver`] (`Solver::Direct`), or by the levenberg-marquardt crate's MINPACK port.
 //!
 //! Residuals are model − measurement in µT. For K = 8 sensors the problems run on static sizes
 //! (24 residuals); any other K ≥ 5 runs on dynamic rows with the same code.
@@ -13,10 +14,11 @@ use nalgebra::{
     DefaultAllocator, Dim, DimMax, DimMaximum, DimMin, Dyn, OMatrix, OVector, Rotation3, SVector, U1, U9, U15, U24,
 };
 
+use crate::Vec3;
 use crate::field_model::FieldModel;
 use crate::model::{DualDipole, Geometry, RigidPose};
 use crate::rotation::{exp_so3, left_jacobian};
-use crate::{Mat3, Vec3};
+use crate::structure::Structure;
 
 /// Which Levenberg–Marquardt implementation solves a fit.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -151,7 +153,7 @@ pub(crate) struct Problem9<'a, M: Dim> {
     sensors: &'a [Vec3],
     sample: &'a [Vec3],
     rows: M,
-    structure: Mat3,
+    structure: Structure,
     u_ref: Rotation3<f64>,
     x: SVector<f64, 9>,
     jacobians: Cell<u32>,
@@ -162,7 +164,7 @@ impl<'a, M: Dim> Problem9<'a, M> {
         geometry: &'a Geometry,
         sample: &'a [Vec3],
         rows: M,
-        structure: &Mat3,
+        structure: &Structure,
         guess: &RigidPose,
     ) -> Self {
         let mut x = SVector::<f64, 9>::zeros();
@@ -249,7 +251,7 @@ pub(crate) fn jacobian15(geometry: &Geometry, pose: &DualDipole) -> nalgebra::DM
 }
 
 /// The full Jacobian of the 9-parameter model at `pose` with φ = 0 (3K × 9, dynamic).
-pub(crate) fn jacobian9(geometry: &Geometry, structure: &Mat3, pose: &RigidPose) -> nalgebra::DMatrix<f64> {
+pub(crate) fn jacobian9(geometry: &Geometry, structure: &Structure, pose: &RigidPose) -> nalgebra::DMatrix<f64> {
     let k = geometry.len();
     let (p, axes) = geometry.rigid_sources(structure, pose);
     let mut jac = nalgebra::DMatrix::zeros(3 * k, 9);
@@ -318,8 +320,15 @@ pub fn swapped_labels(geometry: &Geometry, sample: &[Vec3], fit: &Fit15, options
     }
 }
 
-/// Fits the 9-parameter model (structure ⟨R⟩ known, upper triangular) from `guess`.
-pub fn fit9(geometry: &Geometry, sample: &[Vec3], structure: &Mat3, guess: &RigidPose, options: &FitOptions) -> Fit9 {
+/// Fits the 9-parameter model (structure ⟨R⟩ known, upper triangular, with the magnets' axes
+/// where it holds them) from `guess`.
+pub fn fit9(
+    geometry: &Geometry,
+    sample: &[Vec3],
+    structure: &Structure,
+    guess: &RigidPose,
+    options: &FitOptions,
+) -> Fit9 {
     match options.solver {
         Solver::Direct => crate::solver::fit9_direct(geometry, sample, structure, guess, options),
         Solver::Minpack => fit9_minpack(geometry, sample, structure, guess, options),
@@ -340,7 +349,7 @@ fn fit15_minpack(geometry: &Geometry, sample: &[Vec3], guess: &DualDipole, optio
 fn fit9_minpack(
     geometry: &Geometry,
     sample: &[Vec3],
-    structure: &Mat3,
+    structure: &Structure,
     guess: &RigidPose,
     options: &FitOptions,
 ) -> Fit9 {
@@ -371,7 +380,7 @@ pub mod testing {
     pub fn residuals9(
         geometry: &Geometry,
         sample: &[Vec3],
-        structure: &Mat3,
+        structure: &Structure,
         u_ref: &Rotation3<f64>,
         x: &SVector<f64, 9>,
     ) -> nalgebra::DVector<f64> {
@@ -385,7 +394,7 @@ pub mod testing {
     pub fn jacobian9_at(
         geometry: &Geometry,
         sample: &[Vec3],
-        structure: &Mat3,
+        structure: &Structure,
         u_ref: &Rotation3<f64>,
         x: &SVector<f64, 9>,
     ) -> OMatrix<f64, Dyn, U9> {

@@ -35,9 +35,12 @@ pub use field_model::{FieldModel, ModelName};
 pub use fit::{Fit9, Fit15, FitOptions, FitReport, Solver, fit9, fit15};
 pub use gaze::{GazeReference, GazeResult};
 pub use lock::{LockOptions, LockOutcome, Locker};
-pub use magnet::{MagnetSpec, Magnetisation, RealMagnets};
+pub use magnet::{Imperfection, MagnetSpec, Magnetisation, RealAssembly, RealMagnets};
 pub use model::{DIPOLE_CONSTANT, DualDipole, Geometry, RigidPose};
-pub use refine::{Progress as RefineProgress, RefineOptions, RefineQuality, Refinement, SensorRefinement, refine};
+pub use refine::{
+    AxisReport, Identification, IdentifyOptions, Progress as RefineProgress, RefineOptions, RefineQuality, Refinement,
+    SensorRefinement, identify, refine,
+};
 pub use rotation::EulerZxz;
 pub use structure::{Precision, Structure};
 pub use track::{Estimate, FitMode, Status, Tracker, TrackerOptions};

@@ -1,6 +1,7 @@
 //! The assembly's real magnets as the configuration describes them (cylinders: diameter, length,
 //! axial or diametral magnetisation), the polarisation their moments imply, the axis of each in
-//! the intrinsic ξηζ frame, and their exact field (what the simulator produces).
+//! the intrinsic ξηζ frame, their imperfections (a magnetisation tilted off the axis, a strength
+//! off nominal) and their exact field (what the simulator produces).
 
 use nalgebra::Rotation3;
 use serde::{Deserialize, Serialize};
@@ -90,6 +91,122 @@ impl MagnetSpec {
     }
 }
 
+/// One magnet's departure from its nominal magnetisation: the moment tilted by `tilt_deg` from its
+/// nominal direction (an axial magnet's: the cylinder axis) towards the azimuth `tilt_azimuth_deg`,
+/// and its size scaled by `strength`. The azimuth is measured about the nominal direction u from
+/// e₁ = the part of D across u, towards e₂ = u × e₁ (both in the assembly frame), so it means the
+/// same whatever the assembly's pose.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Imperfection {
+    /// Angle between the moment and its nominal direction, degrees.
+    pub tilt_deg: f64,
+    /// Direction of the tilt about the nominal direction, degrees.
+    pub tilt_azimuth_deg: f64,
+    /// |m| / nominal |m|.
+    pub strength: f64,
+}
+
+impl Default for Imperfection {
+    fn default() -> Self {
+        Self::IDEAL
+    }
+}
+
+/// The largest magnetisation tilt accepted, degrees: production tolerances are ≤ 5°, 0–7° seen.
+pub const MAX_TILT_DEG: f64 = 30.0;
+/// The strength factors accepted: remanence and thickness tolerances are a few percent.
+pub const STRENGTH_RANGE: std::ops::RangeInclusive<f64> = 0.5..=1.5;
+
+impl Imperfection {
+    /// A magnet magnetised exactly as nominal.
+    pub const IDEAL: Imperfection = Imperfection { tilt_deg: 0.0, tilt_azimuth_deg: 0.0, strength: 1.0 };
+
+    /// Checks the ranges; `which` names the magnet in errors.
+    pub fn validate(&self, which: &'static str) -> Result<(), Error> {
+        if !(self.tilt_deg.is_finite() && (0.0..=MAX_TILT_DEG).contains(&self.tilt_deg)) {
+            return Err(invalid(which, format!("tilt_deg = {} given; allowed 0–{MAX_TILT_DEG}", self.tilt_deg)));
+        }
+        if !(self.tilt_azimuth_deg.is_finite() && self.tilt_azimuth_deg.abs() <= 360.0) {
+            return Err(invalid(
+                which,
+                format!("tilt_azimuth_deg = {} given; allowed −360–360", self.tilt_azimuth_deg),
+            ));
+        }
+        if !(self.strength.is_finite() && STRENGTH_RANGE.contains(&self.strength)) {
+            return Err(invalid(
+                which,
+                format!(
+                    "strength = {} given; allowed {}–{}",
+                    self.strength,
+                    STRENGTH_RANGE.start(),
+                    STRENGTH_RANGE.end()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// True for a magnet exactly as nominal.
+    pub fn is_ideal(&self) -> bool {
+        self.tilt_deg == 0.0 && self.strength == 1.0
+    }
+
+    /// The real moment of a magnet whose nominal moment is `moment` on an assembly of separation
+    /// `d` (both in one frame).
+    pub fn moment(&self, moment: &Vec3, d: &Vec3) -> Vec3 {
+        let Some(u) = moment.try_normalize(0.0) else { return *moment };
+        let across = d - u * u.dot(d);
+        let e1 =
+            across.try_normalize(1e-9).unwrap_or_else(|| u.cross(&Vec3::x()).try_normalize(1e-9).unwrap_or(Vec3::y()));
+        let e2 = u.cross(&e1);
+        let (t, a) = (self.tilt_deg.to_radians(), self.tilt_azimuth_deg.to_radians());
+        (u * t.cos() + (e1 * a.cos() + e2 * a.sin()) * t.sin()) * (self.strength * moment.norm())
+    }
+}
+
+/// An assembly of imperfect magnets: its true structure and each cylinder's axis, both in the
+/// intrinsic frame of the TRUE triplet (QR of the real m1, D, m2), and the rotation from that
+/// frame to the nominal one (the assembly's rotation is then U_nominal · `to_nominal`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RealAssembly {
+    /// The real magnets (their axes in the true intrinsic frame).
+    pub magnets: RealMagnets,
+    /// R of the real triplet (upper triangular).
+    pub structure: Mat3,
+    /// Each cylinder's unit axis in the true intrinsic frame.
+    pub axes_xi: [Vec3; 2],
+    /// True intrinsic frame → nominal intrinsic frame.
+    pub to_nominal: Rotation3<f64>,
+}
+
+impl RealAssembly {
+    /// The magnets `specs` on an assembly of nominal structure `nominal`, each with its
+    /// imperfection. Ideal magnets give the nominal structure exactly (`to_nominal` = I).
+    pub fn new(specs: [MagnetSpec; 2], nominal: &Mat3, imperfections: &[Imperfection; 2]) -> Result<Self, Error> {
+        let nominal_axes = axes_in_frame(&specs, nominal)?;
+        let (structure, to_nominal) = real_triplet(nominal, imperfections)?;
+        let axes_xi = nominal_axes.map(|a| to_nominal.inverse() * a);
+        Ok(Self { magnets: RealMagnets { specs, axes_xi }, structure, axes_xi, to_nominal })
+    }
+}
+
+/// R of the real triplet of an assembly of nominal structure `nominal` whose magnets have
+/// `imperfections`, and its frame's rotation to the nominal frame (I for ideal magnets, whose R is
+/// `nominal` exactly).
+pub fn real_triplet(nominal: &Mat3, imperfections: &[Imperfection; 2]) -> Result<(Mat3, Rotation3<f64>), Error> {
+    imperfections[0].validate("m1 imperfection")?;
+    imperfections[1].validate("m2 imperfection")?;
+    if imperfections.iter().all(Imperfection::is_ideal) {
+        return Ok((*nominal, Rotation3::identity()));
+    }
+    let d: Vec3 = nominal.column(1).into();
+    let m = |i: usize| imperfections[i].moment(&nominal.column(2 * i).into(), &d);
+    let qr = crate::structure::qr(&Mat3::from_columns(&[m(0), d, m(1)]))
+        .ok_or_else(|| invalid("imperfection", "the real triplet (m1, D, m2) is coplanar"))?;
+    Ok((qr.r, qr.q))
+}
+
 /// The two real magnets, as the simulator's exact field sees them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RealMagnets {
@@ -105,9 +222,14 @@ impl RealMagnets {
         Ok(Self { specs, axes_xi })
     }
 
+    /// Each cylinder's unit axis in the intrinsic frame.
+    pub fn axes_xi(&self) -> [Vec3; 2] {
+        self.axes_xi
+    }
+
     /// The exact field at `point_mm`, µT: the ambient field plus both cylinders, each centred where
-    /// the state puts its dipole, polarised along its moment, its axis rotated by `rotation` (the
-    /// intrinsic frame → the array frame).
+    /// the state puts its dipole, polarised along its moment (which need not be along its axis),
+    /// its axis rotated by `rotation` (the intrinsic frame → the array frame).
     pub fn field_ut(&self, state: &DualDipole, rotation: &Rotation3<f64>, point_mm: &Vec3) -> Vec3 {
         let magnets = [(state.r_mm, state.m1_mam2), (state.r2_mm(), state.m2_mam2)];
         let mut b = state.b_geo_ut;

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, invalid};
 use crate::field_model::FieldModel;
+use crate::structure::Structure;
 use crate::{Mat3, Vec3};
 
 /// µ0/4π in the API's units: B[µT] = 1e5 · (3(m·û)û − m) / |d|³ with d in mm, m in mA·m².
@@ -232,15 +233,15 @@ impl Geometry {
     }
 
     /// The field every sensor sees for `pose` of structure `structure`, by the 9-parameter model.
-    pub fn predict_rigid(&self, structure: &Mat3, pose: &RigidPose) -> Vec<Vec3> {
+    pub fn predict_rigid(&self, structure: &Structure, pose: &RigidPose) -> Vec<Vec3> {
         let (dual, axes) = self.rigid_sources(structure, pose);
         self.sensors_mm.iter().map(|s| self.field.field9(&dual, &axes, s)).collect()
     }
 
     /// The state and the magnets' array-frame axes of `pose` for structure `structure`.
-    pub(crate) fn rigid_sources(&self, structure: &Mat3, pose: &RigidPose) -> (DualDipole, [Vec3; 2]) {
-        let axes = self.field.axes_in_frame(structure).map(|a| pose.rotation * a);
-        (pose.to_dual(structure), axes)
+    pub(crate) fn rigid_sources(&self, structure: &Structure, pose: &RigidPose) -> (DualDipole, [Vec3; 2]) {
+        let axes = self.field.structure_axes(structure).map(|a| pose.rotation * a);
+        (pose.to_dual(&structure.r), axes)
     }
 
     /// Checks that `sample` has one finite field vector per sensor.
@@ -260,7 +261,7 @@ impl Geometry {
     }
 
     /// Root-mean-square of `predict_rigid(structure, pose) − sample`, µT.
-    pub fn rms_residual_rigid_ut(&self, structure: &Mat3, pose: &RigidPose, sample: &[Vec3]) -> f64 {
+    pub fn rms_residual_rigid_ut(&self, structure: &Structure, pose: &RigidPose, sample: &[Vec3]) -> f64 {
         rms(self.predict_rigid(structure, pose).iter().zip(sample).map(|(p, b)| (p - b).norm_squared()), self.len())
     }
 }

@@ -8,10 +8,11 @@
 
 use nalgebra::{Rotation3, SMatrix, SVector};
 
+use crate::Vec3;
 use crate::fit::{Fit9, Fit15, FitOptions, FitReport};
 use crate::model::{DualDipole, Geometry, RigidPose};
 use crate::rotation::exp_so3;
-use crate::{Mat3, Vec3};
+use crate::structure::Structure;
 
 /// A least-squares model whose normal equations we accumulate directly.
 trait Normal<const N: usize> {
@@ -64,7 +65,7 @@ impl Normal<15> for Model15<'_> {
 struct Model9<'a> {
     geometry: &'a Geometry,
     sample: &'a [Vec3],
-    structure: &'a Mat3,
+    structure: &'a Structure,
 }
 
 impl Normal<9> for Model9<'_> {
@@ -200,7 +201,7 @@ pub(crate) fn fit15_direct(geometry: &Geometry, sample: &[Vec3], guess: &DualDip
 pub(crate) fn fit9_direct(
     geometry: &Geometry,
     sample: &[Vec3],
-    structure: &Mat3,
+    structure: &Structure,
     guess: &RigidPose,
     options: &FitOptions,
 ) -> Fit9 {

@@ -79,23 +79,39 @@ pub fn triplet_angles(r: &Mat3) -> TripletAngles {
     }
 }
 
-/// The structure ⟨R⟩ of an assembly: the triplet (m1, D, m2) in its intrinsic frame.
+/// The structure of an assembly: ⟨R⟩, the triplet (m1, D, m2) in its intrinsic frame, and each
+/// magnet's cylinder axis in that frame where it is known.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Structure {
     /// Upper triangular; columns m1 (mA·m²), D (mm), m2 (mA·m²).
     pub r: Mat3,
+    /// Each magnet's cylinder axis in the ξηζ frame (unit vectors, m1's first), as identified or
+    /// measured. `None`: the field model's rule — an axial magnet's axis is its moment's direction,
+    /// a diametral one's the configured `axis_xi` (what a version 1 document means).
+    #[serde(default)]
+    pub axes_xi: Option<[Vec3; 2]>,
 }
 
 /// The element-wise positions of the six free entries of an upper-triangular R.
 pub const R_ENTRIES: [(usize, usize); 6] = [(0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2)];
 
 impl Structure {
+    /// ⟨R⟩ = `r` with the field model's axes.
+    pub const fn new(r: Mat3) -> Self {
+        Self { r, axes_xi: None }
+    }
+
+    /// ⟨R⟩ = `r` with the cylinder axes `axes_xi` (normalised here).
+    pub fn with_axes(r: Mat3, axes_xi: [Vec3; 2]) -> Self {
+        Self { r, axes_xi: Some(axes_xi.map(|a| a.normalize())) }
+    }
+
     /// ⟨R⟩ as the mean of the R⁽ⁿ⁾ (the paper's choice).
     pub fn mean(rs: &[Mat3]) -> Option<Self> {
         if rs.is_empty() {
             return None;
         }
-        Some(Self { r: rs.iter().sum::<Mat3>() / rs.len() as f64 })
+        Some(Self::new(rs.iter().sum::<Mat3>() / rs.len() as f64))
     }
 
     /// ⟨R⟩ as the element-wise median of the R⁽ⁿ⁾ (robust to outliers).
@@ -110,7 +126,7 @@ impl Structure {
             column.extend(rs.iter().map(|m| m[(i, j)]));
             r[(i, j)] = median(&mut column)?;
         }
-        Some(Self { r })
+        Some(Self::new(r))
     }
 
     /// α, β, γ of this structure.
@@ -124,9 +140,12 @@ impl Structure {
     }
 }
 
-/// The structure as a JSON document (`magtrack-structure`, version 1), entries named with units.
-/// Its schema gives each entry the range `check_plausible` implies for it alone (from the same
-/// constants); the rules across entries (|D|, |m2|, not coplanar) are in the descriptions.
+/// The structure as a JSON document (`magtrack-structure`), entries named with units: version 1
+/// holds ⟨R⟩; version 2 adds each magnet's cylinder axis (`m1_axis_xi`, `m2_axis_xi`, required
+/// there, refused in version 1, whose axes are the field model's: an axial magnet's is its
+/// moment's direction). Its schema gives each entry the range `check_plausible` implies for it
+/// alone (from the same constants); the rules across entries (|D|, |m2|, not coplanar, an axis
+/// within [`MAX_AXIS_TILT_DEG`] of its moment or across it) are in the descriptions.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
@@ -134,8 +153,8 @@ pub struct StructureFile {
     /// Always "magtrack-structure".
     #[cfg_attr(feature = "openapi", schema(schema_with = schema::format))]
     pub format: String,
-    /// Format version, 1.
-    #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 1))]
+    /// Format version, 1 (⟨R⟩) or 2 (⟨R⟩ and the axes).
+    #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 2))]
     pub version: u32,
     /// R11 = |m1|, mA·m².
     #[cfg_attr(feature = "openapi", schema(schema_with = schema::r11))]
@@ -155,7 +174,13 @@ pub struct StructureFile {
     /// R33 = m2·ζ, mA·m² (negative for a left-handed triplet).
     #[cfg_attr(feature = "openapi", schema(schema_with = schema::r33))]
     pub r33_mam2: f64,
-    /// How ⟨R⟩ was obtained ("median", "mean", "configured"), if known.
+    /// Version 2: m1's cylinder axis in the ξηζ frame (any length; normalised on reading).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub m1_axis_xi: Option<[f64; 3]>,
+    /// Version 2: m2's cylinder axis in the ξηζ frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub m2_axis_xi: Option<[f64; 3]>,
+    /// How ⟨R⟩ was obtained ("median", "mean", "configured", "identified"), if known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub method: Option<String>,
     /// Samples averaged, if known.
@@ -167,12 +192,15 @@ pub struct StructureFile {
 pub const STRUCTURE_FORMAT: &str = "magtrack-structure";
 
 impl Structure {
-    /// The JSON document of this structure.
+    /// The JSON document of this structure: version 2 where it holds axes, else version 1.
     pub fn to_file(&self, method: Option<&str>, samples: Option<u64>) -> StructureFile {
         let r = &self.r;
+        let axis = |i: usize| self.axes_xi.map(|a| a[i].into());
         StructureFile {
             format: STRUCTURE_FORMAT.into(),
-            version: 1,
+            version: if self.axes_xi.is_some() { 2 } else { 1 },
+            m1_axis_xi: axis(0),
+            m2_axis_xi: axis(1),
             r11_mam2: r[(0, 0)],
             r12_mm: r[(0, 1)],
             r22_mm: r[(1, 1)],
@@ -191,19 +219,66 @@ impl Structure {
         Self::from_file(&f)
     }
 
-    /// Validates a structure document.
+    /// Validates a structure document (every reader's one rule: the tracker's control requests,
+    /// `--structure FILE`, the gateway's PUT).
     pub fn from_file(f: &StructureFile) -> Result<Self, crate::Error> {
         use crate::error::invalid;
-        if f.format != STRUCTURE_FORMAT || f.version != 1 {
+        if f.format != STRUCTURE_FORMAT || !(1..=2).contains(&f.version) {
             return Err(invalid(
                 "format",
-                format!("{:?} version {} given; expected {STRUCTURE_FORMAT:?} version 1", f.format, f.version),
+                format!("{:?} version {} given; expected {STRUCTURE_FORMAT:?} version 1 or 2", f.format, f.version),
             ));
         }
         let r = Mat3::new(f.r11_mam2, f.r12_mm, f.r13_mam2, 0.0, f.r22_mm, f.r23_mam2, 0.0, 0.0, f.r33_mam2);
         check_plausible(&r)?;
-        Ok(Self { r })
+        let axes = match (f.version, f.m1_axis_xi, f.m2_axis_xi) {
+            (1, None, None) => None,
+            (1, _, _) => return Err(invalid("m1_axis_xi", "the axes are version 2 entries: give \"version\": 2")),
+            (_, Some(a1), Some(a2)) => {
+                Some([check_axis("m1_axis_xi", a1, &r, 0)?, check_axis("m2_axis_xi", a2, &r, 2)?])
+            }
+            _ => return Err(invalid("m1_axis_xi", "version 2 needs both m1_axis_xi and m2_axis_xi")),
+        };
+        Ok(Self { r, axes_xi: axes })
     }
+
+    /// The angle between each magnet's axis and its moment, degrees (0 without axes).
+    pub fn axis_tilts_deg(&self) -> [f64; 2] {
+        [0, 1].map(|i| match self.axes_xi {
+            Some(a) => axis_tilt_deg(&a[i], &self.r.column(2 * i).into()),
+            None => 0.0,
+        })
+    }
+}
+
+/// The largest angle a cylinder axis may make with its moment in a structure document, degrees,
+/// other than across it (a diametral magnet: within this of 90°): an axial magnet is made within
+/// 3–5° of its axis, so anything beyond this is a wrong document, not a magnet.
+pub const MAX_AXIS_TILT_DEG: f64 = 20.0;
+
+/// The angle between an axis and a moment, degrees, folded into 0–90° (an axis has no sense).
+pub fn axis_tilt_deg(axis: &Vec3, moment: &Vec3) -> f64 {
+    let c = axis.dot(moment) / (axis.norm() * moment.norm());
+    c.abs().clamp(0.0, 1.0).acos().to_degrees()
+}
+
+/// A document's axis `a` for the moment in column `column` of `r`: finite, non-zero, within
+/// [`MAX_AXIS_TILT_DEG`] of the moment or of across it; normalised.
+fn check_axis(what: &'static str, a: [f64; 3], r: &Mat3, column: usize) -> Result<Vec3, crate::Error> {
+    let v = Vec3::from(a);
+    if !(a.iter().all(|x| x.is_finite()) && v.norm() > 1e-9) {
+        return Err(crate::error::invalid(what, "must be a finite, non-zero vector [ξ, η, ζ]"));
+    }
+    let tilt = axis_tilt_deg(&v, &r.column(column).into());
+    if !(tilt <= MAX_AXIS_TILT_DEG || tilt >= 90.0 - MAX_AXIS_TILT_DEG) {
+        return Err(crate::error::invalid(
+            what,
+            format!(
+                "{tilt:.2}° from its moment given; allowed within {MAX_AXIS_TILT_DEG}° of it (axial) or of across it (diametral)"
+            ),
+        ));
+    }
+    Ok(v.normalize())
 }
 
 /// The moments |m1|, |m2| a structure may have, mA·m²: from a 0.2 mm cube of Nd-Fe-B to about
@@ -348,13 +423,16 @@ pub struct StructureEstimator {
     window: usize,
     tolerance: f64,
     recent: VecDeque<Mat3>,
+    /// The samples of `recent`, where the caller gave them (`push_with_sample`): the window the
+    /// axes are identified over.
+    samples: VecDeque<Vec<Vec3>>,
 }
 
 impl StructureEstimator {
     /// An estimator over two windows of `window` samples each.
     pub fn new(window: usize, tolerance: f64) -> Self {
         let window = window.max(2);
-        Self { window, tolerance, recent: VecDeque::with_capacity(2 * window) }
+        Self { window, tolerance, recent: VecDeque::with_capacity(2 * window), samples: VecDeque::new() }
     }
 
     /// Adds the R of one locked sample.
@@ -363,11 +441,45 @@ impl StructureEstimator {
             self.recent.pop_front();
         }
         self.recent.push_back(r);
+        self.samples.clear();
+    }
+
+    /// Adds the R of one locked sample and the sample itself (one field vector per sensor, µT),
+    /// so that [`StructureEstimator::stable_identified`] can identify the axes too.
+    pub fn push_with_sample(&mut self, r: Mat3, sample: &[Vec3]) {
+        // Kept only while every R of the windows has its sample (a plain `push` stops it).
+        let aligned = self.samples.len() == self.recent.len();
+        if self.recent.len() == 2 * self.window {
+            self.recent.pop_front();
+            self.samples.pop_front();
+        }
+        self.recent.push_back(r);
+        if aligned {
+            self.samples.push_back(sample.to_vec());
+        }
     }
 
     /// Forgets everything (after a lost lock).
     pub fn clear(&mut self) {
         self.recent.clear();
+        self.samples.clear();
+    }
+
+    /// The stable structure of [`StructureEstimator::stable`] refined over both windows' samples
+    /// with the magnets' axes ([`crate::refine::identify`]), where they were kept; the
+    /// identification's report beside it (`None`: the median ⟨R⟩ alone, without samples or when
+    /// the identification failed).
+    pub fn stable_identified(&self, geometry: &crate::Geometry) -> Option<(Structure, Option<crate::Identification>)> {
+        let median = self.stable()?;
+        if self.samples.len() != self.recent.len() {
+            return Some((median, None));
+        }
+        let samples: Vec<Vec<Vec3>> = self.samples.iter().cloned().collect();
+        let options = crate::IdentifyOptions::default();
+        match crate::refine::identify(geometry, &samples, &median, &options, &mut |_| true) {
+            Ok(id) => Some((id.structure, Some(id))),
+            Err(_) => Some((median, None)),
+        }
     }
 
     /// The median structure of the last window, once both windows are full and agree.

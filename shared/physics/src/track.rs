@@ -241,16 +241,23 @@ impl Tracker {
     /// Tracks one sample (one field vector per sensor, µT, array frame) of a stream with no
     /// timing: the jump rule applies, the gap rule cannot (see [`Tracker::update_at`]).
     pub fn update(&mut self, sample: &[Vec3]) -> Estimate {
-        self.track(sample, None)
+        self.track(sample, None, true)
     }
 
     /// Tracks one sample taken `at`: after a gap (see [`SampleTime::continues_to`]) since the
     /// last locked sample the lock is dropped and this one is locked afresh.
     pub fn update_at(&mut self, sample: &[Vec3], at: SampleTime) -> Estimate {
-        self.track(sample, Some(at))
+        self.track(sample, Some(at), true)
     }
 
-    fn track(&mut self, sample: &[Vec3], at: Option<SampleTime>) -> Estimate {
+    /// Tracks one sample taken `at` that follows samples the caller chose not to fit (its
+    /// latency bound): that step is exempt from the gap rule (the board measured throughout),
+    /// but `at` is kept, so the gap rule judges the next sample's step from this one.
+    pub fn update_at_after_skipped(&mut self, sample: &[Vec3], at: SampleTime) -> Estimate {
+        self.track(sample, Some(at), false)
+    }
+
+    fn track(&mut self, sample: &[Vec3], at: Option<SampleTime>, gap_rule: bool) -> Estimate {
         if self.geometry.check_sample(sample).is_err() {
             return self.unfitted(Status::InvalidSample, sample);
         }
@@ -259,7 +266,7 @@ impl Tracker {
             return self.unfitted(Status::NoLock, sample);
         }
         // An invalid sample above leaves the lock alone: the gap is counted from the last locked one.
-        if let (Some(now), Some(then)) = (at, self.previous_at)
+        if let (true, Some(now), Some(then)) = (gap_rule, at, self.previous_at)
             && !then.continues_to(&now)
         {
             self.reset();
@@ -383,7 +390,7 @@ impl Tracker {
                 FitMode::Full15 => est.std15 = covariance15(&self.geometry, &est.pose, sigma).map(|c| std_devs(&c)),
                 FitMode::Rigid9(s) => {
                     let rigid = RigidPose { r_mm: est.pose.r_mm, b_geo_ut: est.pose.b_geo_ut, rotation: est.rotation };
-                    est.std9 = covariance9(&self.geometry, &s.r, &rigid, sigma).map(|c| std_devs(&c));
+                    est.std9 = covariance9(&self.geometry, &s, &rigid, sigma).map(|c| std_devs(&c));
                 }
             }
         }
@@ -420,14 +427,14 @@ impl Tracker {
                 let rotation =
                     self.previous_rotation.or_else(|| rotation_of(previous, &s.r)).unwrap_or_else(Rotation3::identity);
                 let guess = RigidPose { r_mm: previous.r_mm, b_geo_ut: previous.b_geo_ut, rotation };
-                self.rigid(sample, &s.r, &guess)
+                self.rigid(sample, &s, &guess)
             }
         }
     }
 
-    fn rigid(&self, sample: &[Vec3], structure: &Mat3, guess: &RigidPose) -> Estimate {
+    fn rigid(&self, sample: &[Vec3], structure: &Structure, guess: &RigidPose) -> Estimate {
         let fit = fit9(&self.geometry, sample, structure, guess, &self.options.fit);
-        self.estimate(fit.pose.to_dual(structure), fit.pose.rotation, fit.report)
+        self.estimate(fit.pose.to_dual(&structure.r), fit.pose.rotation, fit.report)
     }
 
     fn fresh(&self, sample: &[Vec3]) -> Option<Estimate> {
@@ -440,7 +447,7 @@ impl Tracker {
             FitMode::Rigid9(s) => {
                 let rotation = rotation_of(&lock.fit.pose, &s.r)?;
                 let guess = RigidPose { r_mm: lock.fit.pose.r_mm, b_geo_ut: lock.fit.pose.b_geo_ut, rotation };
-                self.rigid(sample, &s.r, &guess)
+                self.rigid(sample, &s, &guess)
             }
         })
     }

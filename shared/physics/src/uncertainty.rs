@@ -4,9 +4,9 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use crate::Mat3;
 use crate::fit::{jacobian9, jacobian15};
 use crate::model::{DualDipole, Geometry, RigidPose};
+use crate::structure::Structure;
 
 /// Covariance of (r, B_geo, m1, D, m2) at `pose` for per-axis noise `sigma_ut`.
 pub fn covariance15(geometry: &Geometry, pose: &DualDipole, sigma_ut: f64) -> Option<SMatrix<f64, 15, 15>> {
@@ -19,7 +19,7 @@ pub fn covariance15(geometry: &Geometry, pose: &DualDipole, sigma_ut: f64) -> Op
 /// exp([φ]×)·U (rad, array frame).
 pub fn covariance9(
     geometry: &Geometry,
-    structure: &Mat3,
+    structure: &Structure,
     pose: &RigidPose,
     sigma_ut: f64,
 ) -> Option<SMatrix<f64, 9, 9>> {
@@ -39,6 +39,11 @@ pub fn cramer_rao15(geometry: &Geometry, truth: &DualDipole, sigma_ut: f64) -> O
 }
 
 /// Cramér–Rao bound (standard deviations) of the 9 parameters (r, B_geo, φ) at `truth`.
-pub fn cramer_rao9(geometry: &Geometry, structure: &Mat3, truth: &RigidPose, sigma_ut: f64) -> Option<SVector<f64, 9>> {
+pub fn cramer_rao9(
+    geometry: &Geometry,
+    structure: &Structure,
+    truth: &RigidPose,
+    sigma_ut: f64,
+) -> Option<SVector<f64, 9>> {
     covariance9(geometry, structure, truth, sigma_ut).map(|c| std_devs(&c))
 }

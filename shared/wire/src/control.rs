@@ -268,7 +268,7 @@ pub enum TrackerRequest {
     GetStructure,
     /// Use a structure document.
     PutStructure {
-        /// A magtrack-structure v1 document.
+        /// A magtrack-structure document (version 1, or 2 with the magnets' axes).
         structure: Value,
     },
     /// Set the gaze reference from the next `samples` locked samples of a fixation on `direction`.
@@ -449,6 +449,42 @@ pub enum ErrorKind {
     Internal,
 }
 
+/// The request that cancelled a collecting one (an identification, a gaze collection). A client
+/// is told how it would cancel so: `detail` names the operation; the gateway names its route.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Cancellation {
+    /// `cancel_identify`.
+    CancelIdentify,
+    /// `clear_gaze_reference`.
+    ClearGazeReference,
+    /// `reset_lock`.
+    ResetLock,
+    /// `set_gaze_reference`: a new gaze collection replaced the running one.
+    SetGazeReference,
+}
+
+impl Cancellation {
+    /// The control operation (the `op` of its `TrackerRequest`).
+    pub fn operation(self) -> &'static str {
+        match self {
+            Cancellation::CancelIdentify => "cancel_identify",
+            Cancellation::ClearGazeReference => "clear_gaze_reference",
+            Cancellation::ResetLock => "reset_lock",
+            Cancellation::SetGazeReference => "set_gaze_reference",
+        }
+    }
+
+    /// The collecting request's error: 409, "cancelled by `by`" (`by`: the operation, or the
+    /// route a REST client knows it by).
+    pub fn error(self) -> ControlError {
+        ControlError {
+            cancelled: Some(self),
+            ..ControlError::new(ErrorKind::Conflict, format!("cancelled by {}", self.operation()))
+        }
+    }
+}
+
 /// A failed request: what kind, which field, and a sentence naming what is allowed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ControlError {
@@ -459,17 +495,20 @@ pub struct ControlError {
     pub field: Option<String>,
     /// What was wrong and what is allowed.
     pub detail: String,
+    /// A collecting request that another cancelled: which one (`Cancellation::error`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cancelled: Option<Cancellation>,
 }
 
 impl ControlError {
     /// An invalid value of `field`.
     pub fn invalid(field: &str, detail: impl Into<String>) -> Self {
-        Self { kind: ErrorKind::InvalidValue, field: Some(field.to_owned()), detail: detail.into() }
+        Self { kind: ErrorKind::InvalidValue, field: Some(field.to_owned()), detail: detail.into(), cancelled: None }
     }
 
     /// A failure of `kind` with no particular field.
     pub fn new(kind: ErrorKind, detail: impl Into<String>) -> Self {
-        Self { kind, field: None, detail: detail.into() }
+        Self { kind, field: None, detail: detail.into(), cancelled: None }
     }
 
     /// A `rate_hz` outside `RATE_HZ` (`given` as the client wrote it).
@@ -695,6 +734,10 @@ pub enum TrackerState {
     Lost,
 }
 
+/// `TrackerStatus::geometry` when no geometry file was given: shared/physics/defaults.toml's
+/// array and magnets.
+pub const SHIPPED_GEOMETRY: &str = "shipped default";
+
 /// Tracker status, on `magtrack/tracker/status` (1–10 Hz).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -730,6 +773,10 @@ pub struct TrackerStatus {
     /// The field model of the fits: "dipole" (point dipoles) or "finite" (finite magnets).
     #[serde(default)]
     pub field_model: String,
+    /// The sensor array and assembly's configuration file (`--geometry`), or [`SHIPPED_GEOMETRY`]
+    /// without one: a real board of another geometry then tracks wrongly.
+    #[serde(default)]
+    pub geometry: String,
     /// The sensors' offsets from their configured positions in effect (`put_sensor_offsets`),
     /// mm; null: as configured.
     #[serde(default)]
@@ -846,6 +893,25 @@ pub struct RefineJob {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cancellation_names_the_operation_of_its_request() {
+        for (c, request) in [
+            (Cancellation::CancelIdentify, TrackerRequest::CancelIdentify),
+            (Cancellation::ClearGazeReference, TrackerRequest::ClearGazeReference),
+            (Cancellation::ResetLock, TrackerRequest::ResetLock),
+            (
+                Cancellation::SetGazeReference,
+                TrackerRequest::SetGazeReference { samples: 50, direction: [0.0, 0.0, -1.0] },
+            ),
+        ] {
+            assert_eq!(serde_json::to_value(&request).unwrap()["op"], c.operation(), "{c:?}");
+            let e = c.error();
+            assert_eq!((e.kind, e.cancelled), (ErrorKind::Conflict, Some(c)));
+            let back: ControlError = serde_json::from_value(serde_json::to_value(&e).unwrap()).unwrap();
+            assert_eq!(back, e, "the reason crosses the wire");
+        }
+    }
 
     #[test]
     fn segment_names_round_trip() {

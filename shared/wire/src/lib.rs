@@ -2,7 +2,8 @@
 //! iceoryx2 service names and settings, the zero-copy payloads (`#[repr(C)]`, explicit type
 //! names so Python and C++ can open them), the JSON control and status messages with the limits
 //! of their values (the outlets' among them), and the samples and poses CSV formats.
-// The ZeroCopySend derive emits `unsafe impl`s: the one place this workspace allows unsafe.
+// The ZeroCopySend derive emits `unsafe impl`s. Unsafe is also allowed, each for its FFI, in the
+// outlets' liblsl binding (services/outlets/src/lsl.rs, and its bench), and the simulator's fd flag.
 #![allow(unsafe_code)]
 
 /// CLOCK_MONOTONIC and UTC timestamps comparable across processes.

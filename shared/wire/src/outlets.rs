@@ -35,7 +35,8 @@ impl Default for LslSettings {
 
 /// What a client may set of the LSL outlet (the body of `PUT /api/v1/outlets/lsl`): liblsl's
 /// file is the configuration file's alone (`LslSettings::library`), since a client choosing a
-/// library to load would run code. A missing key takes its default.
+/// library to load would run code. A missing key keeps its current value (the gateway's rule
+/// for every PUT of settings).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
@@ -50,12 +51,17 @@ pub struct LslBody {
 
 impl Default for LslBody {
     fn default() -> Self {
-        let LslSettings { enabled, filtered, field, .. } = LslSettings::default();
-        Self { enabled, filtered, field }
+        Self::of(&LslSettings::default())
     }
 }
 
 impl LslBody {
+    /// What a client may set of `settings`.
+    pub fn of(settings: &LslSettings) -> Self {
+        let LslSettings { enabled, filtered, field, .. } = settings.clone();
+        Self { enabled, filtered, field }
+    }
+
     /// The settings relayed to the outlets service: an empty library keeps the configured one.
     pub fn settings(&self) -> LslSettings {
         LslSettings { enabled: self.enabled, filtered: self.filtered, field: self.field, library: String::new() }

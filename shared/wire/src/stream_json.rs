@@ -1,5 +1,5 @@
 //! The stream JSON documents: a pose and a sample as the WebSocket clients and the Zenoh
-//! subscribers receive them (API.md), non-finite numbers as null.
+//! subscribers receive them (docs/src/reference/api.md), non-finite numbers as null.
 
 use serde::Serialize;
 

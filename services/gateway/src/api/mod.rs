@@ -20,11 +20,11 @@ use axum::extract::rejection::BytesRejection;
 use axum::extract::{FromRequest, Request};
 use axum::http::StatusCode;
 use axum::routing::{MethodRouter, get, post};
-use magtrack_wire::control::{AcquisitionRequest, TrackerRequest};
+use magtrack_wire::control::{AcquisitionRequest, Cancellation, TrackerRequest};
 use magtrack_wire::outlets::OutletsRequest;
-use serde::Deserialize;
 use serde::de::DeserializeOwned;
-use serde_json::Value;
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
 use utoipa::openapi::{ContentBuilder, Ref, RefOr, ResponseBuilder};
 
 pub use self::openapi::ApiDoc;
@@ -97,19 +97,31 @@ pub(crate) async fn acq(s: &AppState, r: AcquisitionRequest) -> ApiResult {
 /// Checks `r` against the contract's limits, then asks the tracker (within `timeout`, or the
 /// default).
 pub(crate) async fn trk(s: &AppState, r: TrackerRequest, timeout: Option<Duration>) -> ApiResult {
-    r.validate().map_err(ApiError::from).map_err(in_routes)?;
-    Ok(Json(s.bridge.call(Target::Tracker, &r, timeout).await.map_err(in_routes)?))
+    r.validate().map_err(ApiError::from)?;
+    Ok(Json(s.bridge.call(Target::Tracker, &r, timeout).await?))
 }
 
 /// Checks `r` against the contract's limits, then asks the outlets service.
 pub(crate) async fn out(s: &AppState, r: OutletsRequest) -> ApiResult {
-    r.validate().map_err(ApiError::from).map_err(in_routes)?;
-    Ok(Json(s.bridge.call(Target::Outlets, &r, None).await.map_err(in_routes)?))
+    r.validate().map_err(ApiError::from)?;
+    Ok(Json(s.bridge.call(Target::Outlets, &r, None).await?))
 }
 
-/// The control operations a service's message may name (e.g. "send calibration_start first"),
-/// and the route that does the same: a REST client is told the route.
-const ROUTES_OF_OPERATIONS: [(&str, &str); 19] = [
+/// The route that cancels as `c` did: a collecting request's error names it
+/// (`ControlError::cancelled`).
+pub(crate) fn cancellation_route(c: Cancellation) -> &'static str {
+    match c {
+        Cancellation::CancelIdentify => "DELETE /api/v1/tracker/identify",
+        Cancellation::ClearGazeReference => "DELETE /api/v1/tracker/gaze-reference",
+        Cancellation::ResetLock => "POST /api/v1/tracker/reset",
+        Cancellation::SetGazeReference => "POST /api/v1/tracker/gaze-reference",
+    }
+}
+
+/// The acquisition's operations its messages name (e.g. "send calibration_start first"), and
+/// the route that does the same: a REST client is told the route. (The tracker's messages name
+/// no operation; its cancellations are typed, `cancellation_route`.)
+const ROUTES_OF_OPERATIONS: [(&str, &str); 12] = [
     ("set_config", "PUT /api/v1/acquisition/config"),
     ("calibration_start", "POST /api/v1/calibration/start"),
     ("calibration_finish", "POST /api/v1/calibration/finish"),
@@ -121,13 +133,6 @@ const ROUTES_OF_OPERATIONS: [(&str, &str); 19] = [
     ("refine_status", "GET /api/v1/calibration/refine"),
     ("refine_cancel", "DELETE /api/v1/calibration/refine"),
     ("refine_install", "PUT /api/v1/calibration/refine"),
-    ("set_mode", "PUT /api/v1/tracker/mode"),
-    ("identify_structure", "POST /api/v1/tracker/identify"),
-    ("put_structure", "PUT /api/v1/tracker/structure"),
-    ("set_gaze_reference", "POST /api/v1/tracker/gaze-reference"),
-    ("clear_gaze_reference", "DELETE /api/v1/tracker/gaze-reference"),
-    ("reset_lock", "POST /api/v1/tracker/reset"),
-    ("cancel_identify", "DELETE /api/v1/tracker/identify"),
     ("calibration_cancel", "POST /api/v1/calibration/cancel"),
 ];
 
@@ -148,6 +153,19 @@ fn in_routes(mut e: ApiError) -> ApiError {
         e.detail = out;
     }
     e
+}
+
+/// The rule of every PUT of settings (API.md): the body's keys replace theirs in `current`, the
+/// settings in effect; every key the body leaves out keeps its current value. The result is read
+/// as `T` (an unknown key is a 400 naming it). A page or client that shows only some keys thus
+/// cannot erase the others (a Zenoh `listen` from the configuration file).
+pub(crate) fn merged<T: Serialize + DeserializeOwned>(current: &T, body: Map<String, Value>) -> Result<T, ApiError> {
+    let mut value = serde_json::to_value(current).map_err(|e| ApiError::internal(e.to_string()))?;
+    let Value::Object(fields) = &mut value else {
+        return Err(ApiError::internal("the settings in effect are not a JSON object"));
+    };
+    fields.extend(body);
+    serde_json::from_value(value).map_err(|e| ApiError::bad_request(format!("body: {e}")))
 }
 
 /// `axum::Json` whose rejections are `ApiError`s (400, 413, 415 with `{error, detail}`).

@@ -7,13 +7,14 @@ use axum::extract::rejection::BytesRejection;
 use axum::extract::{Path, State};
 use axum::response::Response;
 use magtrack_wire::outlets::{
-    LslBody, OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsStatus, ZenohSettings,
+    LslBody, OpenTrackSettings, OscSettings, OutletState, OutletsRequest, OutletsSettings, OutletsStatus, ZenohSettings,
 };
 use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
 use utoipa::ToSchema;
 
 use super::recordings::{serve_file, served_files};
-use super::{ApiJson, ApiResult, Errors, optional_body, out};
+use super::{ApiJson, ApiResult, Errors, merged, optional_body, out};
 use crate::AppState;
 use crate::error::ApiError;
 
@@ -45,6 +46,15 @@ pub struct PosesFileList {
     pub files: Vec<PosesFile>,
 }
 
+/// The outlets' settings in effect, asked of the outlets service (its status document may be
+/// half a second old: a PUT right after another would merge into the settings before it).
+async fn current(s: &AppState) -> Result<OutletsSettings, ApiError> {
+    let Json(status) = out(s, OutletsRequest::Get).await?;
+    serde_json::from_value::<OutletsStatus>(status)
+        .map(|status| status.settings)
+        .map_err(|e| ApiError::internal(format!("the outlets' status: {e}")))
+}
+
 /// Every outlet's settings and state (sent, dropped, last error), and the poses the outlets
 /// service received and missed.
 #[utoipa::path(get, path = "/api/v1/outlets", tag = "outlets", responses((status = 200, body = OutletsStatus), Errors))]
@@ -55,21 +65,24 @@ pub async fn get_outlets(State(s): State<AppState>) -> ApiResult {
 /// Set the Lab Streaming Layer outlet (enable, disable, filtered, field stream); its counters start afresh.
 #[utoipa::path(put, path = "/api/v1/outlets/lsl", tag = "outlets", request_body = LslBody,
     security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
-pub async fn put_lsl(State(s): State<AppState>, ApiJson(body): ApiJson<LslBody>) -> ApiResult {
+pub async fn put_lsl(State(s): State<AppState>, ApiJson(body): ApiJson<Map<String, Value>>) -> ApiResult {
+    let body: LslBody = merged(&LslBody::of(&current(&s).await?.lsl), body)?;
     out(&s, OutletsRequest::PutLsl { settings: body.settings() }).await
 }
 
 /// Set the OpenTrack UDP outlet (enable, disable, address, source); its counters start afresh.
 #[utoipa::path(put, path = "/api/v1/outlets/opentrack", tag = "outlets", request_body = OpenTrackSettings,
     security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
-pub async fn put_opentrack(State(s): State<AppState>, ApiJson(settings): ApiJson<OpenTrackSettings>) -> ApiResult {
+pub async fn put_opentrack(State(s): State<AppState>, ApiJson(body): ApiJson<Map<String, Value>>) -> ApiResult {
+    let settings = merged(&current(&s).await?.opentrack, body)?;
     out(&s, OutletsRequest::PutOpentrack { settings }).await
 }
 
 /// Set the OSC outlet (enable, disable, address, OSC addresses); its counters start afresh.
 #[utoipa::path(put, path = "/api/v1/outlets/osc", tag = "outlets", request_body = OscSettings,
     security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
-pub async fn put_osc(State(s): State<AppState>, ApiJson(settings): ApiJson<OscSettings>) -> ApiResult {
+pub async fn put_osc(State(s): State<AppState>, ApiJson(body): ApiJson<Map<String, Value>>) -> ApiResult {
+    let settings = merged(&current(&s).await?.osc, body)?;
     out(&s, OutletsRequest::PutOsc { settings }).await
 }
 
@@ -77,7 +90,8 @@ pub async fn put_osc(State(s): State<AppState>, ApiJson(settings): ApiJson<OscSe
 /// and its counters start afresh.
 #[utoipa::path(put, path = "/api/v1/outlets/zenoh", tag = "outlets", request_body = ZenohSettings,
     security(("bearer" = [])), responses((status = 200, body = OutletState, description = "The outlet after the change"), Errors))]
-pub async fn put_zenoh(State(s): State<AppState>, ApiJson(settings): ApiJson<ZenohSettings>) -> ApiResult {
+pub async fn put_zenoh(State(s): State<AppState>, ApiJson(body): ApiJson<Map<String, Value>>) -> ApiResult {
+    let settings = merged(&current(&s).await?.zenoh, body)?;
     out(&s, OutletsRequest::PutZenoh { settings }).await
 }
 

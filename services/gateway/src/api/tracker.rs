@@ -3,15 +3,16 @@
 
 use std::time::Duration;
 
+use axum::Json;
 use axum::extract::State;
 use magtrack_wire::control::{ControlError, GAZE_SAMPLES, IDENTIFY_SAMPLES, ModeState, TrackMode, TrackerRequest};
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
+use serde_json::{Map, Value};
 use utoipa::ToSchema;
 use utoipa::openapi::Schema;
 
 use super::openapi::integer_within;
-use super::{ApiJson, ApiResult, Errors, document, integer_field, trk};
+use super::{ApiJson, ApiResult, Errors, document, integer_field, merged, trk};
 use crate::AppState;
 use crate::error::ApiError;
 use magtrack_physics::Structure;
@@ -113,7 +114,7 @@ pub async fn cancel_identify(State(s): State<AppState>) -> ApiResult {
 
 /// The structure document in use (or null).
 #[utoipa::path(get, path = "/api/v1/tracker/structure", tag = "tracker",
-    responses((status = 200, body = Value, description = "A magtrack-structure v1 document or null"), Errors))]
+    responses((status = 200, body = Value, description = "A magtrack-structure document (version 1, or 2 with the magnets' axes) or null"), Errors))]
 pub async fn get_structure(State(s): State<AppState>) -> ApiResult {
     trk(&s, TrackerRequest::GetStructure, None).await
 }
@@ -121,9 +122,10 @@ pub async fn get_structure(State(s): State<AppState>) -> ApiResult {
 /// Use a structure document. Its values must make a structure the fits can use (400 naming the
 /// field and the allowed range otherwise): finite; |m1| = r11_mam2 and |m2| 0.01–1000 mA·m²;
 /// |D| 0.5–200 mm; not coplanar (r22_mm / |D| and |r33_mam2| / |m2| at least 0.001; r33_mam2
-/// negative for a left-handed triplet).
+/// negative for a left-handed triplet); version 2 adds each magnet's cylinder axis (`m1_axis_xi`,
+/// `m2_axis_xi`, both, within 20° of its moment or of across it).
 #[utoipa::path(put, path = "/api/v1/tracker/structure", tag = "tracker", security(("bearer" = [])),
-    request_body(content = StructureFile, description = "A magtrack-structure version 1 document"),
+    request_body(content = StructureFile, description = "A magtrack-structure document, version 1 or 2 (with the axes)"),
     responses((status = 200, body = Value, description = "The tracker's reply"), Errors))]
 pub async fn put_structure(State(s): State<AppState>, ApiJson(doc): ApiJson<Value>) -> ApiResult {
     let structure = document(doc, "magtrack-structure")?;
@@ -143,12 +145,19 @@ pub async fn get_filter(State(s): State<AppState>) -> ApiResult {
 
 /// Set the pose filter: `{"kind": "off"}`, or the One-Euro filter (Casiez et al., CHI 2012)
 /// `{"kind": "one_euro", "min_cutoff_hz": 0.01–100, "beta": 0–100, "d_cutoff_hz": 0.01–100}`
-/// (a missing parameter takes its default: 2 Hz, 17, 45 Hz). The poses keep their raw values
-/// and carry the filtered ones beside them (`filtered`).
+/// (`kind` is required; a missing parameter keeps its current value, or takes its default when
+/// the kind changes: 2 Hz, 17, 45 Hz). The poses keep their raw values and carry the filtered
+/// ones beside them (`filtered`).
 #[utoipa::path(put, path = "/api/v1/tracker/filter", tag = "tracker", security(("bearer" = [])),
     request_body(content = FilterSettings, description = "The filter's settings"),
     responses((status = 200, body = FilterSettings, description = "The settings in effect"), Errors))]
-pub async fn put_filter(State(s): State<AppState>, ApiJson(doc): ApiJson<Value>) -> ApiResult {
+pub async fn put_filter(State(s): State<AppState>, ApiJson(body): ApiJson<Map<String, Value>>) -> ApiResult {
+    let Json(current) = trk(&s, TrackerRequest::GetFilter, None).await?;
+    // `kind` is required (the schema's): the parameters of another kind are not the current one's.
+    let doc = match body.get("kind") {
+        Some(kind) if current.get("kind") == Some(kind) => merged(&current, body)?,
+        _ => Value::Object(body),
+    };
     // The tracker applies the same check; done here too so that nothing absurd is relayed.
     let settings = FilterSettings::from_json(doc)?;
     // Relayed as written canonically: the tracker reads the same document.

@@ -3,7 +3,8 @@
 page_test.py BASE TOKEN SHOT [--real] [--wizard]
 
 Default: the page loads and shows live data; a rate change reaches the acquisition; the Outlets
-panel lists every outlet and turns OSC on and off in the outlets service; the favicon is inline;
+panel lists every outlet and turns OSC on and off in the outlets service, keeps a configured
+Zenoh listen through its Set, and turns LSL on and off with liblsl's status shown; the favicon is inline;
 the 3-D view draws the 8 sensors, both moments and the gaze; clearing the gaze reference shows
 the hint and its one-click button, which sets one (the tracker's status says so); the filter
 selector reaches the tracker; no text is clipped at 1400×1000 nor at 480 px wide; screenshots
@@ -172,6 +173,29 @@ with sync_playwright() as p:
     page.uncheck("#osc-on")
     page.click("#osc-set")
     wait("OSC off in the table", lambda: "osc off" in text("#outlets"))
+    # A Zenoh `listen` the page does not show (set here as the configuration file would) survives
+    # a Set on the page: the page sends only the keys it shows, and a PUT keeps the others.
+    outlets = lambda: rest("GET", "/outlets")
+    listen = ["tcp/127.0.0.1:0"]
+    rest("PUT", "/outlets/zenoh", {"listen": listen, "enabled": False, "samples": True})
+    wait("the page showing the Zenoh settings", lambda: page.is_checked("#zn-samples"))
+    page.uncheck("#zn-samples")
+    page.click("#zn-set")
+    wait("samples off in the outlets service", lambda: not outlets()["settings"]["zenoh"]["samples"])
+    zenoh = outlets()["settings"]["zenoh"]
+    assert zenoh["listen"] == listen, f"the page's Set erased the configured listen: {zenoh}"
+    # LSL from the page: on (with the field stream), liblsl's status shown, then off.
+    page.check("#lsl-on")
+    page.check("#lsl-field")
+    page.click("#lsl-set")
+    wait("LSL on in the outlets service", lambda: outlets()["settings"]["lsl"]["enabled"])
+    assert outlets()["settings"]["lsl"]["field"], outlets()["settings"]["lsl"]
+    wait("liblsl's status on the page", lambda: text("#lsl-status").startswith(("streams open", "not open", "opening")))
+    lsl_shown = text("#lsl-status")
+    page.uncheck("#lsl-on")
+    page.click("#lsl-set")
+    wait("LSL off in the outlets service", lambda: not outlets()["settings"]["lsl"]["enabled"])
+    wait("LSL off on the page", lambda: text("#lsl-status") == "off")
 
     # The 3-D view: the tracker's 8 sensors, both moments, the gaze.
     wait("the 3-D view's sensors and moments", lambda: attr("#view3d", "data-sensors") == "8" and attr("#view3d", "data-moments") == "2")
@@ -253,7 +277,8 @@ with sync_playwright() as p:
 assert not errors, errors
 assert not foreign, f"requests outside the gateway: {foreign}"
 print(f"playwright: page live ({count} poses), rate change reached the acquisition ({config}), "
-      f"outlets panel {listed}, OSC on and off from the page, 3-D view with 8 sensors and 2 moments, "
+      f"outlets panel {listed}, OSC on and off from the page, a configured Zenoh listen kept by the page's Set, "
+      f"LSL on and off from the page (liblsl: {lsl_shown!r}), 3-D view with 8 sensors and 2 moments, "
       f"gaze reference set by the hint's button" + (f" (torsion plot 0 → {torsion_points} points)" if real else "")
       + f", filter selector off/on reached the tracker; {filter_seen}"
       + (f"readouts {json.dumps(shown, ensure_ascii=False)}; " if real else "")

@@ -11,10 +11,18 @@
 //!   assembly's size: Σ δs_k = 0 (3), Σ s̄_k × δs_k = 0 (3), Σ s̄_k · δs_k = 0 (1), s̄_k the positions
 //!   about their centroid. Without position refinement δs_k = 0 (3K), and a common rotation of the
 //!   sensors' axes is observable against the known positions, so it is estimated, not fixed.
+//! - without axis unknowns the four axis angles are held at zero (the field model's rule);
+//! - without sensor unknowns (the structure's identification) there is no sensor block at all.
+//!
+//! The structure itself has no continuous gauge: ⟨R⟩ upper triangular puts m1 along ξ and D in
+//! the ξη plane, which fixes the intrinsic frame against the samples' rotations (the three
+//! rotational freedoms a general (m1, D, m2) would share with every U); the moments' scale and
+//! |D| are set by the fields themselves (the sensors' gains are not unknowns there); each axis is
+//! a unit vector moved by two angles in its tangent plane, so its length is no unknown.
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
-use super::linearise::{PER_SENSOR, STRUCTURE};
+use super::linearise::{PER_SENSOR, R_UNKNOWNS, STRUCTURE};
 use crate::rotation::skew;
 use crate::{Mat3, Vec3};
 
@@ -24,9 +32,33 @@ pub(crate) const PRIOR_OFFSET_UT: f64 = 0.05;
 pub(crate) const PRIOR_RESPONSE: f64 = 2e-3;
 pub(crate) const PRIOR_POSITION_MM: f64 = 0.05;
 pub(crate) const PRIOR_STRUCTURE_RELATIVE: f64 = 1e-3;
+/// An axis angle's prior size, rad: 1°, a quarter of what suppliers allow.
+pub(crate) const PRIOR_AXIS_RAD: f64 = 0.017_453_292_519_943_295;
 
 const AXES: [&str; 3] = ["x", "y", "z"];
-const STRUCTURE_NAMES: [&str; STRUCTURE] = ["R11", "R12", "R22", "R13", "R23", "R33"];
+const STRUCTURE_NAMES: [&str; STRUCTURE] = [
+    "R11",
+    "R12",
+    "R22",
+    "R13",
+    "R23",
+    "R33",
+    "m1 axis angle 1",
+    "m1 axis angle 2",
+    "m2 axis angle 1",
+    "m2 axis angle 2",
+];
+
+/// Which global unknowns a problem has.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Unknowns {
+    /// The sensors' corrections (offset, response; positions if `positions`).
+    pub(crate) sensors: bool,
+    /// The sensors' positions (with `sensors`).
+    pub(crate) positions: bool,
+    /// The magnets' axes.
+    pub(crate) axes: bool,
+}
 
 /// The constraints, the scaling and the names of the global unknowns.
 #[derive(Debug, Clone)]
@@ -58,8 +90,9 @@ pub(crate) struct Solve {
 }
 
 impl Gauge {
-    pub(crate) fn new(sensors_mm: &[Vec3], structure: &Mat3, positions: bool) -> Self {
-        let k_count = sensors_mm.len();
+    pub(crate) fn new(sensors_mm: &[Vec3], structure: &Mat3, unknowns: Unknowns) -> Self {
+        let positions = unknowns.positions;
+        let k_count = if unknowns.sensors { sensors_mm.len() } else { 0 };
         let n = PER_SENSOR * k_count + STRUCTURE;
         let mut scale = DVector::zeros(n);
         let mut names = Vec::with_capacity(n);
@@ -80,13 +113,43 @@ impl Gauge {
         }
         for (e, (_, j)) in crate::structure::R_ENTRIES.iter().enumerate() {
             scale[PER_SENSOR * k_count + e] = PRIOR_STRUCTURE_RELATIVE * structure.column(*j).norm().max(1e-6);
-            names.push(format!("structure {}", STRUCTURE_NAMES[e]));
         }
+        for e in R_UNKNOWNS..STRUCTURE {
+            scale[PER_SENSOR * k_count + e] = PRIOR_AXIS_RAD;
+        }
+        names.extend(STRUCTURE_NAMES.map(|n| format!("structure {n}")));
         let mut rows: Vec<DVector<f64>> = Vec::new();
         let mut description = vec![
-            "common offset = ambient field: Σ offsets = 0",
-            "common gain = the moments' scale: Σ trace(A − I) = 0",
+            "intrinsic frame: ⟨R⟩ upper triangular (m1 along ξ, D in the ξη plane) — no common rotation of the samples",
         ];
+        if unknowns.axes {
+            description.push("axes: unit vectors, 2 angles each in their tangent plane");
+        } else {
+            description
+                .push("axes by the field model's rule (an axial magnet's is its moment's direction): angles = 0");
+            for e in R_UNKNOWNS..STRUCTURE {
+                let mut row = DVector::zeros(n);
+                row[PER_SENSOR * k_count + e] = 1.0;
+                rows.push(row);
+            }
+        }
+        if unknowns.sensors {
+            Self::sensor_constraints(sensors_mm, positions, n, &mut rows, &mut description);
+        }
+        Self::from_constraints(scale, names, rows, description)
+    }
+
+    /// The sensors' gauge rows (common offset, gain; positions' common motion or all of them).
+    fn sensor_constraints(
+        sensors_mm: &[Vec3],
+        positions: bool,
+        n: usize,
+        rows: &mut Vec<DVector<f64>>,
+        description: &mut Vec<&'static str>,
+    ) {
+        let k_count = sensors_mm.len();
+        description.push("common offset = ambient field: Σ offsets = 0");
+        description.push("common gain = the moments' scale: Σ trace(A − I) = 0");
         for a in 0..3 {
             let mut row = DVector::zeros(n);
             for k in 0..k_count {
@@ -135,15 +198,28 @@ impl Gauge {
                 }
             }
         }
+    }
+
+    fn from_constraints(
+        scale: DVector<f64>,
+        names: Vec<String>,
+        rows: Vec<DVector<f64>>,
+        description: Vec<&'static str>,
+    ) -> Self {
+        let n = scale.len();
         // In z-space a constraint c·g = 0 reads (c ∘ scale)·z = 0; the free increments are the
         // eigenvectors of the projector onto the constraints' orthogonal complement.
-        let c = DMatrix::from_fn(rows.len(), n, |i, j| rows[i][j] * scale[j]);
-        let gram = &c * c.transpose();
-        let inverse = gram.pseudo_inverse(1e-12).unwrap_or_else(|_| DMatrix::zeros(rows.len(), rows.len()));
-        let projector = DMatrix::identity(n, n) - c.transpose() * inverse * &c;
-        let eigen = SymmetricEigen::new(projector);
-        let free: Vec<usize> = (0..n).filter(|&i| eigen.eigenvalues[i] > 0.5).collect();
-        let basis = DMatrix::from_fn(n, free.len(), |i, j| eigen.eigenvectors[(i, free[j])]);
+        let basis = if rows.is_empty() {
+            DMatrix::identity(n, n)
+        } else {
+            let c = DMatrix::from_fn(rows.len(), n, |i, j| rows[i][j] * scale[j]);
+            let gram = &c * c.transpose();
+            let inverse = gram.pseudo_inverse(1e-12).unwrap_or_else(|_| DMatrix::zeros(rows.len(), rows.len()));
+            let projector = DMatrix::identity(n, n) - c.transpose() * inverse * &c;
+            let eigen = SymmetricEigen::new(projector);
+            let free: Vec<usize> = (0..n).filter(|&i| eigen.eigenvalues[i] > 0.5).collect();
+            DMatrix::from_fn(n, free.len(), |i, j| eigen.eigenvectors[(i, free[j])])
+        };
         Gauge { scale, basis, names, description }
     }
 

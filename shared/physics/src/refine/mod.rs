@@ -22,14 +22,20 @@ use crate::structure::Structure;
 use crate::track::{FitMode, Status, Tracker, TrackerOptions};
 use crate::{Mat3, Vec3};
 
-use gauge::Gauge;
+use gauge::{Gauge, Unknowns};
 use linearise::{Globals, Model, PER_SENSOR, STRUCTURE, step_pose};
+
+mod identify;
+pub use identify::{AxisReport, Identification, IdentifyOptions, identify};
 
 /// Settings of a refinement.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RefineOptions {
     /// Refine the sensors' positions too (else they stay as configured).
     pub positions: bool,
+    /// Refine each magnet's cylinder axis too (2 angles each, from the structure's axes or the
+    /// field model's); the refined structure then holds them.
+    pub axes: bool,
     /// Fewest tracked samples accepted.
     pub min_samples: usize,
     /// Most LM iterations.
@@ -47,6 +53,7 @@ impl Default for RefineOptions {
     fn default() -> Self {
         Self {
             positions: true,
+            axes: false,
             min_samples: 1000,
             max_iterations: 30,
             tolerance: 1e-7,
@@ -180,7 +187,8 @@ pub fn refine(
             options.min_samples
         )));
     }
-    let (structure, readings, poses) = starting_poses(geometry, sessions, structure, total, progress)?;
+    let start = structure.map(|r| Structure::new(*r));
+    let (structure, readings, poses) = starting_poses(geometry, sessions, start.as_ref(), total, progress)?;
     if readings.len() < options.min_samples {
         return Err(Error::NotEnoughData(format!(
             "only {} of {total} samples could be tracked in lock; at least {} are needed",
@@ -197,10 +205,10 @@ pub fn refine(
 fn starting_poses(
     geometry: &Geometry,
     sessions: &[&[Vec<Vec3>]],
-    structure: Option<&Mat3>,
+    structure: Option<&Structure>,
     total: usize,
     progress: &mut dyn FnMut(Progress) -> bool,
-) -> Result<(Mat3, Vec<Vec<Vec3>>, Vec<RigidPose>), Error> {
+) -> Result<(Structure, Vec<Vec<Vec3>>, Vec<RigidPose>), Error> {
     let mut options = TrackerOptions::for_noise(geometry.noise_ut());
     options.uncertainties = false;
     let passes = if structure.is_some() { 1 } else { 2 };
@@ -230,13 +238,13 @@ fn starting_poses(
                     tick(&mut done)?;
                 }
             }
-            Structure::median(&rs).ok_or_else(|| Error::NotEnoughData("no sample could be tracked in lock".into()))?.r
+            Structure::median(&rs).ok_or_else(|| Error::NotEnoughData("no sample could be tracked in lock".into()))?
         }
     };
     let mut readings = Vec::with_capacity(total);
     let mut poses = Vec::with_capacity(total);
     for session in sessions {
-        let mut tracker = Tracker::new(geometry, FitMode::Rigid9(Structure { r: structure }), options);
+        let mut tracker = Tracker::new(geometry, FitMode::Rigid9(structure), options);
         for sample in session.iter() {
             let e = tracker.update(sample);
             if e.status == Status::Locked && e.report.rms_ut.is_finite() {
@@ -268,7 +276,8 @@ fn local_system(
 ) -> Option<(nalgebra::Cholesky<f64, U9>, SVector<f64, 9>, f64)> {
     let blocks = model.linearise(g, pose, reading);
     let k_count = blocks.residual.len();
-    let s0 = PER_SENSOR * k_count;
+    let s0 = g.structure_offset();
+    let sensors = g.sensors_free;
     let mut a = SMatrix::<f64, 9, 9>::zeros();
     let mut c = SVector::<f64, 9>::zeros();
     let mut cost = 0.0;
@@ -278,9 +287,18 @@ fn local_system(
         a += jp.transpose() * jp;
         c += jp.transpose() * r;
         cost += r.norm_squared();
-        b.fixed_view_mut::<9, PER_SENSOR>(0, PER_SENSOR * k).copy_from(&(jp.transpose() * js));
         let mut bs = b.fixed_view_mut::<9, STRUCTURE>(0, s0);
         bs += jp.transpose() * jst;
+        if let Some((u, v)) = global.as_mut() {
+            let mut uss = u.fixed_view_mut::<STRUCTURE, STRUCTURE>(s0, s0);
+            uss += jst.transpose() * jst;
+            let mut vs = v.fixed_rows_mut::<STRUCTURE>(s0);
+            vs += jst.transpose() * r;
+        }
+        if !sensors {
+            continue;
+        }
+        b.fixed_view_mut::<9, PER_SENSOR>(0, PER_SENSOR * k).copy_from(&(jp.transpose() * js));
         if let Some((u, v)) = global.as_mut() {
             let o = PER_SENSOR * k;
             let mut uk = u.fixed_view_mut::<PER_SENSOR, PER_SENSOR>(o, o);
@@ -290,12 +308,8 @@ fn local_system(
             uks += cross;
             let mut usk = u.fixed_view_mut::<STRUCTURE, PER_SENSOR>(s0, o);
             usk += cross.transpose();
-            let mut uss = u.fixed_view_mut::<STRUCTURE, STRUCTURE>(s0, s0);
-            uss += jst.transpose() * jst;
             let mut vk = v.fixed_rows_mut::<PER_SENSOR>(o);
             vk += js.transpose() * r;
-            let mut vs = v.fixed_rows_mut::<STRUCTURE>(s0);
-            vs += jst.transpose() * r;
         }
     }
     for i in 0..9 {
@@ -378,41 +392,52 @@ fn stepped(
     (moved, cost)
 }
 
-fn solve(
-    geometry: &Geometry,
-    structure: Mat3,
-    readings: Vec<Vec<Vec3>>,
+/// The outcome of the Levenberg–Marquardt iterations of [`optimise`].
+struct Optimised {
+    g: Globals,
+    poses: Vec<RigidPose>,
+    /// The conditioned solve at the solution, undamped: covariance and excitation.
+    report: gauge::Solve,
+    /// The sum of squares there.
+    cost: f64,
+    rms_before_ut: f64,
+    iterations: usize,
+    converged: bool,
+}
+
+/// Levenberg–Marquardt over the global unknowns of `g` and every sample's pose, within `gauge`.
+#[allow(clippy::too_many_arguments)]
+fn optimise(
+    model: &Model<'_>,
+    gauge: &Gauge,
+    mut g: Globals,
     mut poses: Vec<RigidPose>,
-    total: usize,
-    options: &RefineOptions,
+    readings: &[Vec<Vec3>],
+    noise: f64,
+    (max_iterations, tolerance, excitation_limit): (usize, f64, f64),
     progress: &mut dyn FnMut(Progress) -> bool,
-) -> Result<Refinement, Error> {
-    let k_count = geometry.len();
-    let model = Model { field: geometry.field_model(), sensors_mm: geometry.sensors_mm() };
-    let gauge = Gauge::new(geometry.sensors_mm(), &structure, options.positions);
-    let noise = geometry.noise_ut();
-    let mut g = Globals::identity(k_count, structure);
-    let components = (3 * k_count * readings.len()) as f64;
+) -> Result<Optimised, Error> {
+    let components = (3 * model.sensors_mm.len() * readings.len()) as f64;
     let mut lambda = 1e-6;
-    let mut current = reduced(&model, &g, &poses, &readings, lambda);
+    let mut current = reduced(model, &g, &poses, readings, lambda);
     let rms_before_ut = (current.cost / components).sqrt();
     let mut iterations = 0;
     let mut converged = false;
-    while iterations < options.max_iterations {
+    while iterations < max_iterations {
         iterations += 1;
         let rms_ut = (current.cost / components).sqrt();
-        if !progress(Progress::Iteration { iteration: iterations, max: options.max_iterations, rms_ut }) {
+        if !progress(Progress::Iteration { iteration: iterations, max: max_iterations, rms_ut }) {
             return Err(Error::Cancelled);
         }
-        let step = gauge.solve(&current.normal, &current.gradient, noise, options.excitation_limit);
+        let step = gauge.solve(&current.normal, &current.gradient, noise, excitation_limit);
         let next = g.stepped(step.delta.as_slice());
-        let (moved, cost) = stepped(&model, &g, &next, &poses, &readings, lambda, &step.delta);
+        let (moved, cost) = stepped(model, &g, &next, &poses, readings, lambda, &step.delta);
         if cost.is_finite() && cost < current.cost {
             let decrease = (current.cost - cost) / current.cost;
             (g, poses) = (next, moved);
             lambda = (lambda / 10.0).max(1e-12);
-            current = reduced(&model, &g, &poses, &readings, lambda);
-            if decrease < options.tolerance {
+            current = reduced(model, &g, &poses, readings, lambda);
+            if decrease < tolerance {
                 converged = true;
                 break;
             }
@@ -422,12 +447,39 @@ fn solve(
                 converged = true;
                 break;
             }
-            current = reduced(&model, &g, &poses, &readings, lambda);
+            current = reduced(model, &g, &poses, readings, lambda);
         }
     }
     // The covariance and the excitation report at the solution, undamped.
-    let at_solution = reduced(&model, &g, &poses, &readings, 0.0);
-    let report = gauge.solve(&at_solution.normal, &at_solution.gradient, noise, options.excitation_limit);
+    let at_solution = reduced(model, &g, &poses, readings, 0.0);
+    let report = gauge.solve(&at_solution.normal, &at_solution.gradient, noise, excitation_limit);
+    Ok(Optimised { g, poses, report, cost: at_solution.cost, rms_before_ut, iterations, converged })
+}
+
+fn solve(
+    geometry: &Geometry,
+    structure: Structure,
+    readings: Vec<Vec<Vec3>>,
+    poses: Vec<RigidPose>,
+    total: usize,
+    options: &RefineOptions,
+    progress: &mut dyn FnMut(Progress) -> bool,
+) -> Result<Refinement, Error> {
+    let k_count = geometry.len();
+    let model = Model { field: geometry.field_model(), sensors_mm: geometry.sensors_mm() };
+    let unknowns = Unknowns { sensors: true, positions: options.positions, axes: options.axes };
+    let gauge = Gauge::new(geometry.sensors_mm(), &structure.r, unknowns);
+    let noise = geometry.noise_ut();
+    let structure = if options.axes {
+        Structure { axes_xi: Some(geometry.field_model().structure_axes(&structure)), ..structure }
+    } else {
+        structure
+    };
+    let g = Globals::identity(k_count, &structure, true);
+    let components = (3 * k_count * readings.len()) as f64;
+    let limits = (options.max_iterations, options.tolerance, options.excitation_limit);
+    let Optimised { g, poses, report, cost, rms_before_ut, iterations, converged } =
+        optimise(&model, &gauge, g, poses, &readings, noise, limits, progress)?;
     let unexcited = report.unexcited.clone();
     if unexcited.len() as f64 > options.max_unexcited_fraction * report.free as f64 {
         return Err(Error::NotExcited {
@@ -438,7 +490,7 @@ fn solve(
     }
     let free_used = (report.free - unexcited.len()) as f64;
     let dof = (components - 9.0 * readings.len() as f64 - free_used).max(1.0);
-    let fitted_noise_ut = (at_solution.cost / dof).sqrt();
+    let fitted_noise_ut = (cost / dof).sqrt();
     // Excited directions: the data's covariance; the others: their prior size, as they are left
     // at zero.
     let sd = |i: usize| {
@@ -466,12 +518,12 @@ fn solve(
         .collect();
     Ok(Refinement {
         sensors,
-        structure: Structure { r: g.structure },
+        structure: g.structure(),
         quality: RefineQuality {
             samples: readings.len(),
             samples_skipped: total - readings.len(),
             rms_before_ut,
-            rms_after_ut: (at_solution.cost / components).sqrt(),
+            rms_after_ut: (cost / components).sqrt(),
             noise_ut: noise,
             fitted_noise_ut,
             iterations,
@@ -514,6 +566,8 @@ pub mod testing {
             responses: globals.1.to_vec(),
             shifts_mm: globals.2.to_vec(),
             structure: *globals.3,
+            axes_xi: None,
+            sensors_free: true,
         };
         let model = Model { field: geometry.field_model(), sensors_mm: geometry.sensors_mm() };
         let blocks = model.linearise(&g, pose, reading);
@@ -544,6 +598,8 @@ pub mod testing {
             responses: globals.1.to_vec(),
             shifts_mm: globals.2.to_vec(),
             structure: *globals.3,
+            axes_xi: None,
+            sensors_free: true,
         }
         .stepped(delta);
         let model = Model { field: geometry.field_model(), sensors_mm: geometry.sensors_mm() };

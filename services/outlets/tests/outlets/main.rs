@@ -1,0 +1,5 @@
+//! The outlets service's integration tests.
+//! One test binary for the crate (each module was a test binary of its own: one link, not many).
+
+mod service;
+mod zenoh;
