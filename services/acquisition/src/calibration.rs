@@ -16,6 +16,7 @@ use serde_json::Value;
 use magtrack_wire::Sample;
 use magtrack_wire::control::CalibrationProgress;
 
+use crate::Error;
 use crate::sample::raw_field_ut;
 
 /// `format` of a calibration document.
@@ -192,21 +193,21 @@ pub struct Calibration {
 impl Calibration {
     /// Checks a document: format, version, one entry per sensor 0–7, and every sensor's
     /// correction within the physical limits (`magtrack_physics::calibration::check_correction`).
-    pub fn from_doc(doc: CalibrationDoc) -> Result<Calibration, String> {
+    pub fn from_doc(doc: CalibrationDoc) -> crate::Result<Calibration> {
         if doc.format != FORMAT {
-            return Err(format!("format {:?}; expected {FORMAT:?}", doc.format));
+            return Err(Error::Calibration(format!("format {:?}; expected {FORMAT:?}", doc.format)));
         }
         if doc.version != 1 {
-            return Err(format!("version {}; this service reads version 1", doc.version));
+            return Err(Error::Calibration(format!("version {}; this service reads version 1", doc.version)));
         }
         if doc.sensors.len() != SENSORS {
-            return Err(format!("{} sensors; the board has {SENSORS}", doc.sensors.len()));
+            return Err(Error::Calibration(format!("{} sensors; the board has {SENSORS}", doc.sensors.len())));
         }
         let mut corrections = vec![SensorCorrection::IDENTITY; SENSORS];
         let mut seen = [false; SENSORS];
         for s in &doc.sensors {
             if s.index >= SENSORS || seen[s.index] {
-                return Err(format!("sensor index {} repeated or out of 0–{}", s.index, SENSORS - 1));
+                return Err(Error::Calibration(format!("sensor index {} repeated or out of 0–{}", s.index, SENSORS - 1)));
             }
             seen[s.index] = true;
             let m = &s.matrix;
@@ -214,21 +215,21 @@ impl Calibration {
             let correction = SensorCorrection { offset_ut: Vec3::from(s.offset_ut), matrix };
             // Finite, offsets within the sensors' range, gains and condition number physical
             // (so invertible, with a finite inverse).
-            check_correction(&correction).map_err(|e| format!("sensor {}: {e}", s.index))?;
+            check_correction(&correction).map_err(|e| Error::Calibration(format!("sensor {}: {e}", s.index)))?;
             corrections[s.index] = correction;
         }
         Ok(Calibration { doc, corrections })
     }
 
     /// Parses and checks a JSON document.
-    pub fn from_value(value: Value) -> Result<Calibration, String> {
+    pub fn from_value(value: Value) -> crate::Result<Calibration> {
         let doc: CalibrationDoc =
-            serde_json::from_value(value).map_err(|e| format!("not a calibration document: {e}"))?;
+            serde_json::from_value(value).map_err(|e| Error::Calibration(format!("not a calibration document: {e}")))?;
         Calibration::from_doc(doc)
     }
 
     /// A calibration as a recording or a control reply carries it: null for none.
-    pub fn from_recorded(value: Value) -> Result<Option<Calibration>, String> {
+    pub fn from_recorded(value: Value) -> crate::Result<Option<Calibration>> {
         if value.is_null() { Ok(None) } else { Calibration::from_value(value).map(Some) }
     }
 
@@ -347,11 +348,11 @@ mod tests {
         assert!(Calibration::from_doc(bad).is_err());
         let mut bad = doc.clone();
         bad.version = 2;
-        assert!(Calibration::from_doc(bad).unwrap_err().contains("version"));
+        assert!(Calibration::from_doc(bad).unwrap_err().to_string().contains("version"));
         // Found by the fuzz target (fuzz/): finite entries whose determinant overflows to inf.
         let mut bad = doc;
         bad.sensors[3].matrix = [[1e200, 0.0, 0.0], [0.0, 1e200, 0.0], [0.0, 0.0, 1.0]];
-        assert!(Calibration::from_doc(bad).unwrap_err().contains("sensor 3"));
+        assert!(Calibration::from_doc(bad).unwrap_err().to_string().contains("sensor 3"));
     }
 
     /// Issue 15: invertible is not enough. An ill-conditioned matrix (det 1, so accepted by an

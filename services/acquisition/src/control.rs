@@ -139,7 +139,7 @@ impl Acquisition {
                         self.pipe.collector = None;
                         let cal = match Calibration::from_doc(doc) {
                             Ok(c) => c,
-                            Err(e) => return Reply::Error(ControlError::new(ErrorKind::Internal, e)),
+                            Err(e) => return Reply::Error(ControlError::new(ErrorKind::Internal, e.to_string())),
                         };
                         Reply::Done { value: self.load_calibration(cal) }
                     }
@@ -240,12 +240,12 @@ impl Acquisition {
             Err(e) => return invalid(format!("{e}; expected a {REFINEMENT_FORMAT} version 1 document")),
         };
         if let Err(e) = doc.geometry(&self.geometry) {
-            return invalid(e);
+            return invalid(e.to_string());
         }
         let current = self.pipe.settings.calibration.as_ref().map(|c| &c.doc);
         let cal = match doc.installable(current).and_then(Calibration::from_doc) {
             Ok(cal) => cal,
-            Err(e) => return invalid(e),
+            Err(e) => return invalid(e.to_string()),
         };
         let calibration = self.load_calibration(cal);
         let offsets: Vec<[f64; 3]> = doc.sensors.iter().map(|s| s.position_mm).collect();

@@ -14,6 +14,8 @@ pub mod board_client;
 pub mod calibration;
 /// The command line and the process set-up.
 pub mod cli;
+/// The crate's error type.
+pub mod error;
 /// Settings.
 pub mod config;
 /// Control requests.
@@ -45,6 +47,7 @@ pub mod source;
 
 pub use calibration::{Calibration, CalibrationDoc, calibrate_recording};
 pub use config::{Config, SourceConfig};
+pub use error::Error;
 pub use offline::{RecordedSamples, recorded_samples};
 pub use refinement::RefinementDoc;
 pub use service::{LOOP_WAIT, run};

@@ -16,6 +16,7 @@ use magtrack_wire::control::{
 use serde_json::Value;
 use tracing::{info, warn};
 
+use crate::Error;
 use crate::calibration::rfc3339;
 use crate::offline::recorded_samples;
 use crate::recording::{Reader, Record};
@@ -187,21 +188,22 @@ impl Refiner {
 /// The refinement corrects what one board calibration left and is composed with it: samples
 /// converted with another (loaded, cleared or fitted during the recording, or a later segment
 /// started with another) would be corrected for the wrong one.
-fn check_one_calibration(segments: &[PathBuf], first: &Option<Value>) -> Result<(), String> {
+fn check_one_calibration(segments: &[PathBuf], first: &Option<Value>) -> crate::Result<()> {
     let first = first.clone().unwrap_or(Value::Null);
     for segment in segments {
-        let reader = Reader::open(segment).map_err(|e| format!("cannot read {}: {e:#}", segment.display()))?;
+        let reader = Reader::open(segment)
+            .map_err(|e| Error::Recording(format!("cannot read {}: {e:#}", segment.display())))?;
         let name = segment.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         if reader.header.calibration.clone().unwrap_or(Value::Null) != first {
-            return Err(format!(
+            return Err(Error::Recording(format!(
                 "segment {name} was recorded with another calibration than the first; {ONE_CALIBRATION}"
-            ));
+            )));
         }
         for record in reader {
             if let Record::Calibration(v) = record
                 && v["calibration"] != first
             {
-                return Err(format!("the calibration changed during {name}; {ONE_CALIBRATION}"));
+                return Err(Error::Recording(format!("the calibration changed during {name}; {ONE_CALIBRATION}")));
             }
         }
     }
@@ -223,8 +225,9 @@ fn refine_recording(
     if cancel.load(Ordering::Relaxed) {
         return Err(Stopped::Cancelled);
     }
-    check_recorded_array(&recorded.header, geometry).map_err(Stopped::Failed)?;
-    check_one_calibration(&recorded.segments, &recorded.header.calibration).map_err(Stopped::Failed)?;
+    check_recorded_array(&recorded.header, geometry).map_err(|e| Stopped::Failed(e.to_string()))?;
+    check_one_calibration(&recorded.segments, &recorded.header.calibration)
+        .map_err(|e| Stopped::Failed(e.to_string()))?;
     let k = geometry.len();
     // Saturated or unreadable sensors carry no field to refine on: such samples are left out,
     // as the tracker leaves them unfitted.

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::calibration::{CalibrationDoc, FORMAT as CALIBRATION_FORMAT, SensorDoc, rfc3339};
+use crate::Error;
 use crate::recording::Header;
 
 /// `format` of a refinement document.
@@ -27,7 +28,7 @@ fn same_position(recorded_mm: &[f64; 3], configured_mm: &Vec3) -> bool {
 
 /// Checks that a recording's header holds `geometry`'s sensor positions (a header without any
 /// is taken as made with them): a refinement is for the array that recorded its data.
-pub fn check_recorded_array(header: &Header, geometry: &Geometry) -> Result<(), String> {
+pub fn check_recorded_array(header: &Header, geometry: &Geometry) -> crate::Result<()> {
     let Some(positions) =
         header.geometry.get("sensors_mm").and_then(|v| serde_json::from_value::<Vec<[f64; 3]>>(v.clone()).ok())
     else {
@@ -37,11 +38,11 @@ pub fn check_recorded_array(header: &Header, geometry: &Geometry) -> Result<(), 
     if positions.len() == configured.len() && positions.iter().zip(configured).all(|(r, c)| same_position(r, c)) {
         Ok(())
     } else {
-        Err(format!(
+        Err(Error::Recording(format!(
             "the recording was made with {} sensors at other positions than the configured array's; \
              use the --geometry of the array that recorded it",
             positions.len()
-        ))
+        )))
     }
 }
 
@@ -165,27 +166,27 @@ impl RefinementDoc {
     }
 
     /// Parses and checks a document: format, version, one finite invertible correction per sensor.
-    pub fn from_value(value: Value) -> Result<Self, String> {
+    pub fn from_value(value: Value) -> crate::Result<Self> {
         let format = value.get("format").and_then(Value::as_str).unwrap_or_default().to_owned();
         if format != REFINEMENT_FORMAT {
-            return Err(format!("format {format:?}; expected {REFINEMENT_FORMAT:?}"));
+            return Err(Error::Refinement(format!("format {format:?}; expected {REFINEMENT_FORMAT:?}")));
         }
         let doc: RefinementDoc =
-            serde_json::from_value(value).map_err(|e| format!("not a refinement document: {e}"))?;
+            serde_json::from_value(value).map_err(|e| Error::Refinement(format!("not a refinement document: {e}")))?;
         if doc.version != REFINEMENT_VERSION {
-            return Err(format!("version {}; this build reads version {REFINEMENT_VERSION}", doc.version));
+            return Err(Error::Refinement(format!("version {}; this build reads version {REFINEMENT_VERSION}", doc.version)));
         }
         if doc.sensors.len() != doc.sensors_mm.len() {
-            return Err(format!("{} sensors corrected for {} positions", doc.sensors.len(), doc.sensors_mm.len()));
+            return Err(Error::Refinement(format!("{} sensors corrected for {} positions", doc.sensors.len(), doc.sensors_mm.len())));
         }
         for (i, s) in doc.sensors.iter().enumerate() {
             if s.index != i {
-                return Err(format!("sensor entry {i} has index {}; entries must be in sensor order", s.index));
+                return Err(Error::Refinement(format!("sensor entry {i} has index {}; entries must be in sensor order", s.index)));
             }
             let m = matrix(&s.matrix);
             let finite = m.iter().chain(&s.offset_ut).chain(&s.position_mm).all(|v| v.is_finite());
             if !finite || m.determinant().abs() < 1e-6 {
-                return Err(format!("sensor {i}: matrix, offset or position not finite, or the matrix not invertible"));
+                return Err(Error::Refinement(format!("sensor {i}: matrix, offset or position not finite, or the matrix not invertible")));
             }
         }
         Ok(doc)
@@ -208,24 +209,24 @@ impl RefinementDoc {
 
     /// `geometry` with the sensors where the refinement found them; an error when the geometry
     /// is not the one the refinement was made for.
-    pub fn geometry(&self, geometry: &Geometry) -> Result<Geometry, String> {
+    pub fn geometry(&self, geometry: &Geometry) -> crate::Result<Geometry> {
         if geometry.len() != self.sensors.len() {
-            return Err(format!(
+            return Err(Error::Refinement(format!(
                 "the refinement corrects {} sensors; the geometry has {}",
                 self.sensors.len(),
                 geometry.len()
-            ));
+            )));
         }
         for (k, (s, r)) in geometry.sensors_mm().iter().zip(&self.sensors_mm).enumerate() {
             if !same_position(r, s) {
-                return Err(format!(
+                return Err(Error::Refinement(format!(
                     "sensor {k} is configured at {:?} mm; the refinement was made for {r:?} mm (another array)",
                     [s.x, s.y, s.z]
-                ));
+                )));
             }
         }
         let moved: Vec<Vec3> = self.sensors.iter().map(|s| Vec3::from(s.position_mm)).collect();
-        geometry.with_sensors_moved(&moved).map_err(|e| e.to_string())
+        geometry.with_sensors_moved(&moved).map_err(|e| Error::Refinement(e.to_string()))
     }
 
     /// One sample corrected (one field vector per sensor, µT).
@@ -236,11 +237,11 @@ impl RefinementDoc {
     /// The calibration document that installs this refinement in the acquisition: composed with
     /// the board calibration the inputs were recorded with, else with `current` (the one in
     /// effect), else with the nominal conversion.
-    pub fn installable(&self, current: Option<&CalibrationDoc>) -> Result<CalibrationDoc, String> {
+    pub fn installable(&self, current: Option<&CalibrationDoc>) -> crate::Result<CalibrationDoc> {
         let recorded = match &self.board_calibration {
             Some(v) if !v.is_null() => Some(
                 serde_json::from_value::<CalibrationDoc>(v.clone())
-                    .map_err(|e| format!("board_calibration is not a calibration document: {e}"))?,
+                    .map_err(|e| Error::Refinement(format!("board_calibration is not a calibration document: {e}")))?,
             ),
             _ => None,
         };
@@ -250,14 +251,14 @@ impl RefinementDoc {
     /// The board calibration `board` with this refinement composed on top:
     /// `M_r·(M_b·(raw − o_b) − o_r) = (M_r·M_b)·(raw − (o_b + M_b⁻¹·o_r))`, as one calibration
     /// document the acquisition applies (positions are the tracker's, not in it).
-    pub fn composed_with(&self, board: Option<&CalibrationDoc>) -> Result<CalibrationDoc, String> {
+    pub fn composed_with(&self, board: Option<&CalibrationDoc>) -> crate::Result<CalibrationDoc> {
         let mut sensors = Vec::with_capacity(self.sensors.len());
         for (k, r) in self.sensors.iter().enumerate() {
             let (mb, ob) = match board.and_then(|b| b.sensors.iter().find(|s| s.index == k)) {
                 Some(s) => (matrix(&s.matrix), Vec3::from(s.offset_ut)),
                 None => (Mat3::identity(), Vec3::zeros()),
             };
-            let inverse = mb.try_inverse().ok_or_else(|| format!("sensor {k}: the board calibration is singular"))?;
+            let inverse = mb.try_inverse().ok_or_else(|| Error::Refinement(format!("sensor {k}: the board calibration is singular")))?;
             let mr = matrix(&r.matrix);
             let offset = ob + inverse * Vec3::from(r.offset_ut);
             sensors.push(SensorDoc { index: k, offset_ut: [offset.x, offset.y, offset.z], matrix: rows(&(mr * mb)) });
@@ -357,16 +358,16 @@ mod tests {
         assert!(RefinementDoc::from_value(good.clone()).is_ok());
         let mut bad = good.clone();
         bad["version"] = 2.into();
-        assert!(RefinementDoc::from_value(bad).unwrap_err().contains("version 2"));
+        assert!(RefinementDoc::from_value(bad).unwrap_err().to_string().contains("version 2"));
         let mut bad = good.clone();
         bad["format"] = "magtrack-calibration".into();
-        assert!(RefinementDoc::from_value(bad).unwrap_err().contains("format"));
+        assert!(RefinementDoc::from_value(bad).unwrap_err().to_string().contains("format"));
         let mut bad = good.clone();
         bad["sensors"][3]["matrix"] = serde_json::json!([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
-        assert!(RefinementDoc::from_value(bad).unwrap_err().contains("sensor 3"));
+        assert!(RefinementDoc::from_value(bad).unwrap_err().to_string().contains("sensor 3"));
         let mut other = magtrack_physics::Config::defaults();
         other.array.sensors_mm[2][0] += 1.0;
-        let err = doc().geometry(&other.geometry().unwrap()).unwrap_err();
+        let err = doc().geometry(&other.geometry().unwrap()).unwrap_err().to_string();
         assert!(err.contains("sensor 2") && err.contains("another array"), "{err}");
     }
 }

@@ -19,6 +19,7 @@ use tracing::debug;
 use magtrack_wire::control::AcquisitionConfig;
 use serde_json::Value;
 
+use crate::Error;
 use crate::calibration::Calibration;
 use crate::recording::{Reader, Record};
 
@@ -146,13 +147,15 @@ fn send_or_stop(events: &SyncSender<Event>, mut event: Event, stop: &AtomicBool)
 }
 
 /// A recorded configuration, checked.
-fn recorded_config(value: Value) -> Result<AcquisitionConfig, String> {
-    serde_json::from_value(value).map_err(|e| format!("not an acquisition configuration: {e}"))
+fn recorded_config(value: Value) -> crate::Result<AcquisitionConfig> {
+    serde_json::from_value(value).map_err(|e| Error::Config(e.to_string()))
 }
 
 /// A recorded calibration (null: none), checked by the rule every calibration passes.
-fn recorded_calibration(value: Value) -> Result<Option<Box<Calibration>>, String> {
-    Calibration::from_recorded(value).map(|c| c.map(Box::new)).map_err(|e| format!("an invalid calibration: {e}"))
+fn recorded_calibration(value: Value) -> crate::Result<Option<Box<Calibration>>> {
+    Calibration::from_recorded(value)
+        .map(|c| c.map(Box::new))
+        .map_err(|e| Error::Calibration(format!("an invalid calibration: {e}")))
 }
 
 /// Replays `path` (every segment of its recording) on a thread: every record in order, DATA records paced by their recorded

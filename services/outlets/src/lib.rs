@@ -4,6 +4,8 @@
 
 /// The command line.
 pub mod cli;
+/// The crate's error type.
+pub mod error;
 /// Lab Streaming Layer through liblsl, loaded at run time.
 pub mod lsl;
 /// The LSL streams' pushes, on a thread of their own.
@@ -29,6 +31,7 @@ use magtrack_wire::outlets::{OutletsRequest, OutletsSettings};
 use magtrack_wire::{JsonMessage, Names, ipc};
 
 use crate::outlets::Outlets;
+pub use error::{Error, Result};
 
 /// The outlets service's configuration.
 #[derive(Debug, Clone, clap::Args)]

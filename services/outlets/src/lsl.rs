@@ -7,6 +7,8 @@
 use std::ffi::{CString, c_char, c_double, c_void};
 use std::sync::Arc;
 
+use crate::Error;
+
 /// The environment variable naming liblsl's file when the settings do not.
 pub const LIBLSL_ENV: &str = "MAGTRACK_LIBLSL";
 /// liblsl's channel format `cft_double64` (lsl_c.h).
@@ -67,7 +69,7 @@ pub fn candidates(library: &str) -> Vec<String> {
 impl Liblsl {
     /// Loads liblsl from the first of `candidates(library)` that loads; the error names every
     /// file tried and how to get one.
-    pub fn load(library: &str) -> Result<Arc<Self>, String> {
+    pub fn load(library: &str) -> crate::Result<Arc<Self>> {
         let mut tried = Vec::new();
         for path in candidates(library) {
             // SAFETY: loading a library runs its initialisers; liblsl's are its own set-up.
@@ -76,19 +78,19 @@ impl Liblsl {
                 Err(e) => tried.push(format!("{path}: {e}")),
             }
         }
-        Err(format!(
+        Err(Error::Lsl(format!(
             "liblsl not found ({}); install it (pip install pylsl ships one, in site-packages/pylsl/lib/liblsl.so) \
              and name it in [outlets.lsl] library or ${LIBLSL_ENV}",
             tried.join("; ")
-        ))
+        )))
     }
 
-    fn bind(library: libloading::Library, path: String) -> Result<Self, String> {
+    fn bind(library: libloading::Library, path: String) -> crate::Result<Self> {
         macro_rules! function {
             ($name:literal) => {
                 // SAFETY: the symbol is liblsl's function of that name, whose C signature is the
                 // field's type (lsl_c.h); the library outlives the pointer (both in `Self`).
-                *unsafe { library.get($name) }.map_err(|e| format!("{path}: not a liblsl ({e})"))?
+                *unsafe { library.get($name) }.map_err(|e| Error::Lsl(format!("{path}: not a liblsl ({e})")))?
             };
         }
         let functions = Functions {
@@ -217,10 +219,10 @@ fn c(text: &str) -> CString {
 
 impl LslOutlet {
     /// Opens the stream `spec` (channel labels, units and types in its description).
-    pub fn open(lib: &Arc<Liblsl>, spec: &StreamSpec) -> Result<Self, String> {
+    pub fn open(lib: &Arc<Liblsl>, spec: &StreamSpec) -> crate::Result<Self> {
         let f = &lib.functions;
         let (name, kind, source_id) = (c(&spec.name), c(spec.kind), c(&spec.source_id));
-        let count = i32::try_from(spec.channels.len()).map_err(|_| "too many channels".to_owned())?;
+        let count = i32::try_from(spec.channels.len()).map_err(|_| Error::Lsl("too many channels".to_owned()))?;
         // SAFETY: every pointer is a NUL-terminated string alive for the call; liblsl copies
         // what it keeps. The info is destroyed once the outlet (which copies it) exists.
         unsafe {
@@ -233,7 +235,7 @@ impl LslOutlet {
                 source_id.as_ptr(),
             );
             if info.is_null() {
-                return Err(format!("liblsl refused the stream {:?}", spec.name));
+                return Err(Error::Lsl(format!("liblsl refused the stream {:?}", spec.name)));
             }
             let desc = (f.get_desc)(info);
             let channels = (f.append_child)(desc, c("channels").as_ptr());
@@ -255,20 +257,20 @@ impl LslOutlet {
             };
             (f.destroy_streaminfo)(info);
             if outlet.is_null() {
-                return Err(format!("liblsl could not open the stream {:?}", spec.name));
+                return Err(Error::Lsl(format!("liblsl could not open the stream {:?}", spec.name)));
             }
             Ok(Self { lib: lib.clone(), outlet, channels: spec.channels.len() })
         }
     }
 
     /// Pushes one sample stamped `timestamp_s` (LSL's clock).
-    pub fn push(&self, values: &[f64], timestamp_s: f64) -> Result<(), String> {
+    pub fn push(&self, values: &[f64], timestamp_s: f64) -> crate::Result<()> {
         if values.len() != self.channels {
-            return Err(format!("{} values for {} channels", values.len(), self.channels));
+            return Err(Error::Lsl(format!("{} values for {} channels", values.len(), self.channels)));
         }
         // SAFETY: `values` holds the outlet's channel count of f64; liblsl copies them.
         let code = unsafe { (self.lib.functions.push_sample_dtp)(self.outlet, values.as_ptr(), timestamp_s, 1) };
-        if code == 0 { Ok(()) } else { Err(format!("liblsl push failed (error {code})")) }
+        if code == 0 { Ok(()) } else { Err(Error::Lsl(format!("liblsl push failed (error {code})"))) }
     }
 
     /// Someone is connected.

@@ -7,6 +7,7 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use crate::Error;
 use crate::lsl::LslOutlet;
 
 /// How often the pusher looks for inlets (connected or gone) while it pushes, and while idle.
@@ -15,13 +16,13 @@ const CONSUMERS_CHECK: Duration = Duration::from_millis(50);
 /// What the pusher pushes to: an LSL outlet (a stand-in in the tests).
 pub trait StreamOut: Send + 'static {
     /// Pushes one sample stamped `t_s`; may block (a synchronous outlet with a full socket).
-    fn push(&self, values: &[f64], t_s: f64) -> Result<(), String>;
+    fn push(&self, values: &[f64], t_s: f64) -> crate::Result<()>;
     /// Whether an inlet is connected.
     fn has_consumers(&self) -> bool;
 }
 
 impl StreamOut for LslOutlet {
-    fn push(&self, values: &[f64], t_s: f64) -> Result<(), String> {
+    fn push(&self, values: &[f64], t_s: f64) -> crate::Result<()> {
         LslOutlet::push(self, values, t_s)
     }
     fn has_consumers(&self) -> bool {
@@ -91,7 +92,7 @@ pub struct LslPusher<O: StreamOut = LslOutlet> {
 impl<O: StreamOut> LslPusher<O> {
     /// Starts the thread that pushes to `pose` and `gaze` (and the field stream it is given),
     /// with room for `capacity` jobs queued.
-    pub fn spawn(pose: O, gaze: O, capacity: usize) -> Result<Self, String> {
+    pub fn spawn(pose: O, gaze: O, capacity: usize) -> crate::Result<Self> {
         let (jobs, queue) = std::sync::mpsc::sync_channel(capacity.max(1));
         let tally = Arc::new(Tally::default());
         let shared = tally.clone();
@@ -101,7 +102,7 @@ impl<O: StreamOut> LslPusher<O> {
                 push_until_closed(&queue, pose, gaze, &shared);
                 shared.finished.store(true, Ordering::Release);
             })
-            .map_err(|e| format!("cannot start the LSL pusher: {e}"))?;
+            .map_err(|e| Error::Lsl(format!("cannot start the LSL pusher: {e}")))?;
         Ok(Self { jobs, tally })
     }
 
@@ -192,10 +193,10 @@ impl Tally {
 fn push_until_closed<O: StreamOut>(queue: &Receiver<Job<O>>, pose: O, gaze: O, tally: &Tally) {
     let mut field: Option<O> = None;
     let mut checked = Instant::now();
-    let fail = |count: &AtomicU64, e: String| {
+    let fail = |count: &AtomicU64, e: Error| {
         count.fetch_add(1, Ordering::Relaxed);
         if let Ok(mut last) = tally.last_error.lock() {
-            *last = Some((e, Instant::now()));
+            *last = Some((e.to_string(), Instant::now()));
         }
     };
     let check = |field: &Option<O>| {
@@ -213,7 +214,7 @@ fn push_until_closed<O: StreamOut>(queue: &Receiver<Job<O>>, pose: O, gaze: O, t
             Ok(Job::Field { values, t_s }) => match field.as_ref().map(|f| f.push(&values, t_s)) {
                 Some(Ok(())) => _ = tally.samples_sent.fetch_add(1, Ordering::Relaxed),
                 Some(Err(e)) => fail(&tally.samples_failed, e),
-                None => fail(&tally.samples_failed, "no field stream open".into()),
+                None => fail(&tally.samples_failed, Error::Lsl("no field stream open".into())),
             },
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return,
@@ -240,7 +241,7 @@ mod tests {
     }
 
     impl StreamOut for Stalling {
-        fn push(&self, _: &[f64], _: f64) -> Result<(), String> {
+        fn push(&self, _: &[f64], _: f64) -> crate::Result<()> {
             while self.held.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(1));
             }

@@ -38,7 +38,7 @@ struct Counters {
 }
 
 impl Counters {
-    fn count(&mut self, outcome: Option<Result<(), String>>) {
+    fn count(&mut self, outcome: Option<crate::Result<()>>) {
         match outcome {
             None => self.not_applicable += 1,
             Some(Ok(())) => self.sent += 1,
@@ -47,14 +47,14 @@ impl Counters {
     }
 
     /// A pose the outlet had to send and could not.
-    fn failed(&mut self, error: String) {
+    fn failed(&mut self, error: impl std::fmt::Display) {
         self.dropped += 1;
         self.error(error);
     }
 
     /// A failure that is no pose's (an outlet that cannot open): shown, not counted as a drop.
-    fn error(&mut self, error: String) {
-        self.last_error = Some((error, Instant::now()));
+    fn error(&mut self, error: impl std::fmt::Display) {
+        self.last_error = Some((error.to_string(), Instant::now()));
     }
 
     fn state(&self, name: &str, enabled: bool, target: String) -> OutletState {
@@ -323,7 +323,7 @@ impl Lsl {
         }
     }
 
-    fn open(&self, rate_hz: f64) -> Result<LslStreams, String> {
+    fn open(&self, rate_hz: f64) -> crate::Result<LslStreams> {
         let lib = Liblsl::load(&self.settings.library)?;
         let pose =
             LslOutlet::open(&lib, &stream_spec(&self.source_prefix, "pose", "MoCap", rate_hz, POSE_CHANNELS.to_vec()))?;
@@ -400,7 +400,7 @@ impl Lsl {
                 stream_spec(&self.source_prefix, "field", "MagneticField", s.rate_hz, field_channels(fields.len()));
             let handed = LslOutlet::open(&s.lib, &spec).and_then(|outlet| match s.pusher.field_outlet(outlet) {
                 true => Ok(()),
-                false => Err("LSL: the field stream could not be handed to the pusher (its queue is full)".into()),
+                false => Err(crate::Error::Lsl("LSL: the field stream could not be handed to the pusher (its queue is full)".into())),
             });
             if let Err(e) = handed {
                 self.counters.samples_dropped += 1;
@@ -488,7 +488,7 @@ struct Zenoh {
     status: StatusCell,
     counters: Counters,
     link: Option<ZenohLink>,
-    opening: Option<mpsc::Receiver<Result<ZenohLink, String>>>,
+    opening: Option<mpsc::Receiver<crate::Result<ZenohLink>>>,
     /// No new attempt to open before this.
     retry_at: Option<Instant>,
     /// (a subscriber matches the poses, peers, routers), as of the last `refresh_reach`.
@@ -545,7 +545,7 @@ impl Zenoh {
                     self.retry_at = Some(now + ZENOH_RETRY);
                 }
                 Err(mpsc::TryRecvError::Disconnected) => {
-                    self.counters.error("zenoh: the session's opening thread ended without a session".into());
+                    self.counters.error("zenoh: the session's opening thread ended without a session");
                     self.retry_at = Some(now + ZENOH_RETRY);
                 }
             }

@@ -7,6 +7,8 @@ use std::io::ErrorKind;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::time::{Duration, Instant};
 
+use crate::Error;
+
 /// The wait before a destination that failed to resolve or to open is tried again.
 pub const RETRY: Duration = Duration::from_secs(2);
 
@@ -16,7 +18,7 @@ pub struct UdpTarget {
     address: String,
     socket: Option<UdpSocket>,
     /// No new attempt to open before this, and the error that made us wait.
-    backoff: Option<(Instant, String)>,
+    backoff: Option<(Instant, Error)>,
 }
 
 impl UdpTarget {
@@ -30,22 +32,22 @@ impl UdpTarget {
         &self.address
     }
 
-    fn open(&self) -> Result<UdpSocket, String> {
+    fn open(&self) -> crate::Result<UdpSocket> {
         let to: SocketAddr = self
             .address
             .to_socket_addrs()
-            .map_err(|e| format!("{}: cannot resolve: {e}", self.address))?
+            .map_err(|e| Error::Udp(format!("{}: cannot resolve: {e}", self.address)))?
             .next()
-            .ok_or_else(|| format!("{}: the name resolves to no address", self.address))?;
+            .ok_or_else(|| Error::Udp(format!("{}: the name resolves to no address", self.address)))?;
         let local: SocketAddr = if to.is_ipv4() { ([0, 0, 0, 0], 0).into() } else { ([0u16; 8], 0).into() };
-        let socket = UdpSocket::bind(local).map_err(|e| format!("cannot open a UDP socket: {e}"))?;
-        socket.connect(to).map_err(|e| format!("{}: cannot send there: {e}", self.address))?;
-        socket.set_nonblocking(true).map_err(|e| format!("cannot make the UDP socket non-blocking: {e}"))?;
+        let socket = UdpSocket::bind(local).map_err(|e| Error::Udp(format!("cannot open a UDP socket: {e}")))?;
+        socket.connect(to).map_err(|e| Error::Udp(format!("{}: cannot send there: {e}", self.address)))?;
+        socket.set_nonblocking(true).map_err(|e| Error::Udp(format!("cannot make the UDP socket non-blocking: {e}")))?;
         Ok(socket)
     }
 
     /// Sends one datagram; `Err` says why it did not leave.
-    pub fn send(&mut self, datagram: &[u8], now: Instant) -> Result<(), String> {
+    pub fn send(&mut self, datagram: &[u8], now: Instant) -> crate::Result<()> {
         if self.socket.is_none() {
             if let Some((until, why)) = &self.backoff
                 && now < *until
@@ -63,17 +65,17 @@ impl UdpTarget {
                 }
             }
         }
-        let Some(socket) = &self.socket else { return Err("no socket".into()) };
+        let Some(socket) = &self.socket else { return Err(Error::Udp("no socket".into())) };
         match socket.send(datagram) {
             Ok(_) => Ok(()),
             // The previous datagram met a closed port (ICMP): nothing listens there yet. The
             // socket stays: a receiver that starts later gets the next datagram.
             Err(e) if e.kind() == ErrorKind::ConnectionRefused => {
-                Err(format!("{}: nothing listens there (connection refused)", self.address))
+                Err(Error::Udp(format!("{}: nothing listens there (connection refused)", self.address)))
             }
-            Err(e) if e.kind() == ErrorKind::WouldBlock => Err("the UDP send buffer is full".into()),
+            Err(e) if e.kind() == ErrorKind::WouldBlock => Err(Error::Udp("the UDP send buffer is full".into())),
             Err(e) => {
-                let why = format!("{}: {e}", self.address);
+                let why = Error::Udp(format!("{}: {e}", self.address));
                 self.socket = None;
                 self.backoff = Some((now + RETRY, why.clone()));
                 Err(why)

@@ -11,6 +11,8 @@ use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Queryable;
 
+use crate::Error;
+
 /// The last status document, shared with the queryable's callback (a Zenoh thread).
 pub type StatusCell = Arc<Mutex<String>>;
 
@@ -48,7 +50,7 @@ struct Outlet {
 }
 
 impl Outlet {
-    fn declare(session: &zenoh::Session, key: &str) -> Result<Self, String> {
+    fn declare(session: &zenoh::Session, key: &str) -> crate::Result<Self> {
         let publisher = session
             .declare_publisher(key.to_owned())
             .encoding(Encoding::APPLICATION_JSON)
@@ -56,7 +58,7 @@ impl Outlet {
             // hold up the others.
             .congestion_control(CongestionControl::Drop)
             .wait()
-            .map_err(|e| format!("zenoh: cannot declare {key}: {}", reason(e)))?;
+            .map_err(|e| Error::Zenoh(format!("zenoh: cannot declare {key}: {}", reason(e))))?;
         let matched = Arc::new(AtomicBool::new(false));
         let flag = matched.clone();
         publisher
@@ -64,7 +66,7 @@ impl Outlet {
             .callback(move |status| flag.store(status.matching(), Ordering::Relaxed))
             .background()
             .wait()
-            .map_err(|e| format!("zenoh: cannot watch the subscribers of {key}: {}", reason(e)))?;
+            .map_err(|e| Error::Zenoh(format!("zenoh: cannot watch the subscribers of {key}: {}", reason(e))))?;
         let outlet = Self { publisher, matched };
         outlet.refresh();
         Ok(outlet)
@@ -83,8 +85,8 @@ impl Outlet {
         self.matched.load(Ordering::Relaxed)
     }
 
-    fn put(&self, payload: String) -> Result<(), String> {
-        self.publisher.put(payload).wait().map_err(|e| format!("zenoh put: {}", reason(e)))
+    fn put(&self, payload: String) -> crate::Result<()> {
+        self.publisher.put(payload).wait().map_err(|e| Error::Zenoh(format!("zenoh put: {}", reason(e))))
     }
 }
 
@@ -111,7 +113,7 @@ fn reason(e: impl std::fmt::Display) -> String {
 }
 
 /// Zenoh's configuration for `settings`.
-fn config(settings: &ZenohSettings) -> Result<zenoh::Config, String> {
+fn config(settings: &ZenohSettings) -> crate::Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     let json = |v: &Vec<String>| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
     let mode = match settings.mode {
@@ -119,7 +121,7 @@ fn config(settings: &ZenohSettings) -> Result<zenoh::Config, String> {
         ZenohMode::Client => "\"client\"",
     };
     let mut set =
-        |key: &str, value: String| c.insert_json5(key, &value).map_err(|e| format!("zenoh {key}: {}", reason(e)));
+        |key: &str, value: String| c.insert_json5(key, &value).map_err(|e| Error::Zenoh(format!("zenoh {key}: {}", reason(e))));
     set("mode", mode.into())?;
     if !settings.connect.is_empty() {
         set("connect/endpoints", json(&settings.connect))?;
@@ -135,10 +137,10 @@ impl ZenohLink {
     /// Opens a session as `settings` say and declares the publishers and the queryable, whose
     /// replies are `status`'s text at the time of the query. Blocks until the session is open
     /// (a client: until a router answers, or fails).
-    pub fn open(settings: &ZenohSettings, keys: &ZenohKeys, status: StatusCell) -> Result<Self, String> {
+    pub fn open(settings: &ZenohSettings, keys: &ZenohKeys, status: StatusCell) -> crate::Result<Self> {
         let session = zenoh::open(config(settings)?)
             .wait()
-            .map_err(|e| format!("zenoh: cannot open a session: {}", reason(e)))?;
+            .map_err(|e| Error::Zenoh(format!("zenoh: cannot open a session: {}", reason(e))))?;
         let poses = Outlet::declare(&session, &keys.poses)?;
         let samples = if settings.samples { Some(Outlet::declare(&session, &keys.samples)?) } else { None };
         let status_key = keys.status.clone();
@@ -151,7 +153,7 @@ impl ZenohLink {
                 }
             })
             .wait()
-            .map_err(|e| format!("zenoh: cannot declare the queryable {}: {}", keys.status, reason(e)))?;
+            .map_err(|e| Error::Zenoh(format!("zenoh: cannot declare the queryable {}: {}", keys.status, reason(e))))?;
         Ok(Self { poses, samples, _status: queryable, session })
     }
 
@@ -162,7 +164,7 @@ impl ZenohLink {
     }
 
     /// Publishes a JSON document on `stream` (dropped if the stream is not published).
-    pub fn put(&self, stream: ZenohStream, json: String) -> Result<(), String> {
+    pub fn put(&self, stream: ZenohStream, json: String) -> crate::Result<()> {
         self.outlet(stream).map_or(Ok(()), |o| o.put(json))
     }
 
