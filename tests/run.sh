@@ -69,7 +69,9 @@ else
   missing clippy
   echo "== cargo test --workspace --all-targets --no-run"
 fi
-cargo test --workspace --all-targets --locked --no-run
+# --timings: each crate's compile time, in target/cargo-timings/cargo-timing.html (docs:
+# performance.md, build and test time).
+cargo test --workspace --all-targets --locked --no-run --timings
 phase_done "build and lint (the tests, benches and binaries)"
 
 # The reliability suite (issue 14) runs on its own with its output shown; each case prints one
