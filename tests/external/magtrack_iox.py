@@ -54,6 +54,7 @@ class Pose(ctypes.Structure):
         ("euler_zxz_mrad", Vec3),
         ("sd", ctypes.c_double * 15),
         ("rms_nt", ctypes.c_double),
+        ("residual_sigma", ctypes.c_double),
         ("e", ctypes.c_double),
         ("f", ctypes.c_double),
         ("gaze", Vec3),
@@ -76,4 +77,4 @@ class Pose(ctypes.Structure):
 
 
 assert ctypes.sizeof(Sample) == 312, ctypes.sizeof(Sample)
-assert ctypes.sizeof(Pose) == 568, ctypes.sizeof(Pose)
+assert ctypes.sizeof(Pose) == 576, ctypes.sizeof(Pose)

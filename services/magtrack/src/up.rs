@@ -17,7 +17,7 @@ use serde::Deserialize;
 
 /// What `--scenario` says (a test checks it names every built-in scenario).
 const SCENARIO_HELP: &str = "The simulated board's scenario: static, circular, helical, eye, calibration, refine, \
-refine-eye, eye-real-magnets, or a scenario TOML file (docs/src/reference/scenarios.md) [default: helical]";
+refine-eye, eye-real-magnets, eye-room, or a scenario TOML file (docs/src/reference/scenarios.md) [default: helical]";
 
 /// Arguments of `magtrack up` (each overrides its key of the configuration file).
 #[derive(Debug, clap::Args)]
@@ -83,6 +83,7 @@ pub struct AcquisitionSection {
 pub struct TrackerSection {
     pub mode: String,
     pub structure: String,
+    pub disturbance_sigma: f64,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -136,7 +137,7 @@ impl Default for AcquisitionSection {
 
 impl Default for TrackerSection {
     fn default() -> Self {
-        Self { mode: "auto".into(), structure: String::new() }
+        Self { mode: "auto".into(), structure: String::new(), disturbance_sigma: 0.0 }
     }
 }
 
@@ -268,6 +269,9 @@ impl UpConfig {
         let mut args = vec!["--mode".into(), self.tracker.mode.clone()];
         if !self.tracker.structure.is_empty() {
             args.extend(["--structure".into(), self.tracker.structure.clone()]);
+        }
+        if self.tracker.disturbance_sigma != 0.0 {
+            args.extend(["--disturbance-sigma".into(), self.tracker.disturbance_sigma.to_string()]);
         }
         geometry(&mut args);
         out.push(("tracker", args));

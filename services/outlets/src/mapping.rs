@@ -4,7 +4,7 @@
 
 use magtrack_wire::Pose;
 use magtrack_wire::outlets::OpenTrackSource;
-use magtrack_wire::payload::{POSE_FILTERED, POSE_GAZE, POSE_LOCKED};
+use magtrack_wire::payload::{POSE_DISTURBED, POSE_FILTERED, POSE_GAZE, POSE_LOCKED};
 
 /// Gaze direction as (yaw, pitch), degrees: yaw positive to the wearer's right, pitch positive
 /// up, both 0 straight ahead (−z).
@@ -113,15 +113,22 @@ pub fn lsl_pose_values(pose: &Pose, filtered: bool) -> [f64; 7] {
 
 /// The LSL gaze stream's sample: the gaze direction (unit vector, array frame), the torsion
 /// (degrees), the head's tilt against the ambient field (pitch, roll, degrees) and a
-/// confidence (1: a locked pose with a gaze reference; else 0 and NaN values).
+/// confidence (a locked pose with a gaze reference: 1, or 1/ρ while the field is disturbed, ρ
+/// its normalised residual; else 0 and NaN values).
 pub fn lsl_gaze_values(pose: &Pose, filtered: bool) -> [f64; 7] {
     match chosen(pose, filtered).and_then(|c| c.gaze) {
         Some(([x, y, z], torsion_deg)) => {
             let [pitch, roll] = pose.head_tilt_deg;
-            [x, y, z, torsion_deg, pitch, roll, 1.0]
+            [x, y, z, torsion_deg, pitch, roll, confidence(pose)]
         }
         None => [f64::NAN, f64::NAN, f64::NAN, f64::NAN, f64::NAN, f64::NAN, 0.0],
     }
+}
+
+/// The confidence of a locked pose: 1, or 1/ρ (< 1) while it is flagged disturbed.
+fn confidence(pose: &Pose) -> f64 {
+    let rho = pose.residual_sigma;
+    if pose.flags & POSE_DISTURBED != 0 && rho.is_finite() && rho > 1.0 { 1.0 / rho } else { 1.0 }
 }
 
 /// VRChat's `CenterPitchYaw`: the gaze's (pitch, yaw), degrees, positive down and right. None
@@ -136,6 +143,7 @@ pub fn vrchat_pitch_yaw_deg(pose: &Pose, filtered: bool) -> Option<[f64; 2]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use magtrack_wire::payload::POSE_NO_LOCK;
 
     fn close(a: &[f64], b: &[f64]) -> bool {
         a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9)
@@ -180,6 +188,21 @@ mod tests {
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw,
         ]
+    }
+
+    #[test]
+    fn the_lsl_confidence_falls_while_the_field_is_disturbed() {
+        let mut pose = Pose::unfitted(9);
+        pose.status = POSE_LOCKED;
+        pose.flags = POSE_GAZE;
+        (pose.r_mm, pose.quaternion_wxyz) = ([0.0, 0.0, 10.0], [1.0, 0.0, 0.0, 0.0]);
+        (pose.gaze, pose.torsion_deg, pose.head_tilt_deg) = ([0.0, 0.0, -1.0], 1.0, [0.0, 0.0]);
+        pose.residual_sigma = 4.0;
+        assert_eq!(lsl_gaze_values(&pose, false)[6], 1.0);
+        pose.flags |= POSE_DISTURBED;
+        assert_eq!(lsl_gaze_values(&pose, false)[6], 0.25);
+        pose.status = POSE_NO_LOCK;
+        assert_eq!(lsl_gaze_values(&pose, false)[6], 0.0);
     }
 
     #[test]

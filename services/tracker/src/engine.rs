@@ -7,10 +7,11 @@ use magtrack_physics::stats::Summary;
 use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet_angles};
 use magtrack_physics::track::SampleTime;
 use magtrack_physics::{
-    Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions, Vec3,
+    DisturbanceOptions, Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions,
+    Vec3,
 };
 use magtrack_wire::control::{
-    Cancellation, ControlError, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest, TrackerState,
+    Cancellation, ControlError, Disturbance, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest, TrackerState,
     collect_limit_s,
 };
 use magtrack_wire::payload::{POSE_ACQUIRED, POSE_FILTERED, POSE_GAZE, POSE_LOCKED};
@@ -101,6 +102,12 @@ pub struct Engine {
     gaze: Option<GazeReference>,
     next_id: u64,
     state: TrackerState,
+    /// The fits' settings (the disturbance flag's among them), kept when the array moves.
+    options: TrackerOptions,
+    /// The last locked pose's normalised residual, the flag, and its rises.
+    residual_sigma: f64,
+    disturbed: bool,
+    disturbances: u64,
 }
 
 impl Engine {
@@ -126,7 +133,31 @@ impl Engine {
             gaze: None,
             next_id: 1,
             state: TrackerState::Waiting,
+            options,
+            residual_sigma: f64::NAN,
+            disturbed: false,
+            disturbances: 0,
         }
+    }
+
+    /// The same engine with the disturbance flag set by `disturbance`.
+    pub fn with_disturbance(mut self, disturbance: DisturbanceOptions) -> Self {
+        self.options.disturbance = disturbance;
+        self.tracker = Tracker::new(&self.geometry, FitMode::Full15, self.options);
+        self
+    }
+
+    /// The field-disturbance state (null before the first locked pose).
+    pub fn disturbance(&self) -> Option<Disturbance> {
+        self.residual_sigma.is_finite().then(|| {
+            Disturbance::new(self.disturbed, self.residual_sigma, self.disturbance_threshold(), self.disturbances)
+        })
+    }
+
+    /// The flag's threshold for the fits being made, σ.
+    fn disturbance_threshold(&self) -> f64 {
+        let dof = (3 * self.geometry.len()).saturating_sub(usize::from(self.fitting()));
+        self.options.disturbance.threshold_for(dof)
     }
 
     /// "waiting", "acquiring", "tracking" or "lost".
@@ -193,7 +224,9 @@ impl Engine {
             }
         };
         // The fits' state (lock, predictions) belongs to the old array.
-        self.tracker = Tracker::new(&moved, self.fit_mode(), TrackerOptions::for_noise(moved.noise_ut()));
+        let options = TrackerOptions { disturbance: self.options.disturbance, ..TrackerOptions::for_noise(moved.noise_ut()) };
+        self.tracker = Tracker::new(&moved, self.fit_mode(), options);
+        self.options = options;
         self.geometry = moved;
         self.offsets_mm = offsets_mm;
         self.stability.clear();
@@ -245,6 +278,23 @@ impl Engine {
         } else {
             None
         };
+        if let Some(e) = &estimate {
+            if e.disturbed && !self.disturbed {
+                self.disturbances += 1;
+                tracing::warn!(
+                    "{}",
+                    Disturbance::new(true, e.residual_sigma, self.disturbance_threshold(), self.disturbances)
+                        .message
+                        .unwrap_or_default()
+                );
+            } else if !e.disturbed && self.disturbed {
+                tracing::info!("field disturbance cleared");
+            }
+            self.disturbed = e.disturbed;
+            if e.residual_sigma.is_finite() {
+                self.residual_sigma = e.residual_sigma;
+            }
+        }
         let completions = match &estimate {
             Some(e) => self.observe(e),
             None => Vec::new(),

@@ -15,7 +15,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use magtrack_physics::{Config as PhysicsConfig, Structure};
+use magtrack_physics::{Config as PhysicsConfig, DisturbanceOptions, Structure};
 use magtrack_process::Shutdown;
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerStatus};
@@ -50,6 +50,18 @@ pub struct Config {
     /// Status publications per second.
     #[arg(long, default_value_t = 2.0)]
     pub status_hz: f64,
+    /// The field-disturbance flag's threshold on the normalised residual over the last 10 fits,
+    /// σ (0: from the χ² distribution, at a false-alarm rate of 10⁻⁹ a window: ≈ 1.36 σ for
+    /// 9-parameter fits of 8 sensors, 1.47 σ for 15).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_disturbance_sigma)]
+    pub disturbance_sigma: f64,
+}
+
+fn parse_disturbance_sigma(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v == 0.0 || (1.0..=1000.0).contains(&v) => Ok(v),
+        _ => Err(format!("{text:?}: give 0 (from the χ² distribution) or a threshold of 1–1000 σ")),
+    }
 }
 
 fn parse_mode(text: &str) -> Result<TrackMode, String> {
@@ -77,7 +89,11 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             }
         }
         let configured = Structure::new(physics.assembly.structure()?);
-        let mut engine = Engine::new(&geometry, configured, config.mode);
+        let disturbance = DisturbanceOptions {
+            threshold_sigma: (config.disturbance_sigma > 0.0).then_some(config.disturbance_sigma),
+            ..DisturbanceOptions::default()
+        };
+        let mut engine = Engine::new(&geometry, configured, config.mode).with_disturbance(disturbance);
         if let Some(path) = &config.structure {
             let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
             let value: serde_json::Value =
@@ -189,6 +205,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 filter: engine.filter_settings(),
                 sensors_mm: engine.geometry().sensors_mm().iter().map(|p| [p.x, p.y, p.z]).collect(),
                 noise_ut: Some(engine.geometry().noise_ut()),
+                disturbance: engine.disturbance(),
             };
             if let Ok(message) = JsonMessage::encode(&doc) {
                 let _ = status.send_copy(message);

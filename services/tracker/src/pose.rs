@@ -7,7 +7,7 @@ use magtrack_physics::structure::Precision;
 use magtrack_physics::{Estimate, GazeReference, Status, Vec3};
 use magtrack_wire::Pose;
 use magtrack_wire::payload::{
-    POSE_ACQUIRED, POSE_GAZE, POSE_INVALID_SAMPLE, POSE_LOCKED, POSE_NO_LOCK, POSE_PRECISION, POSE_TWIN_SWAPPED,
+    POSE_ACQUIRED, POSE_DISTURBED, POSE_GAZE, POSE_INVALID_SAMPLE, POSE_LOCKED, POSE_NO_LOCK, POSE_PRECISION, POSE_TWIN_SWAPPED,
 };
 
 /// The pose of a fit: `precision` is e/f against a known structure, `gaze` the reference in
@@ -16,11 +16,16 @@ pub fn pose_of(e: &Estimate, precision: Option<&Precision>, gaze: Option<&GazeRe
     let mut pose = Pose::unfitted(e.parameters);
     pose.iterations = e.report.iterations;
     pose.rms_nt = e.report.rms_ut * 1e3;
+    // The flag is the stream's state: a sample that lost its lock in a disturbed field keeps it.
+    if e.disturbed {
+        pose.flags |= POSE_DISTURBED;
+    }
     if e.status != Status::Locked {
         pose.status = if e.status == Status::NoLock { POSE_NO_LOCK } else { POSE_INVALID_SAMPLE };
         return pose;
     }
     pose.status = POSE_LOCKED;
+    pose.residual_sigma = e.residual_sigma;
     let p = &e.pose;
     let arr = |v: Vec3| [v.x, v.y, v.z];
     (pose.r_mm, pose.r2_mm, pose.d_mm) = (arr(p.r_mm), arr(p.r2_mm()), arr(p.d_mm));

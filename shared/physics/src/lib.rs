@@ -11,6 +11,8 @@
 pub mod calibration;
 pub mod config;
 pub mod cylinder;
+/// Every fit's normalised residual and the field-disturbance flag.
+pub mod disturbance;
 pub mod error;
 pub mod field_model;
 /// One-Euro smoothing of poses (position, orientation on SO(3)), gaze and torsion.
@@ -30,6 +32,7 @@ pub mod track;
 pub mod uncertainty;
 
 pub use config::{Assembly, Config, ReferencePose, SensorArray};
+pub use disturbance::{DisturbanceDetector, DisturbanceOptions};
 pub use error::Error;
 pub use field_model::{FieldModel, ModelName};
 pub use fit::{Fit9, Fit15, FitOptions, FitReport, Solver, fit9, fit15};

@@ -24,6 +24,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{Rotation3, SVector};
 
+use crate::disturbance::{DisturbanceDetector, DisturbanceOptions, normalised_residual};
 use crate::fit::{Fit15, FitOptions, FitReport, fit9, fit15, swapped_labels};
 use crate::lock::{LockOptions, Locker};
 use crate::model::{DualDipole, Geometry, RigidPose};
@@ -131,6 +132,8 @@ pub struct TrackerOptions {
     pub fit: FitOptions,
     /// Settings of the lock.
     pub lock: LockOptions,
+    /// Settings of the disturbance flag.
+    pub disturbance: DisturbanceOptions,
 }
 
 impl TrackerOptions {
@@ -147,6 +150,7 @@ impl TrackerOptions {
             uncertainties: true,
             fit: FitOptions::default(),
             lock: LockOptions::for_noise(noise_ut),
+            disturbance: DisturbanceOptions::default(),
         }
     }
 }
@@ -173,6 +177,11 @@ pub struct Estimate {
     pub std15: Option<SVector<f64, 15>>,
     /// Standard deviations of (r, B_geo, φ) (9) — mm, µT, rad (array-frame rotation vector).
     pub std9: Option<SVector<f64, 9>>,
+    /// The fit's normalised residual ρ = √(RSS/(N − p))/σ (`disturbance`); NaN unfitted.
+    pub residual_sigma: f64,
+    /// The residual has stayed above what the noise explains (`disturbance`): the field is not
+    /// what the model describes (iron near the array, a gradient, calibration, the magnets).
+    pub disturbed: bool,
 }
 
 /// The tracking state machine over a stream of samples.
@@ -190,6 +199,7 @@ pub struct Tracker {
     current_at: Option<SampleTime>,
     recent_rms: VecDeque<f64>,
     lock_losses: u64,
+    disturbance: DisturbanceDetector,
 }
 
 impl Tracker {
@@ -206,6 +216,7 @@ impl Tracker {
             current_at: None,
             recent_rms: VecDeque::with_capacity(options.history),
             lock_losses: 0,
+            disturbance: DisturbanceDetector::new(options.disturbance),
         }
     }
 
@@ -398,6 +409,10 @@ impl Tracker {
             self.recent_rms.pop_front();
         }
         self.recent_rms.push_back(est.report.rms_ut);
+        let (components, parameters) = (3 * self.geometry.len(), usize::from(est.parameters));
+        est.residual_sigma =
+            normalised_residual(est.report.rms_ut, components, parameters, self.geometry.noise_ut());
+        est.disturbed = self.disturbance.update(est.residual_sigma, components.saturating_sub(parameters));
         self.previous = Some(est.pose);
         self.previous_at = self.current_at;
         est
@@ -414,6 +429,8 @@ impl Tracker {
             twin_swapped: false,
             std15: None,
             std9: None,
+            residual_sigma: f64::NAN,
+            disturbed: self.disturbance.disturbed(),
         }
     }
 
@@ -470,6 +487,8 @@ impl Tracker {
             twin_swapped: false,
             std15: None,
             std9: None,
+            residual_sigma: f64::NAN,
+            disturbed: self.disturbance.disturbed(),
         }
     }
 }

@@ -795,6 +795,41 @@ pub struct TrackerStatus {
     /// figure to compare a pose's residual `rms_nt` with (null: not known).
     #[serde(default)]
     pub noise_ut: Option<f64>,
+    /// Whether the field is disturbed, and how much (null: no pose yet).
+    #[serde(default)]
+    pub disturbance: Option<Disturbance>,
+}
+
+/// The field-disturbance state as of the last locked pose: the poses' `disturbed` flag and
+/// normalised residual, the threshold in use, and how often the flag has risen.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct Disturbance {
+    /// The last pose's `disturbed` flag.
+    pub disturbed: bool,
+    /// The last locked pose's normalised residual √(RSS/(N − p))/σ (≈ 1: the model explains
+    /// the data).
+    pub residual_sigma: f64,
+    /// The flag's threshold on the window's RMS normalised residual, σ (`--disturbance-sigma`,
+    /// else from the χ² distribution).
+    pub threshold_sigma: f64,
+    /// Times the flag has risen since start.
+    pub episodes: u64,
+    /// A sentence for the user while disturbed, naming the likely causes.
+    pub message: Option<String>,
+}
+
+impl Disturbance {
+    /// The state with its message: the one wording the status, the page and the logs show.
+    pub fn new(disturbed: bool, residual_sigma: f64, threshold_sigma: f64, episodes: u64) -> Self {
+        let message = disturbed.then(|| {
+            format!(
+                "field disturbance: residual {residual_sigma:.1} σ (flag above {threshold_sigma:.2} σ) — iron or \
+                 a magnetised object near the array, a field gradient, or a stale board calibration?"
+            )
+        });
+        Self { disturbed, residual_sigma, threshold_sigma, episodes, message }
+    }
 }
 
 /// A long-running tracker operation in progress: what it is, how far, and its time bound.

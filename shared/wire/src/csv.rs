@@ -3,7 +3,7 @@
 
 use std::io::Write;
 
-use crate::payload::{POSE_ACQUIRED, POSE_GAZE, POSE_LOCKED, POSE_PRECISION, Pose};
+use crate::payload::{POSE_ACQUIRED, POSE_DISTURBED, POSE_GAZE, POSE_LOCKED, POSE_PRECISION, Pose};
 
 /// The samples CSV's header for `sensors` sensors: `seq,t_s,s0_x_uT,s0_y_uT,s0_z_uT,…`
 /// (calibrated field per sensor, µT, array frame).
@@ -38,7 +38,7 @@ pub const POSE_COLUMNS: [&str; 23] = [
 ];
 
 /// Further columns, after the fixed ones.
-pub const EXTRA_COLUMNS: [&str; 23] = [
+pub const EXTRA_COLUMNS: [&str; 25] = [
     "mode",
     "acquired",
     "iterations",
@@ -62,6 +62,8 @@ pub const EXTRA_COLUMNS: [&str; 23] = [
     "torsion_deg",
     "field_model",
     "host_utc_ns",
+    "residual_sigma",
+    "disturbed",
 ];
 
 /// The poses CSV's header: `POSE_COLUMNS` then `EXTRA_COLUMNS`.
@@ -135,6 +137,8 @@ pub fn pose_record(pose: &Pose, t_s: f64, field_model: &str) -> Record {
     rec.when(gaze, pose.torsion_deg);
     rec.field(field_model);
     rec.when(pose.sample_host_utc_ns != 0, pose.sample_host_utc_ns);
+    rec.when(locked, pose.residual_sigma);
+    rec.field(u8::from(pose.flags & POSE_DISTURBED != 0));
     rec
 }
 

@@ -100,6 +100,10 @@ pub const POSE_PRECISION: u16 = 1 << 3;
 /// Pose flag: the `filtered_*` values are the pose filter's (a filter is on and the pose is
 /// locked); without it they are NaN. The unprefixed values are always the raw fit.
 pub const POSE_FILTERED: u16 = 1 << 4;
+/// Pose flag: the field is disturbed — the fits' normalised residual `residual_sigma` has
+/// stayed above what the sensors' noise explains (`magtrack_physics::disturbance`): iron near
+/// the array, a gradient, a stale calibration. The pose is still the fit's, to be trusted less.
+pub const POSE_DISTURBED: u16 = 1 << 5;
 
 /// One tracked pose, on `magtrack/poses`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -147,6 +151,9 @@ pub struct Pose {
     pub sd: [f64; 15],
     /// RMS residual, nT.
     pub rms_nt: f64,
+    /// The normalised residual √(RSS/(N − p))/σ: ≈ 1 where the model explains the data (NaN
+    /// unfitted).
+    pub residual_sigma: f64,
     /// SVD anisotropy e of M⟨R⟩⁻¹ (valid with `POSE_PRECISION`).
     pub e: f64,
     /// SVD scale f of M⟨R⟩⁻¹ (valid with `POSE_PRECISION`).
@@ -238,6 +245,7 @@ impl Pose {
             euler_zxz_mrad: nan3,
             sd: [f64::NAN; 15],
             rms_nt: f64::NAN,
+            residual_sigma: f64::NAN,
             e: f64::NAN,
             f: f64::NAN,
             gaze: nan3,
@@ -312,7 +320,7 @@ mod tests {
         assert_eq!(offset_of!(Sample, field_ut), 48);
         assert_eq!(offset_of!(Sample, raw_counts), 240);
         assert_eq!(offset_of!(Sample, rate_hz), 304);
-        assert_eq!(size_of::<Pose>(), 472 + 12 * 8);
+        assert_eq!(size_of::<Pose>(), 480 + 12 * 8);
         assert_eq!(offset_of!(Pose, sample_host_utc_ns), 24);
         assert_eq!(offset_of!(Pose, iterations), 464 + 12 * 8);
         assert_eq!(size_of::<JsonMessage>(), 8 + JSON_CAPACITY);

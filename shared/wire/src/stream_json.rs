@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 
-use crate::payload::{POSE_ACQUIRED, POSE_FILTERED, POSE_GAZE, POSE_PRECISION, POSE_TWIN_SWAPPED};
+use crate::payload::{POSE_ACQUIRED, POSE_DISTURBED, POSE_FILTERED, POSE_GAZE, POSE_PRECISION, POSE_TWIN_SWAPPED};
 use crate::payload::{SAMPLE_CALIBRATED, SAMPLE_READ_ERROR, SAMPLE_REPLAY, SAMPLE_SATURATED};
 use crate::{MAX_SENSORS, Pose, Sample};
 
@@ -41,6 +41,7 @@ struct PoseOut<'a> {
     flags: u16,
     acquired: bool,
     twin_swapped: bool,
+    disturbed: bool,
     iterations: u32,
     r_mm: [Option<f64>; 3],
     r2_mm: [Option<f64>; 3],
@@ -52,6 +53,7 @@ struct PoseOut<'a> {
     euler_zxz_mrad: [Option<f64>; 3],
     sd: Vec<Option<f64>>,
     rms_nt: Option<f64>,
+    residual_sigma: Option<f64>,
     e: Option<f64>,
     f: Option<f64>,
     gaze: Option<[Option<f64>; 3]>,
@@ -95,6 +97,7 @@ pub fn pose_json(p: &Pose) -> String {
         flags: p.flags,
         acquired: p.flags & POSE_ACQUIRED != 0,
         twin_swapped: p.flags & POSE_TWIN_SWAPPED != 0,
+        disturbed: p.flags & POSE_DISTURBED != 0,
         iterations: p.iterations,
         r_mm: finite3(p.r_mm),
         r2_mm: finite3(p.r2_mm),
@@ -107,6 +110,7 @@ pub fn pose_json(p: &Pose) -> String {
         // The entries the mode fills (`Pose::sd_labels`); the unused rest of a 9-mode pose as null.
         sd: p.sd.iter().enumerate().map(|(i, v)| if i < p.sd_labels().len() { finite(*v) } else { None }).collect(),
         rms_nt: finite(p.rms_nt),
+        residual_sigma: finite(p.residual_sigma),
         e: if precision { finite(p.e) } else { None },
         f: if precision { finite(p.f) } else { None },
         gaze: gaze.then(|| finite3(p.gaze)),

@@ -3,6 +3,7 @@
 
 mod common;
 mod continuity;
+mod disturbance;
 mod filter;
 mod finite_magnets;
 mod jacobians;

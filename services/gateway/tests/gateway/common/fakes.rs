@@ -493,6 +493,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 filter: filter.clone(),
                 sensors_mm: defaults.array.sensors_mm.clone(),
                 noise_ut: Some(defaults.array.noise_ut),
+                disturbance: None,
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
         }
