@@ -16,8 +16,7 @@ use magtrack_process::Shutdown;
 #[command(version, about)]
 struct Cli {
     /// Built-in scenario (static, circular, helical, eye, calibration, refine, refine-eye,
-    /// eye-real-magnets) or a
-    /// scenario TOML file.
+    /// eye-real-magnets, eye-room) or a scenario TOML file.
     #[arg(long, default_value = "static")]
     scenario: String,
     /// Configuration TOML (sensor array, assembly, reference pose); the shipped defaults if absent.

@@ -14,6 +14,8 @@ pub mod motion;
 pub mod offline;
 /// One sample: the world, the true field per sensor, the readings.
 pub mod sampler;
+/// The room: head motion, a gradient, magnetised objects.
+pub mod room;
 /// Scenario files and presets.
 pub mod scenario;
 /// The sensor model: offsets, gains, misalignment, residuals, position errors, noise, quantisation.

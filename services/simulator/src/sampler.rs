@@ -9,6 +9,7 @@ use magtrack_physics::{Config, DualDipole, Geometry, Mat3, RealMagnets, Vec3};
 use nalgebra::Rotation3;
 
 use crate::motion::{Motion, WorldState};
+use crate::room::RoomSpec;
 use crate::scenario::{MotionSpec, Scenario, TrueField, Window};
 use crate::sensor::SensorModel;
 use crate::truth::{TRUTH_FORMAT, TruthFrame, TruthHeader, TruthPose, TruthSensor, rows};
@@ -41,6 +42,9 @@ pub struct Sampler {
     calibrated: bool,
     /// The scenario's dropouts (the motion moves the assembly at each).
     dropouts: Vec<Window>,
+    /// The room the array moves through, and the array's centre (configured), mm.
+    room: Option<RoomSpec>,
+    centre_mm: Vec3,
 }
 
 /// One sample, measured and true.
@@ -56,6 +60,9 @@ pub struct Measurement {
     /// The reading per sensor, µT, averaged: raw (A·(R·B + o_res) + o + noise) or, calibrated,
     /// R·B + o_res + noise.
     pub reading_ut: Vec<Vec3>,
+    /// The ambient field per sensor (the room's, without the magnets), µT, array frame, in a
+    /// room; empty without one (every sensor's is then `dual.b_geo_ut`).
+    pub ambient_ut: Vec<Vec3>,
 }
 
 impl Sampler {
@@ -101,6 +108,8 @@ impl Sampler {
             seed,
             calibrated,
             dropouts: scenario.faults.dropouts.clone(),
+            room: scenario.room.clone(),
+            centre_mm: geometry_centre(physics)?,
         })
     }
 
@@ -131,21 +140,35 @@ impl Sampler {
         let mut rng = self.model.noise_rng(seq);
         let mut true_sum = vec![Vec3::zeros(); k];
         let mut reading_sum = vec![Vec3::zeros(); k];
+        let mut ambient_sum = vec![Vec3::zeros(); k];
         let t0 = time_us as f64 * 1e-6;
         let mut first = None;
         for j in 0..n {
             let t = t0 + j as f64 * period_us * 1e-6 / n as f64;
             let mut state = self.motion.state(t);
-            let dual = state.dual(&self.moments_nominal_frame);
+            let mut dual = state.dual(&self.moments_nominal_frame);
             // The true frame is the true triplet's: U_true = U · to_nominal.
             state.rotation *= self.to_nominal;
-            let field = match &self.real_magnets {
-                Some(magnets) => {
-                    self.true_sensors_mm().iter().map(|s| magnets.field_ut(&dual, &state.rotation, s)).collect()
+            // In a room the ambient differs per sensor: the magnets' field alone, plus each
+            // sensor's; the truth's b_geo is the room's field at the array's centre.
+            let ambient: Vec<Vec3> = match &self.room {
+                Some(room) => {
+                    let b0 = dual.b_geo_ut;
+                    dual.b_geo_ut = room.ambient_ut(&[self.centre_mm], &self.centre_mm, &b0, t)[0];
+                    room.ambient_ut(self.dipoles.sensors_mm(), &self.centre_mm, &b0, t)
                 }
-                None => self.dipoles.predict(&dual),
+                None => vec![dual.b_geo_ut; k],
             };
-            for (s, b) in field.iter().enumerate() {
+            let magnets_only = DualDipole { b_geo_ut: Vec3::zeros(), ..dual };
+            let field: Vec<Vec3> = match &self.real_magnets {
+                Some(magnets) => {
+                    self.true_sensors_mm().iter().map(|s| magnets.field_ut(&magnets_only, &state.rotation, s)).collect()
+                }
+                None => self.dipoles.predict(&magnets_only),
+            };
+            for (s, (b, a)) in field.iter().zip(&ambient).enumerate() {
+                let b = &(b + a);
+                ambient_sum[s] += a;
                 true_sum[s] += b;
                 reading_sum[s] += self.model.reading_ut(s, b) + self.model.noise(&mut rng);
             }
@@ -160,6 +183,10 @@ impl Sampler {
             dual,
             true_field_ut: true_sum.into_iter().map(|b| b * scale).collect(),
             reading_ut: reading_sum.into_iter().map(|b| b * scale).collect(),
+            ambient_ut: match self.room {
+                Some(_) => ambient_sum.into_iter().map(|b| b * scale).collect(),
+                None => Vec::new(),
+            },
         }
     }
 
@@ -193,6 +220,12 @@ impl Sampler {
     }
 }
 
+/// The configured array's centre (the mean sensor position), mm: the room's rest position.
+fn geometry_centre(physics: &Config) -> anyhow::Result<Vec3> {
+    let geometry = physics.geometry()?;
+    Ok(geometry.sensors_mm().iter().sum::<Vec3>() / geometry.len().max(1) as f64)
+}
+
 impl Measurement {
     /// The truth line of this sample as sent with these settings.
     pub fn truth(&self, rate_hz: u16, range_ut: u16, averaging: u8, corrupted: bool) -> TruthFrame {
@@ -218,6 +251,7 @@ impl Measurement {
                 array_quaternion_wxyz: q(&self.state.array_rotation),
             },
             field_ut: self.true_field_ut.iter().map(|b| (*b).into()).collect(),
+            ambient_ut: self.ambient_ut.iter().map(|a| (*a).into()).collect(),
         }
     }
 }

@@ -7,9 +7,11 @@ use anyhow::{Context, bail};
 use magtrack_physics::Imperfection;
 use serde::{Deserialize, Serialize};
 
+use crate::room::RoomSpec;
+
 /// Names of the built-in presets, in `--scenario` order.
-pub const PRESETS: [&str; 8] =
-    ["static", "circular", "helical", "eye", "calibration", "refine", "refine-eye", "eye-real-magnets"];
+pub const PRESETS: [&str; 9] =
+    ["static", "circular", "helical", "eye", "calibration", "refine", "refine-eye", "eye-real-magnets", "eye-room"];
 
 /// The TOML text of a built-in preset.
 pub fn preset_toml(name: &str) -> Option<&'static str> {
@@ -22,6 +24,7 @@ pub fn preset_toml(name: &str) -> Option<&'static str> {
         "refine" => include_str!("../scenarios/refine.toml"),
         "refine-eye" => include_str!("../scenarios/refine-eye.toml"),
         "eye-real-magnets" => include_str!("../scenarios/eye-real-magnets.toml"),
+        "eye-room" => include_str!("../scenarios/eye-room.toml"),
         _ => return None,
     })
 }
@@ -40,6 +43,9 @@ pub struct Scenario {
     pub faults: FaultSpec,
     #[serde(default)]
     pub magnets: MagnetFieldSpec,
+    /// The room the array moves through: head motion, gradient, magnetised objects.
+    #[serde(default)]
+    pub room: Option<RoomSpec>,
 }
 
 /// `[magnets]`: how the magnets' true field is computed.
@@ -124,6 +130,9 @@ impl Scenario {
         ensure_range("sensors.residual_offset_sd_ut", s.residual_offset_sd_ut, 0.0, 100.0)?;
         ensure_range("sensors.residual_misalignment_sd_deg", s.residual_misalignment_sd_deg, 0.0, 10.0)?;
         ensure_range("sensors.position_sd_mm", s.position_sd_mm, 0.0, 5.0)?;
+        if let Some(room) = &self.room {
+            room.validate()?;
+        }
         self.magnets.m1.validate("magnets.m1")?;
         self.magnets.m2.validate("magnets.m2")?;
         let f = &self.faults;
@@ -425,6 +434,7 @@ mod tests {
             ("refine", "helical"),
             ("refine-eye", "eye"),
             ("eye-real-magnets", "eye"),
+            ("eye-room", "eye"),
         ];
         assert_eq!(kinds.map(|(name, _)| name), PRESETS);
         for (name, kind) in kinds {

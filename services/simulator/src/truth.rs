@@ -140,6 +140,10 @@ pub struct TruthFrame {
     /// True field per sensor, µT (the mean over the `averaging` conversions), at the sensor's
     /// TRUE position (the header's `position_mm + position_error_mm`), before any sensor error.
     pub field_ut: Vec<[f64; 3]>,
+    /// The ambient part of `field_ut` per sensor (the room's field, without the magnets), µT,
+    /// array frame; absent where it is uniform (`pose.b_geo_ut` at every sensor).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ambient_ut: Vec<[f64; 3]>,
 }
 
 /// The 15-parameter state and the rotations, as arrays.

@@ -6,3 +6,4 @@ mod dropout;
 mod live;
 mod offline;
 mod residuals;
+mod room;
