@@ -207,7 +207,11 @@ impl Calibration {
         let mut seen = [false; SENSORS];
         for s in &doc.sensors {
             if s.index >= SENSORS || seen[s.index] {
-                return Err(Error::Calibration(format!("sensor index {} repeated or out of 0–{}", s.index, SENSORS - 1)));
+                return Err(Error::Calibration(format!(
+                    "sensor index {} repeated or out of 0–{}",
+                    s.index,
+                    SENSORS - 1
+                )));
             }
             seen[s.index] = true;
             let m = &s.matrix;
@@ -223,8 +227,8 @@ impl Calibration {
 
     /// Parses and checks a JSON document.
     pub fn from_value(value: Value) -> crate::Result<Calibration> {
-        let doc: CalibrationDoc =
-            serde_json::from_value(value).map_err(|e| Error::Calibration(format!("not a calibration document: {e}")))?;
+        let doc: CalibrationDoc = serde_json::from_value(value)
+            .map_err(|e| Error::Calibration(format!("not a calibration document: {e}")))?;
         Calibration::from_doc(doc)
     }
 
@@ -399,7 +403,7 @@ mod tests {
             (diag(1.0, 1.0, 1.0), [0.0, 501.0, 0.0], "offset_ut: 501"),
             (diag(1.0, 1.0, 1.0), [f64::NAN, 0.0, 0.0], "not finite"),
         ] {
-            let e = Calibration::from_doc(doc(matrix, offset)).unwrap_err();
+            let e = Calibration::from_doc(doc(matrix, offset)).unwrap_err().to_string();
             assert!(e.contains("sensor 5") && e.contains(says), "{matrix:?} {offset:?}: {e}");
         }
     }

@@ -14,12 +14,12 @@ pub mod board_client;
 pub mod calibration;
 /// The command line and the process set-up.
 pub mod cli;
-/// The crate's error type.
-pub mod error;
 /// Settings.
 pub mod config;
 /// Control requests.
 pub mod control;
+/// The crate's error type.
+pub mod error;
 /// The board link's health: ok, degraded or down, and why.
 pub mod link_health;
 /// A recording read back as the samples the live stream published.
@@ -47,7 +47,7 @@ pub mod source;
 
 pub use calibration::{Calibration, CalibrationDoc, calibrate_recording};
 pub use config::{Config, SourceConfig};
-pub use error::Error;
+pub use error::{Error, Result};
 pub use offline::{RecordedSamples, recorded_samples};
 pub use refinement::RefinementDoc;
 pub use service::{LOOP_WAIT, run};

@@ -191,8 +191,8 @@ impl Refiner {
 fn check_one_calibration(segments: &[PathBuf], first: &Option<Value>) -> crate::Result<()> {
     let first = first.clone().unwrap_or(Value::Null);
     for segment in segments {
-        let reader = Reader::open(segment)
-            .map_err(|e| Error::Recording(format!("cannot read {}: {e:#}", segment.display())))?;
+        let reader =
+            Reader::open(segment).map_err(|e| Error::Recording(format!("cannot read {}: {e:#}", segment.display())))?;
         let name = segment.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         if reader.header.calibration.clone().unwrap_or(Value::Null) != first {
             return Err(Error::Recording(format!(

@@ -10,8 +10,8 @@ use magtrack_physics::{Geometry, Mat3, RefineQuality, Refinement, Vec3};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::calibration::{CalibrationDoc, FORMAT as CALIBRATION_FORMAT, SensorDoc, rfc3339};
 use crate::Error;
+use crate::calibration::{CalibrationDoc, FORMAT as CALIBRATION_FORMAT, SensorDoc, rfc3339};
 use crate::recording::Header;
 
 /// `format` of a refinement document.
@@ -174,19 +174,31 @@ impl RefinementDoc {
         let doc: RefinementDoc =
             serde_json::from_value(value).map_err(|e| Error::Refinement(format!("not a refinement document: {e}")))?;
         if doc.version != REFINEMENT_VERSION {
-            return Err(Error::Refinement(format!("version {}; this build reads version {REFINEMENT_VERSION}", doc.version)));
+            return Err(Error::Refinement(format!(
+                "version {}; this build reads version {REFINEMENT_VERSION}",
+                doc.version
+            )));
         }
         if doc.sensors.len() != doc.sensors_mm.len() {
-            return Err(Error::Refinement(format!("{} sensors corrected for {} positions", doc.sensors.len(), doc.sensors_mm.len())));
+            return Err(Error::Refinement(format!(
+                "{} sensors corrected for {} positions",
+                doc.sensors.len(),
+                doc.sensors_mm.len()
+            )));
         }
         for (i, s) in doc.sensors.iter().enumerate() {
             if s.index != i {
-                return Err(Error::Refinement(format!("sensor entry {i} has index {}; entries must be in sensor order", s.index)));
+                return Err(Error::Refinement(format!(
+                    "sensor entry {i} has index {}; entries must be in sensor order",
+                    s.index
+                )));
             }
             let m = matrix(&s.matrix);
             let finite = m.iter().chain(&s.offset_ut).chain(&s.position_mm).all(|v| v.is_finite());
             if !finite || m.determinant().abs() < 1e-6 {
-                return Err(Error::Refinement(format!("sensor {i}: matrix, offset or position not finite, or the matrix not invertible")));
+                return Err(Error::Refinement(format!(
+                    "sensor {i}: matrix, offset or position not finite, or the matrix not invertible"
+                )));
             }
         }
         Ok(doc)
@@ -258,7 +270,9 @@ impl RefinementDoc {
                 Some(s) => (matrix(&s.matrix), Vec3::from(s.offset_ut)),
                 None => (Mat3::identity(), Vec3::zeros()),
             };
-            let inverse = mb.try_inverse().ok_or_else(|| Error::Refinement(format!("sensor {k}: the board calibration is singular")))?;
+            let inverse = mb
+                .try_inverse()
+                .ok_or_else(|| Error::Refinement(format!("sensor {k}: the board calibration is singular")))?;
             let mr = matrix(&r.matrix);
             let offset = ob + inverse * Vec3::from(r.offset_ut);
             sensors.push(SensorDoc { index: k, offset_ut: [offset.x, offset.y, offset.z], matrix: rows(&(mr * mb)) });

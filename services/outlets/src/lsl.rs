@@ -308,7 +308,7 @@ mod tests {
 
     #[test]
     fn a_missing_library_is_named_with_how_to_get_one() {
-        let e = Liblsl::load("/nonexistent/liblsl.so").unwrap_err();
+        let e = Liblsl::load("/nonexistent/liblsl.so").unwrap_err().to_string();
         assert!(e.contains("/nonexistent/liblsl.so") && e.contains("pip install pylsl"), "{e}");
     }
 }

@@ -400,7 +400,9 @@ impl Lsl {
                 stream_spec(&self.source_prefix, "field", "MagneticField", s.rate_hz, field_channels(fields.len()));
             let handed = LslOutlet::open(&s.lib, &spec).and_then(|outlet| match s.pusher.field_outlet(outlet) {
                 true => Ok(()),
-                false => Err(crate::Error::Lsl("LSL: the field stream could not be handed to the pusher (its queue is full)".into())),
+                false => Err(crate::Error::Lsl(
+                    "LSL: the field stream could not be handed to the pusher (its queue is full)".into(),
+                )),
             });
             if let Err(e) = handed {
                 self.counters.samples_dropped += 1;

@@ -42,7 +42,9 @@ impl UdpTarget {
         let local: SocketAddr = if to.is_ipv4() { ([0, 0, 0, 0], 0).into() } else { ([0u16; 8], 0).into() };
         let socket = UdpSocket::bind(local).map_err(|e| Error::Udp(format!("cannot open a UDP socket: {e}")))?;
         socket.connect(to).map_err(|e| Error::Udp(format!("{}: cannot send there: {e}", self.address)))?;
-        socket.set_nonblocking(true).map_err(|e| Error::Udp(format!("cannot make the UDP socket non-blocking: {e}")))?;
+        socket
+            .set_nonblocking(true)
+            .map_err(|e| Error::Udp(format!("cannot make the UDP socket non-blocking: {e}")))?;
         Ok(socket)
     }
 
@@ -104,7 +106,7 @@ mod tests {
             std::thread::sleep(Duration::from_millis(5));
             target.send(b"x", Instant::now()).err()
         });
-        assert!(refused.unwrap().contains("nothing listens"));
+        assert!(refused.unwrap().to_string().contains("nothing listens"));
     }
 
     #[test]
@@ -112,7 +114,7 @@ mod tests {
         let mut target = UdpTarget::new("no-such-host.invalid:4242");
         let now = Instant::now();
         let first = target.send(b"x", now).unwrap_err();
-        assert!(first.contains("cannot resolve"), "{first}");
+        assert!(first.to_string().contains("cannot resolve"), "{first}");
         // Within the back-off the same error, without a new look-up.
         assert_eq!(target.send(b"x", now + Duration::from_millis(10)).unwrap_err(), first);
     }

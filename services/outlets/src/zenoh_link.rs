@@ -120,8 +120,9 @@ fn config(settings: &ZenohSettings) -> crate::Result<zenoh::Config> {
         ZenohMode::Peer => "\"peer\"",
         ZenohMode::Client => "\"client\"",
     };
-    let mut set =
-        |key: &str, value: String| c.insert_json5(key, &value).map_err(|e| Error::Zenoh(format!("zenoh {key}: {}", reason(e))));
+    let mut set = |key: &str, value: String| {
+        c.insert_json5(key, &value).map_err(|e| Error::Zenoh(format!("zenoh {key}: {}", reason(e))))
+    };
     set("mode", mode.into())?;
     if !settings.connect.is_empty() {
         set("connect/endpoints", json(&settings.connect))?;

@@ -12,10 +12,10 @@ pub mod link;
 pub mod motion;
 /// The offline mode: a scenario as a samples CSV and its truth.
 pub mod offline;
-/// One sample: the world, the true field per sensor, the readings.
-pub mod sampler;
 /// The room: head motion, a gradient, magnetised objects.
 pub mod room;
+/// One sample: the world, the true field per sensor, the readings.
+pub mod sampler;
 /// Scenario files and presets.
 pub mod scenario;
 /// The sensor model: offsets, gains, misalignment, residuals, position errors, noise, quantisation.

@@ -109,9 +109,11 @@ impl RoomSpec {
     /// Checks the ranges, the gradient's symmetry and trace, and the paths' times.
     pub fn validate(&self) -> anyhow::Result<()> {
         let h = &self.head;
-        for (what, v, hi) in
-            [("room.head.yaw_deg", h.yaw_deg, 90.0), ("room.head.pitch_deg", h.pitch_deg, 90.0), ("room.head.sway_mm", h.sway_mm, 2000.0)]
-        {
+        for (what, v, hi) in [
+            ("room.head.yaw_deg", h.yaw_deg, 90.0),
+            ("room.head.pitch_deg", h.pitch_deg, 90.0),
+            ("room.head.sway_mm", h.sway_mm, 2000.0),
+        ] {
             if !(v.is_finite() && (0.0..=hi).contains(&v)) {
                 bail!("{what} = {v}: must be a number within 0..={hi}");
             }
@@ -163,8 +165,10 @@ impl RoomSpec {
         let phase = |factor: f64| (TAU * t_s / (h.period_s * factor)).sin();
         let yaw = h.yaw_deg.to_radians() * phase(1.0);
         let pitch = h.pitch_deg.to_radians() * phase(1.37);
-        let rotation = Rotation3::from_axis_angle(&Vec3::x_axis(), yaw) * Rotation3::from_axis_angle(&Vec3::y_axis(), pitch);
-        let centre_mm = Vec3::new(0.0, h.sway_mm * phase(1.71), h.sway_mm * (TAU * t_s / (h.period_s * 2.23)).cos() - h.sway_mm);
+        let rotation =
+            Rotation3::from_axis_angle(&Vec3::x_axis(), yaw) * Rotation3::from_axis_angle(&Vec3::y_axis(), pitch);
+        let centre_mm =
+            Vec3::new(0.0, h.sway_mm * phase(1.71), h.sway_mm * (TAU * t_s / (h.period_s * 2.23)).cos() - h.sway_mm);
         HeadPose { rotation, centre_mm }
     }
 
@@ -229,10 +233,12 @@ mod tests {
 
     #[test]
     fn a_gradient_that_a_field_cannot_have_is_refused_by_name() {
-        let bad = RoomSpec { gradient_ut_per_m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], ..RoomSpec::default() };
+        let bad =
+            RoomSpec { gradient_ut_per_m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], ..RoomSpec::default() };
         let e = bad.validate().unwrap_err().to_string();
         assert!(e.contains("traceless"), "{e}");
-        let bad = RoomSpec { gradient_ut_per_m: [[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], ..RoomSpec::default() };
+        let bad =
+            RoomSpec { gradient_ut_per_m: [[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], ..RoomSpec::default() };
         assert!(bad.validate().unwrap_err().to_string().contains("symmetric"));
     }
 
@@ -240,7 +246,10 @@ mod tests {
     fn an_object_follows_its_path_and_its_field_falls_with_the_cube_of_distance() {
         let object = ObjectSpec {
             moment_mam2: [200.0, 0.0, 0.0],
-            path: vec![Waypoint { t_s: 1.0, at_mm: [1000.0, 0.0, 0.0] }, Waypoint { t_s: 3.0, at_mm: [200.0, 0.0, 0.0] }],
+            path: vec![
+                Waypoint { t_s: 1.0, at_mm: [1000.0, 0.0, 0.0] },
+                Waypoint { t_s: 3.0, at_mm: [200.0, 0.0, 0.0] },
+            ],
         };
         assert_eq!(object.at_mm(0.0), Vec3::new(1000.0, 0.0, 0.0));
         assert_eq!(object.at_mm(2.0), Vec3::new(600.0, 0.0, 0.0));

@@ -11,8 +11,8 @@ use magtrack_physics::{
     Vec3,
 };
 use magtrack_wire::control::{
-    Cancellation, ControlError, Disturbance, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest, TrackerState,
-    collect_limit_s,
+    Cancellation, ControlError, Disturbance, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest,
+    TrackerState, collect_limit_s,
 };
 use magtrack_wire::payload::{POSE_ACQUIRED, POSE_FILTERED, POSE_GAZE, POSE_LOCKED};
 use magtrack_wire::{Pose, Sample};
@@ -224,7 +224,8 @@ impl Engine {
             }
         };
         // The fits' state (lock, predictions) belongs to the old array.
-        let options = TrackerOptions { disturbance: self.options.disturbance, ..TrackerOptions::for_noise(moved.noise_ut()) };
+        let options =
+            TrackerOptions { disturbance: self.options.disturbance, ..TrackerOptions::for_noise(moved.noise_ut()) };
         self.tracker = Tracker::new(&moved, self.fit_mode(), options);
         self.options = options;
         self.geometry = moved;

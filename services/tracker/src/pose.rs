@@ -7,7 +7,8 @@ use magtrack_physics::structure::Precision;
 use magtrack_physics::{Estimate, GazeReference, Status, Vec3};
 use magtrack_wire::Pose;
 use magtrack_wire::payload::{
-    POSE_ACQUIRED, POSE_DISTURBED, POSE_GAZE, POSE_INVALID_SAMPLE, POSE_LOCKED, POSE_NO_LOCK, POSE_PRECISION, POSE_TWIN_SWAPPED,
+    POSE_ACQUIRED, POSE_DISTURBED, POSE_GAZE, POSE_INVALID_SAMPLE, POSE_LOCKED, POSE_NO_LOCK, POSE_PRECISION,
+    POSE_TWIN_SWAPPED,
 };
 
 /// The pose of a fit: `precision` is e/f against a known structure, `gaze` the reference in

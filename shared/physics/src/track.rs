@@ -410,8 +410,7 @@ impl Tracker {
         }
         self.recent_rms.push_back(est.report.rms_ut);
         let (components, parameters) = (3 * self.geometry.len(), usize::from(est.parameters));
-        est.residual_sigma =
-            normalised_residual(est.report.rms_ut, components, parameters, self.geometry.noise_ut());
+        est.residual_sigma = normalised_residual(est.report.rms_ut, components, parameters, self.geometry.noise_ut());
         est.disturbed = self.disturbance.update(est.residual_sigma, components.saturating_sub(parameters));
         self.previous = Some(est.pose);
         self.previous_at = self.current_at;

@@ -166,6 +166,11 @@ mod tests {
         pose.status = crate::payload::POSE_NO_LOCK;
         pose.sample_host_utc_ns = 0;
         let fields: Vec<String> = pose_record(&pose, 0.005, "finite").fields().map(str::to_owned).collect();
-        assert!(fields[2..5].iter().all(String::is_empty) && fields.last().unwrap().is_empty(), "{fields:?}");
+        let column = |name: &str| &fields[header.iter().position(|h| *h == name).unwrap()];
+        assert!(fields[2..5].iter().all(String::is_empty) && column("host_utc_ns").is_empty(), "{fields:?}");
+        assert_eq!((column("residual_sigma").as_str(), column("disturbed").as_str()), ("", "0"));
+        pose.flags |= crate::payload::POSE_DISTURBED;
+        let fields: Vec<String> = pose_record(&pose, 0.005, "finite").fields().map(str::to_owned).collect();
+        assert_eq!(fields.last().unwrap(), "1", "the flag holds through a lost lock");
     }
 }

@@ -322,7 +322,7 @@ mod tests {
         assert_eq!(offset_of!(Sample, rate_hz), 304);
         assert_eq!(size_of::<Pose>(), 480 + 12 * 8);
         assert_eq!(offset_of!(Pose, sample_host_utc_ns), 24);
-        assert_eq!(offset_of!(Pose, iterations), 464 + 12 * 8);
+        assert_eq!(offset_of!(Pose, iterations), 472 + 12 * 8);
         assert_eq!(size_of::<JsonMessage>(), 8 + JSON_CAPACITY);
     }
 

@@ -55,7 +55,12 @@ fn the_chair_rolled_near_is_flagged_and_the_flag_clears_when_it_has_gone() {
     );
     assert_eq!(flags(&before), 0, "flags with the head turning and swaying but no chair");
     assert!(mean_sq(&near) > 4.0, "the chair at 0.35 m raised ρ² only to {}", mean_sq(&near));
-    assert!(flags(&near) as f64 > 0.95 * near.len() as f64, "the chair near: {} flagged of {}", flags(&near), near.len());
+    assert!(
+        flags(&near) as f64 > 0.95 * near.len() as f64,
+        "the chair near: {} flagged of {}",
+        flags(&near),
+        near.len()
+    );
     assert_eq!(flags(&after), 0, "flags after the chair has gone");
 }
 

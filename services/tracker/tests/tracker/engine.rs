@@ -9,7 +9,7 @@ use magtrack_simulator::motion::Motion;
 use magtrack_simulator::{FaultSpec, MotionSpec, Scenario, Window};
 use magtrack_tracker::engine::{Engine, Outcome};
 use magtrack_wire::control::{Cancellation, Reply, TrackMode, TrackerRequest, TrackerState};
-use magtrack_wire::payload::{POSE_ACQUIRED, POSE_LOCKED, POSE_TWIN_SWAPPED};
+use magtrack_wire::payload::{POSE_ACQUIRED, POSE_DISTURBED, POSE_LOCKED, POSE_TWIN_SWAPPED};
 use magtrack_wire::{Pose, Sample};
 use nalgebra::{Rotation3, UnitQuaternion};
 use rand::SeedableRng;
@@ -247,6 +247,43 @@ fn a_real_gap_right_after_a_skip_locks_afresh() {
     let (pose, _) = engine.process(&sample, 0, || 0);
     assert_eq!(pose.status, POSE_LOCKED);
     assert!(pose.flags & POSE_ACQUIRED != 0, "the dropout after the skip is a gap: a fresh lock");
+}
+
+#[test]
+fn a_field_disturbance_is_flagged_on_the_poses_and_in_the_status_and_clears() {
+    let mut run = Run::new("eye", 200.0);
+    let mut engine = Engine::new(&run.geometry, Structure::new(run.structure), TrackMode::Full);
+    assert!(engine.disturbance().is_none(), "no pose yet");
+    let centre = run.geometry.sensors_mm().iter().sum::<Vec3>() / 8.0;
+    let mut feed = |engine: &mut Engine, n: usize, extra: &dyn Fn(&Vec3) -> Vec3| {
+        (0..n)
+            .map(|_| {
+                let (mut sample, _, _) = run.next();
+                for (b, s) in sample.field_ut.iter_mut().zip(run.geometry.sensors_mm()) {
+                    let e = extra(s);
+                    (0..3).for_each(|a| b[a] += e[a]);
+                }
+                engine.process(&sample, 0, || 0).0
+            })
+            .collect::<Vec<Pose>>()
+    };
+    let flagged = |poses: &[Pose]| poses.iter().filter(|p| p.flags & POSE_DISTURBED != 0).count();
+    let calm = feed(&mut engine, 400, &|_| Vec3::zeros());
+    assert_eq!(flagged(&calm), 0);
+    let status = engine.disturbance().unwrap();
+    assert!(!status.disturbed && status.message.is_none() && status.episodes == 0, "{status:?}");
+    assert!((0.5..2.0).contains(&status.residual_sigma), "{status:?}");
+    // Iron near the array: a 10 µT/m gradient about the array's centre (symmetric, traceless).
+    let g = Mat3::new(10.0, 0.0, 0.0, 0.0, -5.0, 0.0, 0.0, 0.0, -5.0) * 1e-3;
+    let near = feed(&mut engine, 200, &|s| g * (s - centre));
+    assert!(flagged(&near[10..]) == 190, "{} of 190 flagged", flagged(&near[10..]));
+    assert!(near[100].residual_sigma > 3.0, "ρ {}", near[100].residual_sigma);
+    let status = engine.disturbance().unwrap();
+    assert!(status.disturbed && status.episodes == 1, "{status:?}");
+    assert!(status.message.as_deref().unwrap().contains("field disturbance"), "{status:?}");
+    let gone = feed(&mut engine, 200, &|_| Vec3::zeros());
+    assert_eq!(flagged(&gone[20..]), 0, "the flag clears once the field is what the model says");
+    assert!(!engine.disturbance().unwrap().disturbed);
 }
 
 /// What one field model achieves on ten minutes of one scenario.

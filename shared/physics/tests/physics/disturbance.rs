@@ -66,25 +66,17 @@ fn false_flags(stream: &[(f64, bool)]) -> usize {
     stream.iter().filter(|(_, d)| *d).count()
 }
 
+/// The acceptance: ten minutes of an ideal room (120,000 fits a mode, ≈ 7 s), no flag.
 #[test]
-fn an_ideal_room_raises_no_flag_in_two_minutes() {
+fn an_ideal_room_raises_no_flag_in_ten_minutes() {
     for (name, mode) in [("9", rigid as fn(&Structure) -> FitMode), ("15", free)] {
-        let stream = track(mode, 120.0, Vec3::zeros(), |_| None);
+        let stream = track(mode, 600.0, Vec3::zeros(), |_| None);
         let mean_sq = stream.iter().map(|(r, _)| r * r).filter(|v| v.is_finite()).sum::<f64>() / stream.len() as f64;
-        println!("ideal room, {name} parameters: mean ρ² {mean_sq:.3}, {} flags", false_flags(&stream));
+        println!("ideal room, 10 min, {name} parameters: mean ρ² {mean_sq:.3}, {} flags", false_flags(&stream));
         // ρ² averages 1 where the model and σ are right.
-        assert!((0.9..1.1).contains(&mean_sq), "{name}: mean ρ² {mean_sq}");
+        assert!((0.95..1.05).contains(&mean_sq), "{name}: mean ρ² {mean_sq}");
         assert_eq!(false_flags(&stream), 0, "{name}: flags in an ideal room");
     }
-}
-
-/// The acceptance: ten minutes of an ideal room, no false flag.
-#[test]
-#[ignore = "ten minutes of fits (about a minute); run with --ignored"]
-fn an_ideal_room_raises_no_flag_in_ten_minutes() {
-    let stream = track(rigid, 600.0, Vec3::zeros(), |_| None);
-    println!("ideal room, 10 min: {} flags in {} poses", false_flags(&stream), stream.len());
-    assert_eq!(false_flags(&stream), 0);
 }
 
 #[test]

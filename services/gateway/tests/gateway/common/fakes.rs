@@ -606,6 +606,7 @@ pub fn pose_at(seq: u64, t: f64) -> Pose {
         euler_zxz_mrad: [800.0 + 50.0 * s, 300.0 * c, 100.0 * s],
         sd: [0.01; 15],
         rms_nt: 30.0 + 5.0 * s,
+        residual_sigma: 1.2 + 0.2 * s,
         e: 0.01,
         f: f64::NAN,
         gaze: [0.0, 0.0, 1.0],
