@@ -251,9 +251,14 @@ fn auto(
 pub(crate) fn report_axes(id: &magtrack_physics::Identification) {
     for (name, axis) in ["m1", "m2"].iter().zip(&id.axes) {
         match axis.tilt_sd_deg {
-            Some(sd) if axis.determined => {
+            Some(sd) if axis.significant => {
                 eprintln!("magtrack: {name}'s cylinder axis is {:.3}° ± {sd:.3}° from its moment", axis.tilt_deg)
             }
+            Some(sd) if axis.determined => eprintln!(
+                "magtrack: {name}'s cylinder axis is {:.3}° ± {sd:.3}° from its moment: not significant, its moment's \
+                 direction is used",
+                axis.tilt_deg
+            ),
             _ => eprintln!(
                 "magtrack: {name}'s cylinder axis is undetermined by this motion; its moment's direction is used"
             ),

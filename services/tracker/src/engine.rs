@@ -2,6 +2,8 @@
 //! control requests — mode, structure identification, gaze reference — some of which complete
 //! only after N more samples (their replies are returned when they do).
 
+use std::sync::mpsc;
+
 use magtrack_physics::filter::{FilterKind, FilterSettings, GazeFilter, PoseFilter};
 use magtrack_physics::stats::Summary;
 use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet_angles};
@@ -91,6 +93,10 @@ pub struct Engine {
     configured: Structure,
     structure: Option<Structure>,
     stability: StructureEstimator,
+    /// The auto mode's identification of the magnets' axes over its stable windows, on a thread
+    /// of its own (≈ 0.15 s of work: on the tracker's thread it skipped samples under load), and
+    /// the ⟨R⟩ it refines (its result is taken only while that is still the structure in use).
+    axes_job: Option<(mpsc::Receiver<[Vec3; 2]>, Mat3)>,
     identify: Option<Collect>,
     gaze_collect: Option<GazeCollect>,
     /// Replies of collections ended early, for `take_ended`.
@@ -124,6 +130,7 @@ impl Engine {
             configured,
             structure: None,
             stability: StructureEstimator::new(AUTO_WINDOW, AUTO_TOLERANCE),
+            axes_job: None,
             identify: None,
             gaze_collect: None,
             ended: Vec::new(),
@@ -261,8 +268,8 @@ impl Engine {
         }
         let k = sample.sensor_count as usize;
         let usable = k == self.geometry.len() && sample.all_sensors_valid();
-        let estimate = if usable {
-            let field: Vec<Vec3> = sample.field_ut[..k].iter().map(|b| Vec3::from(*b)).collect();
+        let field: Option<Vec<Vec3>> = usable.then(|| sample.field_ut[..k].iter().map(|b| Vec3::from(*b)).collect());
+        let estimate = field.as_ref().map(|field| {
             // seq and device time let the tracker see a gap in the measurement (a board dropout,
             // link losses, a restart) and lock afresh rather than warm-start from an unrelated
             // pose. Samples the tracker itself did not fit (`skipped`: its latency bound, a full
@@ -271,14 +278,12 @@ impl Engine {
             // afresh at every pose and fall further behind (a debug build: 78 poses in 40 s).
             // The time is kept all the same: the next sample's gap is judged from this one.
             let at = SampleTime { seq: sample.seq, device_time_us: sample.device_time_us };
-            Some(if skipped > 0 {
-                self.tracker.update_at_after_skipped(&field, at)
+            if skipped > 0 {
+                self.tracker.update_at_after_skipped(field, at)
             } else {
-                self.tracker.update_at(&field, at)
-            })
-        } else {
-            None
-        };
+                self.tracker.update_at(field, at)
+            }
+        });
         if let Some(e) = &estimate {
             if e.disturbed && !self.disturbed {
                 self.disturbances += 1;
@@ -296,8 +301,9 @@ impl Engine {
                 self.residual_sigma = e.residual_sigma;
             }
         }
+        self.take_identified_axes();
         let completions = match &estimate {
-            Some(e) => self.observe(e),
+            Some(e) => self.observe(e, field),
             None => Vec::new(),
         };
         self.state = match estimate.map(|e| e.status) {
@@ -312,8 +318,48 @@ impl Engine {
         (pose, completions)
     }
 
-    /// Feeds the collecting requests and the auto mode with a locked estimate.
-    fn observe(&mut self, e: &Estimate) -> Vec<Completion> {
+    /// The auto mode's identified axes, once its thread is done, if ⟨R⟩ is still the one they were
+    /// identified with (not reset, replaced or loaded meanwhile). The axes only: ⟨R⟩ stays the one
+    /// mode 9 started with, since a gaze reference may already have been taken under it (taking
+    /// the window's refined ⟨R⟩ too moved the helical run's torsion from 0.0291° to 0.0305° rms).
+    fn take_identified_axes(&mut self) {
+        let Some((job, from)) = &self.axes_job else { return };
+        match job.try_recv() {
+            Ok(axes) => {
+                if let Some(s) = self.structure
+                    && s.r == *from
+                {
+                    let identified = Structure::with_axes(s.r, axes);
+                    let [t1, t2] = identified.axis_tilts_deg();
+                    tracing::info!("auto mode: the magnets' axes identified, {t1:.2}° and {t2:.2}° from their moments");
+                    self.structure = Some(identified);
+                }
+                self.axes_job = None;
+            }
+            Err(mpsc::TryRecvError::Disconnected) => self.axes_job = None,
+            Err(mpsc::TryRecvError::Empty) => {}
+        }
+    }
+
+    /// Starts the identification of the axes over the stable windows' samples, on its thread.
+    fn identify_axes(&mut self, median: Structure) {
+        let (estimator, geometry) = (self.stability.clone(), self.geometry.clone());
+        let (done, job) = mpsc::channel();
+        let spawned = std::thread::Builder::new().name("identify-axes".into()).spawn(move || {
+            // No significant tilt, or no identification: the model's rule stays.
+            if let Some((Structure { axes_xi: Some(axes), .. }, Some(_))) = estimator.stable_identified(&geometry) {
+                let _ = done.send(axes);
+            }
+        });
+        match spawned {
+            Ok(_) => self.axes_job = Some((job, median.r)),
+            Err(e) => tracing::warn!("auto mode: no thread to identify the magnets' axes ({e}); ⟨R⟩ alone is used"),
+        }
+    }
+
+    /// Feeds the collecting requests and the auto mode with a locked estimate (and its sample's
+    /// field, which the auto mode's identification of the axes uses).
+    fn observe(&mut self, e: &Estimate, field: Option<Vec<Vec3>>) -> Vec<Completion> {
         let mut done = Vec::new();
         if e.status != Status::Locked {
             self.stability.clear();
@@ -326,12 +372,16 @@ impl Engine {
             && self.identify.is_none()
             && let Some(d) = qr(&m)
         {
-            // ⟨R⟩ only: the magnets' axes (physics::identify) take ≈0.15 s for 400 samples, which
-            // on the tracker's thread skipped 23 samples under the reliability suite's load; the
-            // live tracker takes them from a v2 document (PUT /tracker/structure) instead.
-            self.stability.push(d.r);
+            // ⟨R⟩ at once (mode 9 starts with it); the magnets' axes follow from a thread
+            // (physics::identify takes ≈ 0.15 s for 400 samples, which on the tracker's thread
+            // skipped 23 samples under the reliability suite's load).
+            match field {
+                Some(field) => self.stability.push_with_sample(d.r, &field),
+                None => self.stability.push(d.r),
+            }
             if let Some(s) = self.stability.stable() {
                 self.structure = Some(s);
+                self.identify_axes(s);
             }
         }
         if let Some(c) = &mut self.identify

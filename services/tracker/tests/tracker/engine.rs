@@ -4,7 +4,9 @@
 //! the control requests.
 
 use magtrack_physics::rotation::log_so3;
-use magtrack_physics::{Config, GazeReference, Geometry, Mat3, ModelName, RealMagnets, Structure, Vec3};
+use magtrack_physics::{
+    Config, GazeReference, Geometry, Imperfection, Mat3, ModelName, RealAssembly, RealMagnets, Structure, Vec3,
+};
 use magtrack_simulator::motion::Motion;
 use magtrack_simulator::{FaultSpec, MotionSpec, Scenario, Window};
 use magtrack_tracker::engine::{Engine, Outcome};
@@ -21,6 +23,8 @@ struct Run {
     /// The paper's disks: what the samples' field is made of.
     magnets: RealMagnets,
     structure: Mat3,
+    /// The true triplet's frame → the nominal one (I for ideal magnets).
+    to_nominal: Rotation3<f64>,
     motion: Motion,
     rng: ChaCha8Rng,
     rate_hz: f64,
@@ -48,11 +52,31 @@ impl Run {
             geometry: config.geometry().unwrap(),
             magnets: config.assembly.real_magnets().unwrap().unwrap(),
             structure,
+            to_nominal: Rotation3::identity(),
             motion,
             rng: ChaCha8Rng::seed_from_u64(9),
             rate_hz,
             seq: 0,
             noise_ut,
+        }
+    }
+
+    /// On `config`'s array, the shipped disks with `imperfections` (tilted, off strength).
+    fn with_real_magnets(scenario: &str, rate_hz: f64, config: &Config, imperfections: &[Imperfection; 2]) -> Self {
+        let nominal = config.assembly.structure().unwrap();
+        let specs = config.assembly.magnet_specs().unwrap().unwrap();
+        let real = RealAssembly::new(specs, &nominal, imperfections).unwrap();
+        let spec: MotionSpec = Scenario::preset(scenario).unwrap().motion;
+        Self {
+            geometry: config.geometry().unwrap(),
+            magnets: real.magnets,
+            structure: real.structure,
+            to_nominal: real.to_nominal,
+            motion: Motion::new(&spec, &config.reference_rigid_pose(), &nominal, 0.0, 5),
+            rng: ChaCha8Rng::seed_from_u64(9),
+            rate_hz,
+            seq: 0,
+            noise_ut: config.array.noise_ut,
         }
     }
 
@@ -65,7 +89,8 @@ impl Run {
 
     fn next_with_truth(&mut self) -> (Sample, Rotation3<f64>, magtrack_physics::DualDipole) {
         let t = self.seq as f64 / self.rate_hz;
-        let state = self.motion.state(t);
+        let mut state = self.motion.state(t);
+        state.rotation *= self.to_nominal;
         let truth = state.dual(&self.structure);
         let mut field = [[0.0; 3]; 8];
         for (k, s) in self.geometry.sensors_mm().iter().enumerate() {
@@ -461,6 +486,61 @@ fn structure_identification_and_bad_requests() {
             Outcome::Now(Reply::Error(e)) => assert!(e.field.is_some() && !e.detail.is_empty(), "{request:?}: {e:?}"),
             other => panic!("{request:?}: {other:?}"),
         }
+    }
+}
+
+/// The shipped array shrunk by half about its centroid: there a 3° tilt of the magnetisation
+/// changes the field by more than the noise (on the shipped one it does not, and the axes come out
+/// undetermined: see the physics binary's `structure::` tests).
+fn half_array() -> Config {
+    let mut config = Config::defaults();
+    let sensors = &mut config.array.sensors_mm;
+    let centroid = sensors.iter().map(|s| Vec3::from(*s)).sum::<Vec3>() / sensors.len() as f64;
+    for s in sensors.iter_mut() {
+        *s = (centroid + (Vec3::from(*s) - centroid) * 0.5).into();
+    }
+    config
+}
+
+#[test]
+fn the_auto_mode_identifies_the_magnets_axes_beside_the_tracking() {
+    let tilted = [
+        Imperfection { tilt_deg: 3.0, tilt_azimuth_deg: 30.0, strength: 1.03 },
+        Imperfection { tilt_deg: 3.0, tilt_azimuth_deg: 200.0, strength: 0.97 },
+    ];
+    let mut run = Run::with_real_magnets("helical", 200.0, &half_array(), &tilted);
+    let mut engine = Engine::new(&run.geometry, Structure::new(run.structure), TrackMode::Auto);
+    let structure = |engine: &mut Engine| match engine.request(TrackerRequest::GetStructure) {
+        Outcome::Now(Reply::Done { value }) => value,
+        other => panic!("{other:?}"),
+    };
+    let (mut nine, mut axes) = (None, None);
+    for i in 0..6000 {
+        let (sample, _, _) = run.next();
+        let (pose, _) = engine.process(&sample, 0, || 0);
+        if nine.is_none() && pose.mode == 9 {
+            nine = Some(i);
+            // Mode 9 starts with ⟨R⟩ alone; the axes come from the identification's thread.
+            assert!(structure(&mut engine)["m1_axis_xi"].is_null());
+        }
+        if nine.is_some() && structure(&mut engine)["m1_axis_xi"].is_array() {
+            axes = Some(i);
+            break;
+        }
+        if nine.is_some() {
+            // The thread's work is not the tracker's: give it a moment, as real time would.
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    }
+    let (nine, axes) = (nine.expect("auto mode never reached 9 parameters"), axes.expect("no axes identified"));
+    println!("auto mode: 9 parameters from sample {nine}, the magnets' axes from sample {axes}");
+    let doc = structure(&mut engine);
+    assert_eq!(doc["version"], 2, "{doc}");
+    let identified = Structure::from_file(&serde_json::from_value(doc.clone()).unwrap()).unwrap();
+    let tilts = identified.axis_tilts_deg();
+    println!("identified tilts {:.2}°, {:.2}° (true 3°)", tilts[0], tilts[1]);
+    for tilt in tilts {
+        assert!((tilt - 3.0).abs() < 1.0, "tilt {tilt:.2}° where the magnets have 3°: {doc}");
     }
 }
 

@@ -50,12 +50,21 @@ pub struct AxisReport {
     pub tilt_sd_deg: Option<f64>,
     /// The window's motion determined the axis.
     pub determined: bool,
+    /// Determined, and tilted from its moment by more than [`TILT_SIGNIFICANCE_SD`] standard
+    /// deviations: the identified structure uses this axis. Otherwise it keeps the field
+    /// model's rule: an ideal disk's fitted axis is noise about its moment, and using it made
+    /// the live auto mode's torsion 5 % worse (0.0291° → 0.0305° rms, helical, shipped array).
+    pub significant: bool,
 }
+
+/// How many standard deviations a tilt must exceed for the identified axis to replace the
+/// model's rule (the moment's direction for an axial magnet).
+pub const TILT_SIGNIFICANCE_SD: f64 = 3.0;
 
 /// The result of [`identify`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct Identification {
-    /// ⟨R⟩ and the axes (none when neither axis is determined: then the field model's rule).
+    /// ⟨R⟩ and the axes (none when neither axis is significant: then the field model's rule).
     pub structure: Structure,
     /// m1's axis, then m2's.
     pub axes: [AxisReport; 2],
@@ -129,14 +138,18 @@ pub fn identify(
                 tilt_deg: axis_tilt_deg(&rule_axes[m], &g.structure.column(2 * m).into()),
                 tilt_sd_deg: None,
                 determined: false,
+                significant: false,
             };
         }
-        axes[m] = fitted_axes[m];
         let (tilt, sd) = tilt_and_sd(&g, m, &report.covariance, fitted_noise_ut);
-        AxisReport { tilt_deg: tilt, tilt_sd_deg: Some(sd), determined: true }
+        let significant = tilt > TILT_SIGNIFICANCE_SD * sd;
+        if significant {
+            axes[m] = fitted_axes[m];
+        }
+        AxisReport { tilt_deg: tilt, tilt_sd_deg: Some(sd), determined: true, significant }
     });
-    let determined = reports.iter().any(|r| r.determined);
-    let structure = if determined { Structure::with_axes(g.structure, axes) } else { Structure::new(g.structure) };
+    let significant = reports.iter().any(|r| r.significant);
+    let structure = if significant { Structure::with_axes(g.structure, axes) } else { Structure::new(g.structure) };
     Ok(Identification {
         structure,
         axes: reports,

@@ -26,7 +26,7 @@ use gauge::{Gauge, Unknowns};
 use linearise::{Globals, Model, PER_SENSOR, STRUCTURE, step_pose};
 
 mod identify;
-pub use identify::{AxisReport, Identification, IdentifyOptions, identify};
+pub use identify::{AxisReport, Identification, IdentifyOptions, TILT_SIGNIFICANCE_SD, identify};
 
 /// Settings of a refinement.
 #[derive(Clone, Copy, Debug, PartialEq)]
