@@ -258,6 +258,11 @@ fn refine_recording(
             PhysicsError::Cancelled => Stopped::Cancelled,
             e => Stopped::Failed(e.to_string()),
         })?;
+    if let Some(why) = refinement.quality.unexplained() {
+        return Err(Stopped::Failed(format!(
+            "{why}. Nothing was written (`magtrack calibrate --refine {name} --force` writes it anyway)"
+        )));
+    }
     let header = recorded.header;
     let doc = RefinementDoc::new(&refinement, geometry, vec![name.to_owned()], header.device_info, header.calibration);
     let file = path.with_file_name(format!("{name}{REFINEMENT_SUFFIX}"));

@@ -44,6 +44,10 @@ pub struct CalibrateArgs {
     /// --refine keeps the sensors at their configured positions.
     #[arg(long, requires = "refine")]
     pub fixed_positions: bool,
+    /// --refine writes its document even when the model does not explain the data (residual
+    /// above 1.5 σ after the refinement: iron or a gradient the model lacks, see the message).
+    #[arg(long, requires = "refine")]
+    pub force: bool,
 }
 
 /// Whether `path` is a recording (by its first bytes).
@@ -108,6 +112,7 @@ pub fn calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
             geometry: args.geometry.clone(),
             structure: args.structure.clone(),
             fixed_positions: args.fixed_positions,
+            force: args.force,
         });
     }
     let recording = args.recording.as_ref().context("give a recording, or --refine INPUT…")?;

@@ -29,6 +29,8 @@ pub struct RefineRequest {
     pub structure: Option<PathBuf>,
     /// Keep the sensors at their configured positions.
     pub fixed_positions: bool,
+    /// Write the document even when the refinement does not explain the data.
+    pub force: bool,
 }
 
 /// A recording's header (None for a samples CSV).
@@ -111,6 +113,13 @@ pub fn run(request: &RefineRequest) -> anyhow::Result<()> {
         bail!("the recordings were made with different board calibrations; refine each calibration's recordings apart");
     }
     let doc = RefinementDoc::new(&refinement, &geometry, inputs, board.and_then(|(_, info)| info), board_calibration);
+    if let Some(why) = refinement.quality.unexplained() {
+        eprint!("{}", summary(&doc));
+        if !request.force {
+            bail!("{why}. Nothing was written to {} (--force writes it anyway)", request.out.display());
+        }
+        eprintln!("magtrack: warning: {why}; written all the same (--force)");
+    }
     let text = serde_json::to_string_pretty(&doc).context("cannot encode the refinement")?;
     write_atomically(&request.out, |w| Ok(w.write_all(text.as_bytes())?))?;
     eprint!("{}", summary(&doc));

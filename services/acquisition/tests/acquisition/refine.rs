@@ -212,6 +212,51 @@ fn a_recording_is_refined_in_the_background_and_installed() {
     drop(sim);
 }
 
+/// A session the uniform model cannot explain — the `refine` board's helical motion through the
+/// `eye-room` preset's room, recorded while its steel chair stands 0.25 m from the array — fails
+/// the job, naming the residual and the likely causes, and writes no document.
+#[test]
+fn a_session_the_room_leaves_unexplained_fails_the_job_and_writes_nothing() {
+    let ns = namespace("refine-room");
+    let dir = tempdir();
+    let truth = dir.path().join("truth.jsonl");
+    let sim = simulator("refine", 10.0, 6, Some(&truth), None, |s| {
+        s.sensors.board_seed = Some(21);
+        let mut room = magtrack_simulator::Scenario::preset("eye-room").unwrap().room.unwrap();
+        // The chair a little nearer than the preset's 0.35 m (0.25 m): the job's window is
+        // shorter than the CLI test's, and a short window lets the offsets absorb more of it.
+        for w in &mut room.objects[0].path {
+            if w.at_mm[1] < 1000.0 {
+                w.at_mm = [0.0, 240.0, -80.0];
+            }
+        }
+        s.room = Some(room);
+    });
+    let started = Instant::now();
+    let ipc = Ipc::new(&ns);
+    let _acq = Acquisition::spawn(&ns, &["--device", &path_str(sim.device()), "--recordings", &path_str(dir.path())]);
+    ipc.wait_status(Duration::from_secs(10), |s| s.connected).expect("connected");
+    // The board's factory calibration, as in the session above: the room is all that is left.
+    done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: true_calibration(&truth) }));
+    // The chair is at 0.35 m from 20 s to 40 s of device time (×10: 2 s to 4 s from the start).
+    std::thread::sleep(Duration::from_millis(2200).saturating_sub(started.elapsed()));
+    done(ipc.call(&AcquisitionRequest::RecordingStart { name: Some("room.mtrec".into()) }));
+    std::thread::sleep(Duration::from_millis(1600));
+    done(ipc.call(&AcquisitionRequest::RecordingStop));
+    done(ipc.call(&start("room.mtrec")));
+    let (failed, _) = wait_ended(&ipc, Duration::from_secs(120));
+    assert_eq!(failed.state, RefineJobState::Failed, "{failed:?}");
+    let why = failed.error.unwrap();
+    eprintln!("refine, in the room: {why}");
+    assert!(why.contains("does not explain the data") && why.contains("σ of residual is left"), "{why}");
+    assert!(why.contains("iron") && why.contains("--force"), "{why}");
+    assert!(failed.refinement.is_none() && failed.file.is_none(), "nothing is offered to install");
+    assert!(!dir.path().join("room.mtrec.refinement.json").exists(), "nothing is written");
+    let e = error(ipc.call(&AcquisitionRequest::RefineInstall { refinement: None }));
+    assert_eq!(e.kind, ErrorKind::Conflict, "the failed job left nothing to install");
+    drop(sim);
+}
+
 #[test]
 fn recordings_hold_the_configured_array() {
     let ns = namespace("refine-geometry");

@@ -225,3 +225,39 @@ fn bad_inputs_are_refused_and_nothing_is_written() {
     let out = magtrack(&["calibrate", "--refine", csv.to_str().unwrap()]);
     assert!(!out.status.success());
 }
+
+/// A refinement on a session the uniform model cannot explain — the `refine` motion through the
+/// `eye-room` preset's room (a 2 µT/m gradient, head turns and sway, a steel chair rolled to
+/// 0.35 m at 20 s) — is refused, naming the residual, and writes nothing; `--force` writes it.
+#[test]
+fn a_refinement_the_room_leaves_unexplained_is_refused_unless_forced() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut scenario = Scenario::preset("refine").unwrap();
+    scenario.room = Scenario::preset("eye-room").unwrap().room;
+    scenario.sensors.board_seed = Some(BOARD_SEED);
+    let csv = dir.path().join("room.csv");
+    run_offline(&SimConfig { seed: 5, ..SimConfig::new(scenario) }, 200, 8000, &csv).unwrap();
+    let doc = dir.path().join("refinement.json");
+    let refine = |force: bool| {
+        let mut args = vec!["calibrate", "--refine", csv.to_str().unwrap(), "--out", doc.to_str().unwrap()];
+        if force {
+            args.push("--force");
+        }
+        let out = magtrack(&args);
+        (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (ok, stderr) = refine(false);
+    eprintln!("{stderr}");
+    assert!(!ok, "{stderr}");
+    assert!(stderr.contains("does not explain the data") && stderr.contains("σ of residual is left"), "{stderr}");
+    assert!(stderr.contains("iron") && stderr.contains("--force writes it anyway"), "{stderr}");
+    assert!(!doc.exists(), "nothing written without --force");
+    let (ok, stderr) = refine(true);
+    assert!(ok, "{stderr}");
+    assert!(stderr.contains("warning: the refinement does not explain the data"), "{stderr}");
+    let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&doc).unwrap()).unwrap();
+    let q = &written["quality"];
+    let sigma = q["fitted_noise_ut"].as_f64().unwrap() / q["noise_ut"].as_f64().unwrap();
+    eprintln!("the room's session: {sigma:.2} σ left after the refinement");
+    assert!(sigma > magtrack_physics::EXPLAINED_RESIDUAL_SIGMA, "{q}");
+}

@@ -147,6 +147,36 @@ pub struct RefineQuality {
     pub positions_refined: bool,
 }
 
+/// The most residual, in σ per degree of freedom (`fitted_noise_ut / noise_ut`, 1 when the model
+/// explains the data to the noise), a refinement may leave and still be taken: above it the data
+/// hold a field the model lacks, and corrections fitted to it would move that error into the
+/// board's calibration (a chair near the array: 5 σ left, reported as a success, 0.5° after).
+pub const EXPLAINED_RESIDUAL_SIGMA: f64 = 1.5;
+
+impl RefineQuality {
+    /// The residual left, σ per degree of freedom.
+    pub fn residual_sigma(&self) -> f64 {
+        self.fitted_noise_ut / self.noise_ut
+    }
+
+    /// Why this refinement does not explain its data (its residual above
+    /// [`EXPLAINED_RESIDUAL_SIGMA`]), or `None` when it does.
+    pub fn unexplained(&self) -> Option<String> {
+        let sigma = self.residual_sigma();
+        (sigma.is_nan() || sigma > EXPLAINED_RESIDUAL_SIGMA).then(|| {
+            format!(
+                "the refinement does not explain the data: {sigma:.1} σ of residual is left ({:.0} nT RMS, σ = {:.0} nT; \
+                 at most {EXPLAINED_RESIDUAL_SIGMA} σ is taken). The field holds something the model lacks: iron or a \
+                 magnetised object near the array, an ambient gradient the head moved through, magnets off their \
+                 nominal axes, or a configuration (array, magnets) that is not this board's; record the session again \
+                 away from iron and moving objects",
+                self.rms_after_ut * 1e3,
+                self.noise_ut * 1e3
+            )
+        })
+    }
+}
+
 impl Refinement {
     /// The per-sensor corrections, in sensor order.
     pub fn corrections(&self) -> Vec<SensorCorrection> {
