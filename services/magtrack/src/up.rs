@@ -84,6 +84,7 @@ pub struct TrackerSection {
     pub mode: String,
     pub structure: String,
     pub disturbance_sigma: f64,
+    pub ambient: String,
 }
 
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -137,7 +138,7 @@ impl Default for AcquisitionSection {
 
 impl Default for TrackerSection {
     fn default() -> Self {
-        Self { mode: "auto".into(), structure: String::new(), disturbance_sigma: 0.0 }
+        Self { mode: "auto".into(), structure: String::new(), disturbance_sigma: 0.0, ambient: "auto".into() }
     }
 }
 
@@ -186,6 +187,9 @@ impl UpConfig {
         }
         if let Err(e) = config.tracker.mode.parse::<magtrack_wire::control::TrackMode>() {
             bail!("tracker.mode = {}", e.detail);
+        }
+        if let Err(e) = config.tracker.ambient.parse::<magtrack_physics::AmbientModel>() {
+            bail!("tracker.ambient = {e}");
         }
         if !(config.board.speed.is_finite() && config.board.speed > 0.0) {
             bail!("board.speed = {}; must be a positive number", config.board.speed);
@@ -273,6 +277,7 @@ impl UpConfig {
         if self.tracker.disturbance_sigma != 0.0 {
             args.extend(["--disturbance-sigma".into(), self.tracker.disturbance_sigma.to_string()]);
         }
+        args.extend(["--ambient".into(), self.tracker.ambient.clone()]);
         geometry(&mut args);
         out.push(("tracker", args));
         // The outlets read their table of the same file (none: every outlet off).
@@ -710,6 +715,17 @@ mod tests {
         .unwrap();
         assert!(config.run_dir.is_absolute(), "{}", config.run_dir.display());
         assert!(config.run_dir.ends_with("ns1"), "{}", config.run_dir.display());
+    }
+
+    #[test]
+    fn an_unknown_ambient_model_is_named_with_the_allowed_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("magtrack.toml");
+        std::fs::write(&file, "[tracker]\nambient = \"flat\"\n").unwrap();
+        let args =
+            UpArgs { config: Some(file), device: None, scenario: None, listen: None, namespace: None, speed: None };
+        let e = UpConfig::load(&args).unwrap_err().to_string();
+        assert!(e.contains("tracker.ambient") && e.contains("\"flat\"") && e.contains("\"auto\""), "{e}");
     }
 
     #[test]

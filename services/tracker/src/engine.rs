@@ -9,8 +9,8 @@ use magtrack_physics::stats::Summary;
 use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet_angles};
 use magtrack_physics::track::SampleTime;
 use magtrack_physics::{
-    DisturbanceOptions, Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker, TrackerOptions,
-    Vec3,
+    AmbientModel, DisturbanceOptions, Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker,
+    TrackerOptions, Vec3,
 };
 use magtrack_wire::control::{
     Cancellation, ControlError, Disturbance, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest,
@@ -154,6 +154,13 @@ impl Engine {
         self
     }
 
+    /// The engine with the fits assuming `ambient` ([`magtrack_physics::ambient`]).
+    pub fn with_ambient(mut self, ambient: AmbientModel) -> Self {
+        self.options.ambient = ambient;
+        self.tracker.set_ambient(ambient);
+        self
+    }
+
     /// The field-disturbance state (null before the first locked pose).
     pub fn disturbance(&self) -> Option<Disturbance> {
         self.residual_sigma.is_finite().then(|| {
@@ -231,8 +238,11 @@ impl Engine {
             }
         };
         // The fits' state (lock, predictions) belongs to the old array.
-        let options =
-            TrackerOptions { disturbance: self.options.disturbance, ..TrackerOptions::for_noise(moved.noise_ut()) };
+        let options = TrackerOptions {
+            disturbance: self.options.disturbance,
+            ambient: self.options.ambient,
+            ..TrackerOptions::for_noise(moved.noise_ut())
+        };
         self.tracker = Tracker::new(&moved, self.fit_mode(), options);
         self.options = options;
         self.geometry = moved;

@@ -15,7 +15,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use magtrack_physics::{Config as PhysicsConfig, DisturbanceOptions, Structure};
+use magtrack_physics::{AmbientModel, Config as PhysicsConfig, DisturbanceOptions, Structure};
 use magtrack_process::Shutdown;
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerStatus};
@@ -55,6 +55,14 @@ pub struct Config {
     /// 9-parameter fits of 8 sensors, 1.47 σ for 15).
     #[arg(long, default_value_t = 0.0, value_parser = parse_disturbance_sigma)]
     pub disturbance_sigma: f64,
+    /// The ambient field the fits assume: uniform (the paper's), gradient (plus a first-order
+    /// gradient estimated over the last 0.1 s), or auto (the gradient where the data need it).
+    #[arg(long, default_value = "auto", value_parser = parse_ambient)]
+    pub ambient: AmbientModel,
+}
+
+fn parse_ambient(text: &str) -> Result<AmbientModel, String> {
+    text.parse()
 }
 
 fn parse_disturbance_sigma(text: &str) -> Result<f64, String> {
@@ -93,7 +101,8 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             threshold_sigma: (config.disturbance_sigma > 0.0).then_some(config.disturbance_sigma),
             ..DisturbanceOptions::default()
         };
-        let mut engine = Engine::new(&geometry, configured, config.mode).with_disturbance(disturbance);
+        let mut engine =
+            Engine::new(&geometry, configured, config.mode).with_disturbance(disturbance).with_ambient(config.ambient);
         if let Some(path) = &config.structure {
             let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
             let value: serde_json::Value =

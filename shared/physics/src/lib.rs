@@ -8,6 +8,8 @@
 //! Units at this API are the paper's: positions in mm, fields in µT, moments in mA·m²,
 //! angles in rad unless a name says otherwise.
 
+/// The ambient field beyond uniform: a gradient estimated over the stream.
+pub mod ambient;
 pub mod calibration;
 pub mod config;
 pub mod cylinder;
@@ -31,6 +33,7 @@ pub mod structure;
 pub mod track;
 pub mod uncertainty;
 
+pub use ambient::{AmbientModel, GradientEstimator};
 pub use config::{Assembly, Config, ReferencePose, SensorArray};
 pub use disturbance::{DisturbanceDetector, DisturbanceOptions};
 pub use error::Error;

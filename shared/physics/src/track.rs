@@ -24,8 +24,9 @@ use std::collections::VecDeque;
 
 use nalgebra::{Rotation3, SVector};
 
+use crate::ambient::{AmbientModel, DEFAULT_WINDOW_S, GradientEstimator};
 use crate::disturbance::{DisturbanceDetector, DisturbanceOptions, normalised_residual};
-use crate::fit::{Fit15, FitOptions, FitReport, fit9, fit15, swapped_labels};
+use crate::fit::{Fit15, FitOptions, FitReport, fit9, fit15, jacobian9, jacobian15, swapped_labels};
 use crate::lock::{LockOptions, Locker};
 use crate::model::{DualDipole, Geometry, RigidPose};
 use crate::rotation::nearest_rotation;
@@ -134,6 +135,10 @@ pub struct TrackerOptions {
     pub lock: LockOptions,
     /// Settings of the disturbance flag.
     pub disturbance: DisturbanceOptions,
+    /// The ambient field the fits assume ([`crate::ambient`]).
+    pub ambient: AmbientModel,
+    /// `Gradient`: the forgetting time of its estimate, s.
+    pub ambient_window_s: f64,
 }
 
 impl TrackerOptions {
@@ -151,6 +156,8 @@ impl TrackerOptions {
             fit: FitOptions::default(),
             lock: LockOptions::for_noise(noise_ut),
             disturbance: DisturbanceOptions::default(),
+            ambient: AmbientModel::Auto,
+            ambient_window_s: DEFAULT_WINDOW_S,
         }
     }
 }
@@ -182,6 +189,9 @@ pub struct Estimate {
     /// The residual has stayed above what the noise explains (`disturbance`): the field is not
     /// what the model describes (iron near the array, a gradient, calibration, the magnets).
     pub disturbed: bool,
+    /// The ambient gradient taken out of the sample before its fit, µT/m, array frame (`None`:
+    /// the uniform model, or `auto` while the data need none).
+    pub gradient_ut_per_m: Option<Mat3>,
 }
 
 /// The tracking state machine over a stream of samples.
@@ -200,6 +210,9 @@ pub struct Tracker {
     recent_rms: VecDeque<f64>,
     lock_losses: u64,
     disturbance: DisturbanceDetector,
+    /// The ambient gradient's estimate (`Gradient`, `Auto`): the room's, kept across a change
+    /// of mode and a relock, forgotten at a sample that could not be locked.
+    gradient: Option<GradientEstimator>,
 }
 
 impl Tracker {
@@ -217,6 +230,29 @@ impl Tracker {
             recent_rms: VecDeque::with_capacity(options.history),
             lock_losses: 0,
             disturbance: DisturbanceDetector::new(options.disturbance),
+            gradient: Self::gradient_estimator(geometry, &options),
+        }
+    }
+
+    fn gradient_estimator(geometry: &Geometry, options: &TrackerOptions) -> Option<GradientEstimator> {
+        let auto = match options.ambient {
+            AmbientModel::Uniform => return None,
+            AmbientModel::Gradient => false,
+            AmbientModel::Auto => true,
+        };
+        Some(GradientEstimator::new(geometry.sensors_mm(), geometry.noise_ut(), options.ambient_window_s, auto))
+    }
+
+    /// The ambient model in use.
+    pub fn ambient(&self) -> AmbientModel {
+        self.options.ambient
+    }
+
+    /// Changes the ambient model (a new gradient estimate starts from zero).
+    pub fn set_ambient(&mut self, ambient: AmbientModel) {
+        if ambient != self.options.ambient {
+            self.options.ambient = ambient;
+            self.gradient = Self::gradient_estimator(&self.geometry, &self.options);
         }
     }
 
@@ -272,6 +308,33 @@ impl Tracker {
         if self.geometry.check_sample(sample).is_err() {
             return self.unfitted(Status::InvalidSample, sample);
         }
+        let Some(gradient) = &self.gradient else { return self.track_valid(sample, at, gap_rule) };
+        let corrected = gradient.correct(sample, self.geometry.sensors_mm());
+        let mut est = self.track_valid(&corrected, at, gap_rule);
+        if est.status == Status::Locked {
+            let (predicted, jacobian) = match self.mode {
+                FitMode::Full15 => (self.geometry.predict(&est.pose), jacobian15(&self.geometry, &est.pose)),
+                FitMode::Rigid9(s) => {
+                    let rigid = RigidPose { r_mm: est.pose.r_mm, b_geo_ut: est.pose.b_geo_ut, rotation: est.rotation };
+                    (self.geometry.predict_rigid(&s, &rigid), jacobian9(&self.geometry, &s, &rigid))
+                }
+            };
+            let residual = nalgebra::DVector::from_iterator(
+                3 * corrected.len(),
+                corrected.iter().zip(&predicted).flat_map(|(b, p)| (b - p).iter().copied().collect::<Vec<_>>()),
+            );
+            if let Some(g) = &mut self.gradient {
+                g.observe(&residual, &jacobian, at.map(|a| a.device_time_us));
+            }
+        } else if let Some(g) = &mut self.gradient {
+            g.reset();
+        }
+        est.gradient_ut_per_m = self.gradient.as_ref().and_then(GradientEstimator::applied_ut_per_m);
+        est
+    }
+
+    /// [`Tracker::track`] of a valid sample (the gradient, if any, taken out).
+    fn track_valid(&mut self, sample: &[Vec3], at: Option<SampleTime>, gap_rule: bool) -> Estimate {
         if field_spread_ut(sample) < self.options.min_magnet_field_ut {
             self.reset();
             return self.unfitted(Status::NoLock, sample);
@@ -430,6 +493,7 @@ impl Tracker {
             std9: None,
             residual_sigma: f64::NAN,
             disturbed: self.disturbance.disturbed(),
+            gradient_ut_per_m: None,
         }
     }
 
@@ -488,6 +552,7 @@ impl Tracker {
             std9: None,
             residual_sigma: f64::NAN,
             disturbed: self.disturbance.disturbed(),
+            gradient_ut_per_m: None,
         }
     }
 }

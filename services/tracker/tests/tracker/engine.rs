@@ -3,6 +3,7 @@
 //! lock, accuracy against the ground truth, torsion, the finite model against point dipoles, and
 //! the control requests.
 
+use magtrack_physics::model::dipole_field;
 use magtrack_physics::rotation::log_so3;
 use magtrack_physics::{
     Config, GazeReference, Geometry, Imperfection, Mat3, ModelName, RealAssembly, RealMagnets, Structure, Vec3,
@@ -298,9 +299,11 @@ fn a_field_disturbance_is_flagged_on_the_poses_and_in_the_status_and_clears() {
     let status = engine.disturbance().unwrap();
     assert!(!status.disturbed && status.message.is_none() && status.episodes == 0, "{status:?}");
     assert!((0.5..2.0).contains(&status.residual_sigma), "{status:?}");
-    // Iron near the array: a 10 µT/m gradient about the array's centre (symmetric, traceless).
-    let g = Mat3::new(10.0, 0.0, 0.0, 0.0, -5.0, 0.0, 0.0, 0.0, -5.0) * 1e-3;
-    let near = feed(&mut engine, 200, &|s| g * (s - centre));
+    // Iron near the array: a steel chair's induced dipole (0.2 A·m²) 0.15 m from its centre,
+    // whose field curves across the array (a first-order gradient alone the ambient model
+    // takes out: see the simulator's room tests).
+    let iron_mm = centre + Vec3::new(0.0, 150.0, 0.0);
+    let near = feed(&mut engine, 200, &|s| dipole_field(&Vec3::new(0.0, 120.0, 160.0), &(s - iron_mm)));
     assert!(flagged(&near[10..]) == 190, "{} of 190 flagged", flagged(&near[10..]));
     assert!(near[100].residual_sigma > 3.0, "ρ {}", near[100].residual_sigma);
     let status = engine.disturbance().unwrap();

@@ -241,6 +241,10 @@ fn starting_poses(
 ) -> Result<(Structure, Vec<Vec<Vec3>>, Vec<RigidPose>), Error> {
     let mut options = TrackerOptions::for_noise(geometry.noise_ut());
     options.uncertainties = false;
+    // The refinement's model has a uniform ambient field: a gradient constant in the array's
+    // frame is the same as per-sensor offsets G·s_k, which are its unknowns (taken out of the
+    // starting poses, the offsets came out wrong: 22 of 24 within 3 sd fell below).
+    options.ambient = crate::ambient::AmbientModel::Uniform;
     let passes = if structure.is_some() { 1 } else { 2 };
     let mut done = 0;
     let mut tick = |done: &mut usize| -> Result<(), Error> {
