@@ -1,15 +1,17 @@
 //! Benchmarks of the hot paths: the warm 9- and 15-parameter fits (as in tracking: the previous
 //! output, ≈1° and ≈0.1 mm away, is the guess for a noisy sample of the real disks' exact field)
 //! with the finite-magnet model (the default) and with point dipoles, the 9-parameter fit with
-//! identified axes (real magnets, 3° off their moments), the first-point lock, and the structure's
-//! identification (⟨R⟩ and the axes) over a 400-sample window.
+//! identified axes (real magnets, 3° off their moments), the first-point lock, the structure's
+//! identification (⟨R⟩ and the axes) over a 400-sample window, and one tracked sample of a slow
+//! turn with the uniform ambient model against the gradient's (its estimate's update included).
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use magtrack_physics::rotation::exp_so3;
 use magtrack_physics::{
-    Config, DualDipole, FitOptions, LockOptions, Locker, ModelName, RigidPose, Solver, Vec3, fit9, fit15,
+    AmbientModel, Config, DualDipole, FitMode, FitOptions, LockOptions, Locker, ModelName, RigidPose, Solver, Tracker,
+    TrackerOptions, Vec3, fit9, fit15,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -124,6 +126,37 @@ fn benches(c: &mut Criterion) {
             black_box(magtrack_physics::identify(&geometry, &window, &structure, &options_id, &mut |_| true).unwrap())
         })
     });
+    // A slow turn (0.2° a sample), tracked back and forth so that every sample continues the track.
+    let magnets = config.assembly.real_magnets().unwrap().unwrap();
+    let reference = config.reference_rigid_pose();
+    let turn: Vec<Vec<Vec3>> = (0..512)
+        .map(|t| {
+            let pose = RigidPose {
+                rotation: exp_so3(&(Vec3::new(0.1, 0.2, 1.0).normalize() * (t as f64 * 0.2f64.to_radians())))
+                    * reference.rotation,
+                ..reference
+            };
+            let dual = pose.to_dual(&structure.r);
+            geometry
+                .sensors_mm()
+                .iter()
+                .map(|s| magnets.field_ut(&dual, &pose.rotation, s) + gaussian(&mut rng) * geometry.noise_ut())
+                .collect()
+        })
+        .collect();
+    for ambient in [AmbientModel::Uniform, AmbientModel::Gradient] {
+        let options =
+            TrackerOptions { ambient, uncertainties: false, ..TrackerOptions::for_noise(geometry.noise_ut()) };
+        let mut tracker = Tracker::new(&geometry, FitMode::Rigid9(structure), options);
+        let mut step = 0usize;
+        c.bench_function(&format!("track9_{}", ambient.as_str()), |b| {
+            b.iter(|| {
+                step = (step + 1) % (2 * turn.len() - 2);
+                let k = if step < turn.len() { step } else { 2 * turn.len() - 2 - step };
+                black_box(tracker.update(&turn[k]))
+            })
+        });
+    }
     let locker = Locker::new(&geometry, LockOptions::for_noise(geometry.noise_ut()));
     c.bench_function("first_point_lock", |b| {
         b.iter(|| {
