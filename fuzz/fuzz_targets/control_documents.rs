@@ -183,7 +183,7 @@ fn acquisition_request(value: Value) {
             }
         }
         AcquisitionRequest::RefineStart { recording, .. } => assert_recording_name(recording, 128),
-        AcquisitionRequest::CalibrationLoad { calibration: doc } => calibration(doc.clone()),
+        AcquisitionRequest::CalibrationLoad { calibration: doc, .. } => calibration(doc.clone()),
         _ => {}
     }
     assert_relayed(&r, AcquisitionRequest::validate);

@@ -41,7 +41,7 @@ if [ -x "$venv/bin/python" ] && "$venv/bin/python" -c "import iceoryx2" 2>/dev/n
   export LSLAPICFG="$work/lsl_api.cfg"
   MAGTRACK_LIBLSL="$("$venv/bin/python" -c 'import os, pylsl; print(os.path.join(os.path.dirname(pylsl.__file__), "lib", "liblsl.so"))' 2>/dev/null || true)"
   export MAGTRACK_LIBLSL
-  (cd "$work" && exec "$root/target/debug/magtrack" up --namespace "$ns" --listen 127.0.0.1:0 >"$work/up.out" 2>"$work/up.err") &
+  (cd "$work" && XDG_STATE_HOME="$work/state" exec "$root/target/debug/magtrack" up --namespace "$ns" --listen 127.0.0.1:0 >"$work/up.out" 2>"$work/up.err") &
   up_pid=$!
   trap 'kill -INT $up_pid 2>/dev/null || true; wait $up_pid 2>/dev/null || true' EXIT
   if out="$(cd tests/external && "$venv/bin/python" iox_subscriber.py "$ns" --count 400 --timeout 40)"; then
@@ -140,7 +140,7 @@ PY
   # end from the page, a second one cancelled.
   if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null; then
     work="$(mktemp -d)"
-    (cd "$work" && exec "$root/target/debug/magtrack" up --namespace "ext-cal-$$" --listen 127.0.0.1:0 --scenario calibration --speed 4 \
+    (cd "$work" && XDG_STATE_HOME="$work/state" exec "$root/target/debug/magtrack" up --namespace "ext-cal-$$" --listen 127.0.0.1:0 --scenario calibration --speed 4 \
       >"$work/up.out" 2>"$work/up.err") &
     up_pid=$!
     trap 'kill -INT $up_pid 2>/dev/null || true; wait $up_pid 2>/dev/null || true' EXIT

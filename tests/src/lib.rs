@@ -36,6 +36,8 @@ fn command(name: &str, args: &[&str], namespace: &str, dir: &Path) -> Command {
         .args(args)
         .current_dir(dir)
         .env("MAGTRACK_NAMESPACE", namespace)
+        // The saved state of `magtrack up` (its default folder) stays in the test's folder.
+        .env("XDG_STATE_HOME", dir.join("state"))
         .env("RUST_LOG", "warn")
         .env("NO_COLOR", "1")
         .stdin(Stdio::null())
@@ -134,4 +136,27 @@ pub fn stop(child: &mut Child) -> bool {
     let _ = child.kill();
     let _ = child.wait();
     false
+}
+
+/// One HTTP/1.1 request to the gateway at `addr`: (status code, body).
+pub fn http(addr: &str, method: &str, path: &str, token: &str, body: &str) -> Option<(u16, String)> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\n\
+         Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    )
+    .ok()?;
+    let mut response = String::new();
+    s.read_to_string(&mut response).ok()?;
+    let code = response.split_whitespace().nth(1)?.parse().ok()?;
+    Some((code, response.split_once("\r\n\r\n").map_or("", |(_, b)| b).to_owned()))
+}
+
+/// A free loopback port (for a gateway that must come back on the same one).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }

@@ -144,6 +144,11 @@ pub struct CalibrationDoc {
     /// Quality figures (absent for hand-made documents).
     #[serde(default)]
     pub quality: Option<Quality>,
+    /// The board this calibration is of: its serial number (16 hex digits, as its status'
+    /// `device_info` says it), stamped when the calibration is put in effect with the board
+    /// connected. Absent: of no board in particular (an older or hand-made document).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub board_serial: Option<String>,
 }
 
 fn rows(m: &Mat3) -> [[f64; 3]; 3] {
@@ -173,12 +178,13 @@ impl CalibrationDoc {
                 scale_ut: fit.scale_ut,
                 samples: fit.samples,
             }),
+            board_serial: None,
         }
     }
 
     /// The summary the status carries.
     pub fn summary(&self) -> Value {
-        serde_json::json!({"created_utc": self.created_utc, "quality": self.quality})
+        serde_json::json!({"created_utc": self.created_utc, "quality": self.quality, "board_serial": self.board_serial})
     }
 }
 
@@ -344,6 +350,7 @@ mod tests {
                 })
                 .collect(),
             quality: None,
+            board_serial: None,
         };
         let cal = Calibration::from_doc(doc.clone()).unwrap();
         assert_eq!(cal.apply(3, [2.0, 1.0, 1.0]), [2.0, 1.0, 1.0]);
@@ -384,6 +391,7 @@ mod tests {
                 })
                 .collect(),
             quality: None,
+            board_serial: None,
         };
         let diag = |a: f64, b: f64, c: f64| [[a, 0.0, 0.0], [0.0, b, 0.0], [0.0, 0.0, c]];
         // At the limits: accepted.

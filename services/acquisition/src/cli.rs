@@ -40,13 +40,13 @@ struct Cli {
     #[arg(long)]
     geometry: Option<PathBuf>,
     /// Sample rate, Sa/s (1–200).
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = DEFAULT_RATE_HZ)]
     rate: u16,
     /// Field range, ±µT (200 or 500). The paper's application uses the smaller, finer one.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = DEFAULT_RANGE_UT)]
     range: u16,
     /// On-board averaging (1, 2, 4, 8, 16).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = DEFAULT_FILTER)]
     filter: u8,
     /// Do not start streaming at connection.
     #[arg(long)]
@@ -54,7 +54,19 @@ struct Cli {
     /// Service namespace (default: $MAGTRACK_NAMESPACE, else none).
     #[arg(long)]
     namespace: Option<String>,
+    /// State folder: the board settings and the calibration changed at run time are saved there
+    /// as they change and restored at start, over --rate, --range, --filter and --calibration
+    /// (default: none, nothing saved; ignored with --replay, whose recording says both).
+    #[arg(long)]
+    state: Option<PathBuf>,
 }
+
+/// `--rate`'s default, Sa/s.
+pub const DEFAULT_RATE_HZ: u16 = 200;
+/// `--range`'s default, ±µT.
+pub const DEFAULT_RANGE_UT: u16 = 200;
+/// `--filter`'s default.
+pub const DEFAULT_FILTER: u8 = 1;
 
 fn config_from(cli: Cli) -> anyhow::Result<Config> {
     let raw = RawConfig { rate_hz: cli.rate, range_ut: cli.range, averaging: cli.filter, streaming: !cli.no_stream };
@@ -81,6 +93,7 @@ fn config_from(cli: Cli) -> anyhow::Result<Config> {
         calibration: cli.calibration,
         min_free_bytes: cli.min_free_mb.saturating_mul(crate::recorder::BYTES_PER_MB),
         board,
+        state: cli.state,
     })
 }
 

@@ -39,6 +39,8 @@ pub struct Config {
     /// The sensor array (and assembly) the board is: written into every recording's header,
     /// and the geometry a self-calibration refines on.
     pub geometry: magtrack_physics::Config,
+    /// The state folder: settings changed at run time are saved there and restored at start.
+    pub state: Option<PathBuf>,
 }
 
 impl Config {
@@ -52,6 +54,7 @@ impl Config {
             min_free_bytes: DEFAULT_MIN_FREE_MB * crate::recorder::BYTES_PER_MB,
             board: default_board(),
             geometry: magtrack_physics::Config::defaults(),
+            state: None,
         }
     }
 }

@@ -157,8 +157,20 @@ impl Acquisition {
             AcquisitionRequest::CalibrationGet => {
                 Reply::done(self.pipe.settings.calibration.as_ref().map(Calibration::to_value))
             }
-            AcquisitionRequest::CalibrationLoad { calibration } => match Calibration::from_value(calibration) {
-                Ok(cal) => Reply::Done { value: self.load_calibration(cal) },
+            AcquisitionRequest::CalibrationLoad { calibration, force } => match Calibration::from_value(calibration) {
+                Ok(cal) => {
+                    if let (Some(theirs), Some(ours)) = (&cal.doc.board_serial, self.board_serial())
+                        && *theirs != ours
+                        && !force
+                    {
+                        return conflict(&format!(
+                            "this calibration is board {theirs}'s, and the board connected is {ours}: a calibration \
+                             of another board is not applied (PUT /api/v1/calibration?force=true applies it anyway, \
+                             as this board's)"
+                        ));
+                    }
+                    Reply::Done { value: self.load_calibration(cal) }
+                }
                 Err(e) => Reply::Error(ControlError::invalid(
                     "calibration",
                     format!("{e}; expected a magtrack-calibration version 1 document with 8 sensors"),
@@ -210,7 +222,11 @@ impl Acquisition {
 
     /// Puts `cal` in effect (the path of every calibration: loaded, fitted, refined); returns
     /// its document.
-    fn load_calibration(&mut self, cal: Calibration) -> Value {
+    fn load_calibration(&mut self, mut cal: Calibration) -> Value {
+        // Whose it is: the connected board's (saved as that board's calibration).
+        if let Some(serial) = self.board_serial() {
+            cal.doc.board_serial = Some(serial);
+        }
         let value = serde_json::to_value(&cal.doc).unwrap_or(Value::Null);
         // A replay's own calibration records no longer replace it.
         self.pipe.calibration_fixed = true;

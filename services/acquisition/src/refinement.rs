@@ -288,6 +288,7 @@ impl RefinementDoc {
             )),
             sensors,
             quality: board.and_then(|b| b.quality.clone()),
+            board_serial: board.and_then(|b| b.board_serial.clone()),
         })
     }
 }
@@ -354,6 +355,7 @@ mod tests {
                 })
                 .collect(),
             quality: None,
+            board_serial: None,
         };
         let composed = crate::Calibration::from_doc(r.composed_with(Some(&board)).unwrap()).unwrap();
         let board_cal = crate::Calibration::from_doc(board).unwrap();

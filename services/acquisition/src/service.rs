@@ -9,9 +9,10 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use magtrack_board::{BoardConfig, BoardInfo};
-use magtrack_process::Shutdown;
+use magtrack_process::{SavedSettings, Shutdown};
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{AcquisitionStatus, LinkState, RecordingState};
+use magtrack_wire::saved::SettingSource;
 use serde_json::{Value, json};
 use tracing::{info, warn};
 
@@ -79,6 +80,14 @@ pub struct Acquisition {
     pub refiner: Refiner,
     last_status: Instant,
     link_monitor: LinkMonitor,
+    /// The settings changed at run time, saved and restored (`--state`; none for a replay).
+    saved: SavedSettings,
+    /// The calibration `--calibration` gave: for the board it names, or any board if it names none.
+    configured_calibration: Option<Calibration>,
+    /// The board whose calibration was last put in effect at a connection (its serial).
+    calibrated_board: Option<String>,
+    /// Why the calibration in effect is not the connected board's own, if it is not.
+    calibration_warning: Option<String>,
 }
 
 impl Acquisition {
@@ -125,7 +134,15 @@ impl Acquisition {
             refiner: Refiner::default(),
             last_status: now - STATUS_INTERVAL,
             link_monitor: LinkMonitor::default(),
+            saved: SavedSettings::open(None, "acquisition"),
+            configured_calibration: None,
+            calibrated_board: None,
+            calibration_warning: None,
         };
+        acq.configured_calibration = acq.pipe.settings.calibration.clone();
+        if acq.replay.is_none() {
+            acq.restore_saved();
+        }
         acq.continue_recording();
         Ok(acq)
     }
@@ -184,7 +201,12 @@ impl Acquisition {
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => {} // we hold a sender: cannot happen
             }
-            ports.serve(&mut |req| self.handle(req, ports));
+            ports.serve(&mut |req| {
+                let reply = self.handle(req, ports);
+                // Saved before the reply: a setting acknowledged survives a kill.
+                self.saved.observe(self.saved_settings());
+                reply
+            });
             if self.link.is_none()
                 && matches!(self.config.source, SourceConfig::Device(_))
                 && Instant::now() >= self.next_attempt
@@ -287,6 +309,7 @@ impl Acquisition {
                 info!(device = %path.display(), serial = format_args!("{:016X}", info.serial_number), ?confirmed, "connected");
                 self.link = Some(link);
                 self.info = Some(info);
+                self.apply_board_calibration(&info.serial_text());
                 if self.connected_once {
                     self.pipe.stats.counters.reconnects += 1;
                 }
@@ -319,7 +342,7 @@ impl Acquisition {
                 "protocol_version": i.protocol_version,
                 "firmware": format!("{}.{}.{}", i.firmware.major, i.firmware.minor, i.firmware.patch),
                 "sensor_count": i.sensor_count,
-                "serial_number": format!("{:016X}", i.serial_number),
+                "serial_number": i.serial_text(),
             })
         })
     }
@@ -375,6 +398,153 @@ impl Acquisition {
             calibration_samples: self.pipe.collector.as_ref().map_or(0, |c| c.len() as u64),
             calibration_session: self.pipe.collector.as_ref().map(|c| c.progress()),
             config_epoch: self.pipe.settings.epoch,
+            calibration_warning: self.calibration_warning.clone(),
+            saved_state: self.saved_state(),
         }
     }
+
+    /// The settings the acquisition saves, by name: the board's (rate, range, averaging) and,
+    /// with a board connected, the calibration in effect as that board's (loaded, fitted,
+    /// refined, or cleared: null), under `calibration.<its serial>`.
+    pub(crate) fn saved_settings(&self) -> Vec<(String, Value)> {
+        let raw = self.wanted.to_raw();
+        let mut out = vec![(
+            "board".to_owned(),
+            json!({"rate_hz": raw.rate_hz, "range_ut": raw.range_ut, "filter": raw.averaging}),
+        )];
+        if let Some(serial) = &self.calibrated_board {
+            let calibration = self.pipe.settings.calibration.as_ref().map(Calibration::to_value);
+            out.push((calibration_key(serial), calibration.unwrap_or(Value::Null)));
+        }
+        out
+    }
+
+    /// The serial of the board connected (or last connected), whose calibration is in effect.
+    pub(crate) fn board_serial(&self) -> Option<String> {
+        self.info.map(|i| i.serial_text())
+    }
+
+    /// At a connection: the board's own calibration in effect — the one saved for it, else
+    /// `--calibration`'s if that is of this board or of none, else the nominal conversion with
+    /// a warning. A calibration of another board is never applied silently.
+    fn apply_board_calibration(&mut self, serial: &str) {
+        if self.calibrated_board.as_deref() == Some(serial) {
+            return; // a reconnection of the same board: what is in effect stays
+        }
+        self.calibrated_board = Some(serial.to_owned());
+        let key = calibration_key(serial);
+        let saved = match self.saved.value(&key).cloned() {
+            Some(Value::Null) => Some(None),
+            Some(v) => match Calibration::from_value(v) {
+                Ok(c) => Some(Some(c)),
+                Err(e) => {
+                    self.saved.reject(&key, &e.to_string());
+                    None
+                }
+            },
+            None => None,
+        };
+        let (calibration, warning) = match (saved, &self.configured_calibration) {
+            (Some(c), _) => (c, None),
+            (None, Some(c)) if c.doc.board_serial.as_deref().is_none_or(|s| s == serial) => (Some(c.clone()), None),
+            (None, Some(c)) => (
+                None,
+                Some(format!(
+                    "the configured calibration is board {}'s, not this board's ({serial}): the nominal conversion \
+                     is used; calibrate this board (POST /api/v1/calibration/start)",
+                    c.doc.board_serial.as_deref().unwrap_or_default()
+                )),
+            ),
+            (None, None) => (
+                None,
+                Some(format!(
+                    "board {serial} has no calibration of its own: the nominal conversion is used; calibrate it \
+                     (POST /api/v1/calibration/start)"
+                )),
+            ),
+        };
+        if let Some(w) = &warning {
+            warn!("{w}");
+        }
+        self.calibration_warning = warning;
+        if self.pipe.settings.calibration.as_ref().map(|c| &c.doc) != calibration.as_ref().map(|c| &c.doc) {
+            self.pipe.calibration_fixed = true;
+            self.pipe.set_calibration(calibration);
+        }
+        self.saved.observe(self.saved_settings());
+    }
+
+    /// The status' saved state; the board's calibration is listed as `calibration`.
+    fn saved_state(&self) -> magtrack_wire::saved::SavedStateStatus {
+        let mut state = self.saved.status(|key| self.configured_source(key));
+        let calibration = self.calibrated_board.as_deref().map(calibration_key);
+        state.sources = std::mem::take(&mut state.sources)
+            .into_iter()
+            .map(|(k, v)| if Some(&k) == calibration.as_ref() { ("calibration".to_owned(), v) } else { (k, v) })
+            .collect();
+        state
+    }
+
+    /// Opens the state folder and restores what it holds, over the command line's values; a
+    /// saved value that does not apply is dropped with a warning, the command line's stands.
+    fn restore_saved(&mut self) {
+        self.saved = SavedSettings::open(self.config.state.as_deref(), "acquisition");
+        for (key, value) in self.saved.restored() {
+            let restored = match key.as_str() {
+                "board" => serde_json::from_value::<SavedBoard>(value).map_err(|e| e.to_string()).and_then(|b| {
+                    let raw = crate::control::requested_config(
+                        &self.wanted.to_raw(),
+                        Some(b.rate_hz),
+                        Some(b.range_ut),
+                        Some(b.filter),
+                    )
+                    .map_err(|e| e.detail)?;
+                    self.wanted = raw.validate().map_err(|code| format!("refused: {code:?}"))?;
+                    Ok(())
+                }),
+                // A board's calibration is put in effect when that board connects.
+                k if k.starts_with(CALIBRATION_KEY_PREFIX) => continue,
+                _ => Err("not an acquisition setting".into()),
+            };
+            match restored {
+                Ok(()) => info!(setting = key.as_str(), "restored"),
+                Err(why) => self.saved.reject(&key, &why),
+            }
+        }
+        self.saved.observe(self.saved_settings());
+    }
+
+    /// Where a setting that is not saved came from.
+    fn configured_source(&self, key: &str) -> SettingSource {
+        let raw = self.config.board.to_raw();
+        let given = match key {
+            "board" => {
+                (raw.rate_hz, raw.range_ut, raw.averaging)
+                    != (crate::cli::DEFAULT_RATE_HZ, crate::cli::DEFAULT_RANGE_UT, crate::cli::DEFAULT_FILTER)
+            }
+            _ if key.starts_with(CALIBRATION_KEY_PREFIX) => {
+                self.configured_calibration.is_some()
+                    && self.configured_calibration.as_ref().map(|c| &c.doc)
+                        == self.pipe.settings.calibration.as_ref().map(|c| &c.doc)
+            }
+            _ => false,
+        };
+        if given { SettingSource::File } else { SettingSource::Default }
+    }
+}
+
+/// The saved calibrations' keys: `calibration.<board serial>`.
+const CALIBRATION_KEY_PREFIX: &str = "calibration.";
+
+fn calibration_key(serial: &str) -> String {
+    format!("{CALIBRATION_KEY_PREFIX}{serial}")
+}
+
+/// The saved board settings.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SavedBoard {
+    rate_hz: u32,
+    range_ut: u32,
+    filter: u32,
 }

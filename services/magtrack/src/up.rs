@@ -40,6 +40,15 @@ pub struct UpArgs {
     /// The simulated board's speed (device time per real time) [default: 1].
     #[arg(long)]
     pub speed: Option<f64>,
+    /// The state folder: every setting changed at run time is saved there as it changes and
+    /// restored at the next start [default: $XDG_STATE_HOME/magtrack/<namespace>, else
+    /// ~/.local/state/magtrack/<namespace>; "default" for no namespace].
+    #[arg(long)]
+    pub state: Option<PathBuf>,
+    /// Start from the configuration alone: the saved state is set aside (kept, renamed
+    /// state.json.before-fresh-<time>), and what is changed from now on is saved anew.
+    #[arg(long)]
+    pub fresh: bool,
 }
 
 /// The configuration file (see deploy/magtrack.toml for every key).
@@ -48,6 +57,7 @@ pub struct UpArgs {
 pub struct UpConfig {
     pub namespace: String,
     pub run_dir: PathBuf,
+    pub state_dir: PathBuf,
     pub geometry: String,
     pub board: BoardSection,
     pub acquisition: AcquisitionSection,
@@ -108,6 +118,7 @@ impl Default for UpConfig {
         Self {
             namespace: String::new(),
             run_dir: PathBuf::new(),
+            state_dir: PathBuf::new(),
             geometry: String::new(),
             board: BoardSection::default(),
             acquisition: AcquisitionSection::default(),
@@ -182,6 +193,12 @@ impl UpConfig {
         if config.run_dir.as_os_str().is_empty() {
             config.run_dir = state_base().join(namespace_label(&config.namespace));
         }
+        if let Some(s) = &args.state {
+            config.state_dir = s.clone();
+        }
+        if config.state_dir.as_os_str().is_empty() {
+            config.state_dir = saved_state_base().join(namespace_label(&config.namespace));
+        }
         if let Some(s) = args.speed {
             config.board.speed = s;
         }
@@ -237,6 +254,8 @@ impl UpConfig {
                 args.extend(["--geometry".into(), self.geometry.clone()]);
             }
         };
+        // The services that keep settings changed at run time share one state document.
+        let state = |args: &mut Vec<String>| args.extend(["--state".into(), self.state_dir.display().to_string()]);
         if self.board.device.is_empty() {
             let mut args = vec![
                 "--scenario".into(),
@@ -269,6 +288,7 @@ impl UpConfig {
         }
         // Its recordings carry the array's positions, and its self-calibration refines on it.
         geometry(&mut args);
+        state(&mut args);
         out.push(("acquisition", args));
         let mut args = vec!["--mode".into(), self.tracker.mode.clone()];
         if !self.tracker.structure.is_empty() {
@@ -279,12 +299,14 @@ impl UpConfig {
         }
         args.extend(["--ambient".into(), self.tracker.ambient.clone()]);
         geometry(&mut args);
+        state(&mut args);
         out.push(("tracker", args));
         // The outlets read their table of the same file (none: every outlet off).
-        let args = match &self.file {
+        let mut args = match &self.file {
             Some(file) => vec!["--config".into(), file.display().to_string()],
             None => Vec::new(),
         };
+        state(&mut args);
         out.push(("outlets", args));
         let mut args = vec![
             "--listen".into(),
@@ -312,6 +334,20 @@ pub fn state_base() -> PathBuf {
     match std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
         Some(dir) if dir.is_dir() => dir.join("magtrack"),
         _ => std::env::temp_dir().join(format!("magtrack-{}", rustix::process::getuid().as_raw())),
+    }
+}
+
+/// Where `up` keeps the saved state of each namespace (settings changed at run time, which
+/// outlive a reboot, unlike the runtime state): `$XDG_STATE_HOME/magtrack`, else
+/// `~/.local/state/magtrack`, else beside the runtime state.
+pub fn saved_state_base() -> PathBuf {
+    let absolute = |v: std::ffi::OsString| Some(PathBuf::from(v)).filter(|p| p.is_absolute());
+    if let Some(dir) = std::env::var_os("XDG_STATE_HOME").and_then(absolute) {
+        return dir.join("magtrack");
+    }
+    match std::env::var_os("HOME").and_then(absolute) {
+        Some(home) => home.join(".local/state/magtrack"),
+        None => state_base().join("saved"),
     }
 }
 
@@ -508,6 +544,15 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
         eprintln!("{note}");
     }
     let shutdown = Shutdown::on_signals().context("cannot install the signal handler")?;
+    let state = magtrack_process::StateFolder::new(&config.state_dir);
+    if args.fresh {
+        match state.set_aside("before-fresh") {
+            Ok(Some(aside)) => println!("magtrack: --fresh: the saved state was set aside as {}", aside.display()),
+            Ok(None) => println!("magtrack: --fresh: there was no saved state"),
+            Err(e) => bail!("--fresh: cannot set {} aside: {e}", state.document().display()),
+        }
+    }
+    println!("magtrack: state {}", state.document().display());
     std::fs::create_dir_all(&config.run_dir).with_context(|| format!("cannot create {}", config.run_dir.display()))?;
     std::fs::create_dir_all(&config.acquisition.recordings)
         .with_context(|| format!("cannot create {}", config.acquisition.recordings.display()))?;
@@ -711,6 +756,8 @@ mod tests {
             listen: None,
             namespace: Some("ns1".into()),
             speed: None,
+            state: None,
+            fresh: false,
         })
         .unwrap();
         assert!(config.run_dir.is_absolute(), "{}", config.run_dir.display());
@@ -722,8 +769,16 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let file = dir.path().join("magtrack.toml");
         std::fs::write(&file, "[tracker]\nambient = \"flat\"\n").unwrap();
-        let args =
-            UpArgs { config: Some(file), device: None, scenario: None, listen: None, namespace: None, speed: None };
+        let args = UpArgs {
+            config: Some(file),
+            device: None,
+            scenario: None,
+            listen: None,
+            namespace: None,
+            speed: None,
+            state: None,
+            fresh: false,
+        };
         let e = UpConfig::load(&args).unwrap_err().to_string();
         assert!(e.contains("tracker.ambient") && e.contains("\"flat\"") && e.contains("\"auto\""), "{e}");
     }

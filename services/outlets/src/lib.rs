@@ -49,6 +49,10 @@ pub struct Config {
     /// Status publications per second.
     #[arg(long, default_value_t = 2.0)]
     pub status_hz: f64,
+    /// State folder: the outlets' settings changed at run time are saved there as they change
+    /// and restored at start, over the configuration's (default: none, nothing saved).
+    #[arg(long)]
+    pub state: Option<PathBuf>,
 }
 
 /// The `[outlets]` table of the TOML `text` (defaults where it or a key is absent), checked.
@@ -132,6 +136,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
     tracing::info!(service = %names.outlets_control(), "outlets running");
 
     let mut outlets = Outlets::new(settings, &names);
+    outlets.restore(config.state.as_deref(), Instant::now());
     let mut field_model = String::new();
     // The other services' last status documents, for the Zenoh status queryable.
     let (mut acquisition_doc, mut tracker_doc) = (serde_json::Value::Null, serde_json::Value::Null);

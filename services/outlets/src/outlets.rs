@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
+use magtrack_process::SavedSettings;
 use magtrack_wire::clock::{monotonic_ns, rfc3339, utc_ns};
 use magtrack_wire::control::{ControlError, ErrorKind, Reply};
 use magtrack_wire::outlets::{
@@ -13,6 +14,7 @@ use magtrack_wire::outlets::{
     ZenohMode, ZenohSettings,
 };
 use magtrack_wire::payload::stream_gap;
+use magtrack_wire::saved::SettingSource;
 use magtrack_wire::stream_json::{pose_json, sample_json};
 use magtrack_wire::{Names, Pose, Sample};
 use rosc::{OscMessage, OscPacket, OscType};
@@ -672,7 +674,15 @@ pub struct Outlets {
     osc: Osc,
     zenoh: Zenoh,
     file: FileOutlet,
+    /// The settings the configuration gave (the source of those not saved).
+    configured: OutletsSettings,
+    /// The settings changed at run time, saved and restored (`restore`).
+    saved: SavedSettings,
 }
+
+/// The outlets whose settings are saved (the file outlet's folder is the configuration's; a
+/// poses file is started by a request, not a setting).
+const SAVED_OUTLETS: [&str; 4] = ["lsl", "opentrack", "osc", "zenoh"];
 
 impl Outlets {
     /// The outlets of `settings` (already validated) for the system of `names`: its LSL source
@@ -689,6 +699,8 @@ impl Outlets {
                 open: None,
                 counters: Counters::default(),
             },
+            configured: settings.clone(),
+            saved: SavedSettings::open(None, "outlets"),
             settings,
             received: 0,
             missed: 0,
@@ -832,12 +844,62 @@ impl Outlets {
             samples_missed: self.samples_missed,
             outlets: self.states(),
             settings: self.settings.clone(),
+            saved_state: self.saved.status(|key| {
+                let configured = Self::saved_values(&self.configured);
+                let default = Self::saved_values(&OutletsSettings::default());
+                let of =
+                    |all: &[(&str, serde_json::Value)]| all.iter().find(|(k, _)| *k == key).map(|(_, v)| v.clone());
+                if of(&configured) == of(&default) { SettingSource::Default } else { SettingSource::File }
+            }),
         }
+    }
+
+    /// Each saved outlet's settings, by name.
+    fn saved_values(settings: &OutletsSettings) -> Vec<(&'static str, serde_json::Value)> {
+        let values = [
+            serde_json::to_value(&settings.lsl),
+            serde_json::to_value(&settings.opentrack),
+            serde_json::to_value(&settings.osc),
+            serde_json::to_value(&settings.zenoh),
+        ];
+        SAVED_OUTLETS.into_iter().zip(values.map(Result::unwrap_or_default)).collect()
+    }
+
+    /// Restores the settings saved in state folder `dir` through the requests that set them (so
+    /// a saved value is checked as one from the API is), and saves every later change there.
+    pub fn restore(&mut self, dir: Option<&std::path::Path>, now: Instant) {
+        self.saved = SavedSettings::open(dir, "outlets");
+        for (key, value) in self.saved.restored() {
+            let request = match key.as_str() {
+                "lsl" => serde_json::from_value(value).map(|settings| OutletsRequest::PutLsl { settings }),
+                "opentrack" => serde_json::from_value(value).map(|settings| OutletsRequest::PutOpentrack { settings }),
+                "osc" => serde_json::from_value(value).map(|settings| OutletsRequest::PutOsc { settings }),
+                "zenoh" => serde_json::from_value(value).map(|settings| OutletsRequest::PutZenoh { settings }),
+                _ => {
+                    self.saved.reject(&key, "not an outlet whose settings are saved");
+                    continue;
+                }
+            };
+            match request.map_err(|e| e.to_string()).map(|r| self.apply(r, now)) {
+                Ok(Reply::Error(e)) => self.saved.reject(&key, &e.detail),
+                Err(e) => self.saved.reject(&key, &e),
+                Ok(_) => tracing::info!(outlet = key.as_str(), "settings restored"),
+            }
+        }
+        self.saved.observe(Self::saved_values(&self.settings));
+    }
+
+    /// Carries out a control request (see `apply`); a change of settings is saved before the
+    /// reply, so a setting acknowledged survives a kill.
+    pub fn request(&mut self, request: OutletsRequest, now: Instant) -> Reply {
+        let reply = self.apply(request, now);
+        self.saved.observe(Self::saved_values(&self.settings));
+        reply
     }
 
     /// Carries out a control request; the reply's value is the status (`Get`), the outlet's
     /// state after it (`Put…`, `FileStart`), or the closed file (`FileStop`).
-    pub fn request(&mut self, request: OutletsRequest, now: Instant) -> Reply {
+    fn apply(&mut self, request: OutletsRequest, now: Instant) -> Reply {
         if let Err(e) = request.validate() {
             return Reply::Error(e);
         }

@@ -114,7 +114,10 @@ fn run(cli: &Cli, shutdown: Shutdown) -> anyhow::Result<()> {
     let config = config_from(cli).map_err(|e| magtrack_process::ConfigError::new(format!("{e:#}")))?;
     if let Some(path) = &cli.factory_calibration {
         let sampler = crate::Sampler::new(&config.scenario, &config.physics, config.seed, false)?;
-        let doc = crate::truth::factory_calibration(&sampler.truth_header()).context("a sensor matrix is singular")?;
+        let mut doc =
+            crate::truth::factory_calibration(&sampler.truth_header()).context("a sensor matrix is singular")?;
+        // Whose it is: the acquisition applies a calibration to its own board only.
+        doc["board_serial"] = config.board_info().serial_text().into();
         let tmp = path.with_extension("tmp");
         std::fs::write(&tmp, serde_json::to_string_pretty(&doc)?)
             .with_context(|| format!("cannot write {}", tmp.display()))?;

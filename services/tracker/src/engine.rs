@@ -483,6 +483,57 @@ impl Engine {
         serde_json::to_value(self.filter).unwrap_or_default()
     }
 
+    /// The settings the tracker saves (`magtrack_process::SavedSettings`), by name: the mode,
+    /// the structure (put, identified, or found by the auto mode), the gaze reference, the
+    /// pose filter and the sensor offsets of an installed refinement.
+    pub fn saved_settings(&self) -> Vec<(&'static str, serde_json::Value)> {
+        let gaze = self.gaze.map(|g| json!({"m0": g.m0, "u0": g.u0}));
+        vec![
+            ("mode", serde_json::to_value(self.requested).unwrap_or_default()),
+            ("structure", serde_json::to_value(self.structure.map(|s| s.to_file(None, None))).unwrap_or_default()),
+            ("gaze_reference", gaze.unwrap_or_default()),
+            ("filter", self.filter_settings()),
+            ("sensor_offsets_mm", serde_json::to_value(&self.offsets_mm).unwrap_or_default()),
+        ]
+    }
+
+    /// Restores one of `saved_settings` through the request that sets it (so a saved value is
+    /// checked as one from the API is); why it does not apply, if it does not.
+    pub fn restore_setting(&mut self, key: &str, value: serde_json::Value) -> Result<(), String> {
+        let request = match key {
+            "mode" => TrackerRequest::SetMode { mode: serde_json::from_value(value).map_err(|e| e.to_string())? },
+            "structure" if value.is_null() => {
+                self.structure = None;
+                return Ok(());
+            }
+            "structure" => TrackerRequest::PutStructure { structure: value },
+            "gaze_reference" if value.is_null() => TrackerRequest::ClearGazeReference,
+            "gaze_reference" => {
+                #[derive(serde::Deserialize)]
+                #[serde(deny_unknown_fields)]
+                struct Saved {
+                    m0: Mat3,
+                    u0: Vec3,
+                }
+                let saved: Saved = serde_json::from_value(value).map_err(|e| e.to_string())?;
+                self.gaze = Some(
+                    GazeReference::from_fixation(&[saved.m0], saved.u0)
+                        .ok_or("a singular fixation matrix or a zero direction")?,
+                );
+                return Ok(());
+            }
+            "filter" => TrackerRequest::PutFilter { filter: value },
+            "sensor_offsets_mm" => TrackerRequest::PutSensorOffsets {
+                offsets_mm: serde_json::from_value(value).map_err(|e| e.to_string())?,
+            },
+            _ => return Err("not a tracker setting".into()),
+        };
+        match self.request(request) {
+            Outcome::Now(Reply::Error(e)) => Err(e.detail),
+            _ => Ok(()),
+        }
+    }
+
     /// Handles a control request.
     pub fn request(&mut self, request: TrackerRequest) -> Outcome {
         // The contract's limits, the same the gateway checks before it relays a request.

@@ -16,9 +16,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use magtrack_physics::{AmbientModel, Config as PhysicsConfig, DisturbanceOptions, Structure};
-use magtrack_process::Shutdown;
+use magtrack_process::{SavedSettings, Shutdown};
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerStatus};
+use magtrack_wire::saved::SettingSource;
 use magtrack_wire::{JsonMessage, Names, ipc};
 
 use crate::backlog::Backlog;
@@ -59,6 +60,21 @@ pub struct Config {
     /// gradient estimated over the last 0.1 s), or auto (the gradient where the data need it).
     #[arg(long, default_value = "auto", value_parser = parse_ambient)]
     pub ambient: AmbientModel,
+    /// State folder: the settings changed at run time (mode, structure, gaze reference, filter,
+    /// sensor offsets) are saved there as they change and restored at start (default: none,
+    /// nothing saved).
+    #[arg(long)]
+    pub state: Option<PathBuf>,
+}
+
+/// Where a tracker setting that is not saved came from.
+fn configured_source(config: &Config, key: &str) -> SettingSource {
+    let given = match key {
+        "mode" => config.mode != TrackMode::Auto,
+        "structure" => config.structure.is_some(),
+        _ => false,
+    };
+    if given { SettingSource::File } else { SettingSource::Default }
 }
 
 fn parse_ambient(text: &str) -> Result<AmbientModel, String> {
@@ -114,6 +130,15 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         Ok((geometry, engine))
     })()
     .map_err(|e| magtrack_process::ConfigError::new(format!("{e:#}")))?;
+    // The saved settings override the configuration's; one that no longer applies is dropped.
+    let mut saved = SavedSettings::open(config.state.as_deref(), "tracker");
+    for (key, value) in saved.restored() {
+        match engine.restore_setting(&key, value) {
+            Ok(()) => tracing::info!(setting = key.as_str(), "restored"),
+            Err(why) => saved.reject(&key, &why),
+        }
+    }
+    saved.observe(engine.saved_settings());
     let geometry_source = config
         .geometry
         .as_ref()
@@ -160,6 +185,9 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             publisher.send(pose)?;
             poses += 1;
             window.add(pose.iterations);
+            if !completions.is_empty() {
+                saved.observe(engine.saved_settings());
+            }
             for c in completions {
                 if let Some(i) = pending.iter().position(|(id, _)| *id == c.id) {
                     let (_, request): (u64, _) = pending.swap_remove(i);
@@ -171,7 +199,11 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
             busy = true;
             match request.payload().decode::<TrackerRequest>() {
                 Ok(req) => match engine.request(req) {
-                    Outcome::Now(reply) => respond(&request, &reply),
+                    Outcome::Now(reply) => {
+                        // Saved before the reply: a setting acknowledged survives a kill.
+                        saved.observe(engine.saved_settings());
+                        respond(&request, &reply)
+                    }
                     Outcome::Deferred(id) => pending.push((id, request)),
                 },
                 Err(e) => respond(
@@ -192,6 +224,8 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         pending.retain(|(_, request)| request.is_connected());
         if Instant::now() >= next_status {
             next_status += status_period;
+            // What the tracker found on its own (the auto mode's structure and axes).
+            saved.observe(engine.saved_settings());
             let (rate, iterations) = window.take();
             let doc = TrackerStatus {
                 time_monotonic_ns: monotonic_ns(),
@@ -215,6 +249,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 sensors_mm: engine.geometry().sensors_mm().iter().map(|p| [p.x, p.y, p.z]).collect(),
                 noise_ut: Some(engine.geometry().noise_ut()),
                 disturbance: engine.disturbance(),
+                saved_state: saved.status(|key| configured_source(&config, key)),
             };
             if let Ok(message) = JsonMessage::encode(&doc) {
                 let _ = status.send_copy(message);

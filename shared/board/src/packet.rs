@@ -232,6 +232,14 @@ pub struct BoardInfo {
     pub serial_number: u64,
 }
 
+impl BoardInfo {
+    /// The serial number as the status, the calibrations and the saved state spell it: 16
+    /// upper-case hex digits (a JSON number would lose digits above 2⁵³ in JavaScript).
+    pub fn serial_text(&self) -> String {
+        format!("{:016X}", self.serial_number)
+    }
+}
+
 /// Every packet of protocol v1. Field values are carried as on the wire, so any packet
 /// that decodes also encodes back to the same bytes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

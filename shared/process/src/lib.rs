@@ -1,15 +1,18 @@
 //! magtrack-process: what every service process shares, so each `cli.rs` only parses its
 //! arguments — the one shutdown handle every `run(config, shutdown)` takes (`shutdown`), and
-//! the process entry: logging, SIGINT/SIGTERM, the error line and the exit code (`entry`), and
-//! the configuration error no restart heals (`config_error`).
+//! the process entry: logging, SIGINT/SIGTERM, the error line and the exit code (`entry`), the
+//! configuration error no restart heals (`config_error`), and the saved state (`saved_state`).
 
 /// Configuration errors and their exit code.
 pub mod config_error;
 /// The process entry: logging, signals, the error line, the exit code.
 pub mod entry;
+/// The saved state: settings changed at run time, saved as they change, restored at start.
+pub mod saved_state;
 /// The shutdown handle.
 pub mod shutdown;
 
 pub use config_error::{ConfigError, EXIT_CONFIG, is_config_error};
 pub use entry::service_main;
+pub use saved_state::{SavedSettings, StateFolder};
 pub use shutdown::Shutdown;

@@ -58,6 +58,10 @@ pub enum AcquisitionRequest {
     CalibrationLoad {
         /// The calibration document.
         calibration: Value,
+        /// Apply it even though it is another board's (its `board_serial` is not the connected
+        /// board's): it becomes this board's.
+        #[serde(default)]
+        force: bool,
     },
     /// Back to the nominal conversion.
     CalibrationClear,
@@ -684,6 +688,10 @@ pub struct AcquisitionStatus {
     /// The calibration in effect: its id/date and quality, or null.
     #[serde(default)]
     pub calibration: Option<Value>,
+    /// Why the calibration in effect is not the connected board's own (none saved for it and
+    /// none configured: the nominal conversion; the configured one is another board's), or null.
+    #[serde(default)]
+    pub calibration_warning: Option<String>,
     /// A calibration session is collecting samples.
     pub calibrating: bool,
     /// Samples the session has collected (0 without one).
@@ -694,6 +702,9 @@ pub struct AcquisitionStatus {
     pub calibration_session: Option<CalibrationProgress>,
     /// Configuration epoch.
     pub config_epoch: u32,
+    /// The saved state: its document, and where each setting came from.
+    #[serde(default)]
+    pub saved_state: crate::saved::SavedStateStatus,
 }
 
 /// How far a calibration session is, against what its finish checks (the thresholds of
@@ -798,6 +809,9 @@ pub struct TrackerStatus {
     /// Whether the field is disturbed, and how much (null: no pose yet).
     #[serde(default)]
     pub disturbance: Option<Disturbance>,
+    /// The saved state: its document, and where each setting came from.
+    #[serde(default)]
+    pub saved_state: crate::saved::SavedStateStatus,
 }
 
 /// The field-disturbance state as of the last locked pose: the poses' `disturbed` flag and

@@ -22,6 +22,8 @@ pub mod names;
 pub mod outlets;
 /// The zero-copy payloads: `Sample`, `Pose`, `JsonMessage`.
 pub mod payload;
+/// What a service's status says of its saved state.
+pub mod saved;
 /// A pose and a sample as the stream clients' JSON (WebSocket, Zenoh).
 pub mod stream_json;
 

@@ -470,6 +470,9 @@ pub struct OutletsStatus {
     pub outlets: Vec<OutletState>,
     /// The settings in effect.
     pub settings: OutletsSettings,
+    /// The saved state: its document, and where each setting came from.
+    #[serde(default)]
+    pub saved_state: crate::saved::SavedStateStatus,
 }
 
 #[cfg(test)]

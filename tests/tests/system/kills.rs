@@ -3,37 +3,14 @@
 //! and at the end the recording is one recording whose segments read in order without a
 //! duplicate or a reordered sample.
 
-use std::io::{Read, Write};
 use std::time::{Duration, Instant};
 
-use magtrack_system_tests::{child_pid, namespace, signal, spawn_reading, wait_for};
+use magtrack_system_tests::{child_pid, free_port, http, namespace, signal, spawn_reading, wait_for};
 use magtrack_wire::payload::POSE_LOCKED;
 use magtrack_wire::{Names, ipc};
 use rustix::process::Signal;
 
 const KILLS: usize = 10;
-
-/// One HTTP/1.1 request to the gateway at `addr`: (status code, body).
-fn http(addr: &str, method: &str, path: &str, token: &str, body: &str) -> Option<(u16, String)> {
-    let mut s = std::net::TcpStream::connect(addr).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\n\
-         Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    )
-    .ok()?;
-    let mut response = String::new();
-    s.read_to_string(&mut response).ok()?;
-    let code = response.split_whitespace().nth(1)?.parse().ok()?;
-    Some((code, response.split_once("\r\n\r\n").map_or("", |(_, b)| b).to_owned()))
-}
-
-/// A free loopback port (the gateway must come back on the same one).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
 
 fn summary(ms: &mut [f64]) -> String {
     ms.sort_by(f64::total_cmp);

@@ -7,5 +7,6 @@ mod losses;
 mod pipeline;
 mod recording;
 mod refine;
+mod saved_state;
 mod up;
 mod up_preflight;

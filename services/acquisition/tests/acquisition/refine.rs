@@ -66,7 +66,7 @@ fn a_recording_is_refined_in_the_background_and_installed() {
     // The board's factory calibration, as a precalibrated board has it: the refinement corrects
     // what it leaves.
     let board = true_calibration(&truth);
-    done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: board.clone() }));
+    done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: board.clone(), force: false }));
 
     // Nothing to refine yet, and names that are not a recording of the folder.
     let e = error(ipc.call(&start("missing.mtrec")));
@@ -101,7 +101,7 @@ fn a_recording_is_refined_in_the_background_and_installed() {
     std::thread::sleep(Duration::from_millis(100));
     done(ipc.call(&AcquisitionRequest::CalibrationClear));
     std::thread::sleep(Duration::from_millis(100));
-    done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: board.clone() }));
+    done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: board.clone(), force: false }));
     done(ipc.call(&AcquisitionRequest::RecordingStop));
     done(ipc.call(&start("mixed.mtrec")));
     let (failed, _) = wait_ended(&ipc, Duration::from_secs(30));
@@ -237,7 +237,7 @@ fn a_session_the_room_leaves_unexplained_fails_the_job_and_writes_nothing() {
     let _acq = Acquisition::spawn(&ns, &["--device", &path_str(sim.device()), "--recordings", &path_str(dir.path())]);
     ipc.wait_status(Duration::from_secs(10), |s| s.connected).expect("connected");
     // The board's factory calibration, as in the session above: the room is all that is left.
-    done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: true_calibration(&truth) }));
+    done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: true_calibration(&truth), force: false }));
     // The chair is at 0.35 m from 20 s to 40 s of device time (×10: 2 s to 4 s from the start).
     std::thread::sleep(Duration::from_millis(2200).saturating_sub(started.elapsed()));
     done(ipc.call(&AcquisitionRequest::RecordingStart { name: Some("room.mtrec".into()) }));

@@ -24,7 +24,8 @@ fn ten_thousand_samples_without_gaps_and_calibrated_right() {
     );
     let status = ipc.wait_status(Duration::from_secs(10), |s| s.connected).expect("connected");
     assert_eq!(status.config.rate_hz, 200);
-    let loaded = done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: true_calibration(&truth) }));
+    let loaded =
+        done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: true_calibration(&truth), force: false }));
     assert_eq!(loaded["format"], "magtrack-calibration");
     let started = Instant::now();
     let mut samples = Vec::new();

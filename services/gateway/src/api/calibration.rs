@@ -3,15 +3,15 @@
 
 use axum::Json;
 use axum::body::Bytes;
-use axum::extract::State;
-use axum::extract::rejection::BytesRejection;
+use axum::extract::rejection::{BytesRejection, QueryRejection};
+use axum::extract::{Query, State};
 use axum::http::StatusCode;
 use magtrack_acquisition::calibration::{Calibration, CalibrationDoc};
 use magtrack_acquisition::refinement::{REFINEMENT_FORMAT, RefinementDoc};
 use magtrack_wire::control::{AcquisitionRequest, RefineBody, RefineJob, TrackerRequest};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
-use utoipa::ToSchema;
+use utoipa::{IntoParams, ToSchema};
 
 use super::{ApiJson, ApiResult, Errors, acq, document, optional_body, trk};
 use crate::AppState;
@@ -65,15 +65,34 @@ pub async fn calibration_get(State(s): State<AppState>) -> ApiResult {
     acq(&s, AcquisitionRequest::CalibrationGet).await
 }
 
-/// Apply a calibration document (magtrack-calibration v1).
-#[utoipa::path(put, path = "/api/v1/calibration", tag = "calibration", security(("bearer" = [])),
+/// Apply a calibration document (magtrack-calibration v1) as the connected board's: it is
+/// stamped with the board's serial (`board_serial`) and saved as that board's calibration. A
+/// document of another board (its `board_serial` is not the connected board's) is refused with
+/// 409 naming both, unless `?force=true`.
+#[utoipa::path(put, path = "/api/v1/calibration", tag = "calibration", security(("bearer" = [])), params(ForceQuery),
     request_body(content = CalibrationDoc, description = "A magtrack-calibration version 1 document: 8 sensors, each offset within ±500 µT per axis, each matrix's gains (singular values) 0.5–2 and condition number at most 3 (`magtrack_physics::calibration::check_correction`)"),
     responses((status = 200, body = Value, description = "The document in effect"), Errors))]
-pub async fn calibration_put(State(s): State<AppState>, ApiJson(doc): ApiJson<Value>) -> ApiResult {
+pub async fn calibration_put(
+    State(s): State<AppState>,
+    query: Result<Query<ForceQuery>, QueryRejection>,
+    ApiJson(doc): ApiJson<Value>,
+) -> ApiResult {
+    let Query(q) = query
+        .map_err(|e| ApiError::invalid("force", format!("{}; allowed: ?force=true or ?force=false", e.body_text())))?;
     let calibration = document(doc, "magtrack-calibration")?;
     // The acquisition applies the same rule; checked here too so that nothing absurd is relayed.
     Calibration::from_value(calibration.clone()).map_err(|e| ApiError::invalid("calibration", e))?;
-    acq(&s, AcquisitionRequest::CalibrationLoad { calibration }).await
+    acq(&s, AcquisitionRequest::CalibrationLoad { calibration, force: q.force }).await
+}
+
+/// `?force=true`: apply a calibration of another board (its `board_serial` is not the
+/// connected board's) as this board's.
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(default, deny_unknown_fields)]
+pub struct ForceQuery {
+    /// Apply it although it is another board's.
+    pub force: bool,
 }
 
 /// Back to the nominal conversion.

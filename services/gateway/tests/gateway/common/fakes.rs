@@ -224,7 +224,7 @@ fn acquisition(
                         Reply::done(json!({"calibrating": false, "cancelled": cancelled}))
                     }
                     AcquisitionRequest::CalibrationGet => Reply::done(calibration.clone()),
-                    AcquisitionRequest::CalibrationLoad { calibration: doc } => {
+                    AcquisitionRequest::CalibrationLoad { calibration: doc, .. } => {
                         if doc.get("format").and_then(Value::as_str) == Some("magtrack-calibration")
                             && doc.get("bad").is_none()
                         {
@@ -359,6 +359,7 @@ fn acquisition(
                     ..RecordingState::default()
                 },
                 calibration: calibration.clone(),
+                calibration_warning: None,
                 calibrating,
                 calibration_samples: 0,
                 // A session's progress as the acquisition reports it (nothing is collected here).
@@ -372,6 +373,7 @@ fn acquisition(
                     coverage_bins: 50,
                 }),
                 config_epoch: 1,
+                saved_state: Default::default(),
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
         }
@@ -494,6 +496,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 sensors_mm: defaults.array.sensors_mm.clone(),
                 noise_ut: Some(defaults.array.noise_ut),
                 disturbance: None,
+                saved_state: Default::default(),
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
         }
