@@ -177,6 +177,7 @@ impl Acquisition {
                 )),
             },
             AcquisitionRequest::CalibrationClear => {
+                self.unclaimed_calibration = self.board_serial().is_none();
                 self.pipe.calibration_fixed = true;
                 self.pipe.set_calibration(None);
                 Reply::Done { value: Value::Null }
@@ -223,9 +224,11 @@ impl Acquisition {
     /// Puts `cal` in effect (the path of every calibration: loaded, fitted, refined); returns
     /// its document.
     fn load_calibration(&mut self, mut cal: Calibration) -> Value {
-        // Whose it is: the connected board's (saved as that board's calibration).
-        if let Some(serial) = self.board_serial() {
-            cal.doc.board_serial = Some(serial);
+        // Whose it is: the connected board's (saved as that board's calibration); with none
+        // connected, the next board's to connect.
+        match self.board_serial() {
+            Some(serial) => cal.doc.board_serial = Some(serial),
+            None => self.unclaimed_calibration = true,
         }
         let value = serde_json::to_value(&cal.doc).unwrap_or(Value::Null);
         // A replay's own calibration records no longer replace it.

@@ -88,6 +88,9 @@ pub struct Acquisition {
     calibrated_board: Option<String>,
     /// Why the calibration in effect is not the connected board's own, if it is not.
     calibration_warning: Option<String>,
+    /// The calibration in effect was put at run time with no board connected: the next board to
+    /// connect takes it as its own.
+    pub(crate) unclaimed_calibration: bool,
 }
 
 impl Acquisition {
@@ -138,6 +141,7 @@ impl Acquisition {
             configured_calibration: None,
             calibrated_board: None,
             calibration_warning: None,
+            unclaimed_calibration: false,
         };
         acq.configured_calibration = acq.pipe.settings.calibration.clone();
         if acq.replay.is_none() {
@@ -444,6 +448,17 @@ impl Acquisition {
             },
             None => None,
         };
+        if saved.is_none() && self.unclaimed_calibration {
+            // Put while no board was connected: this board's now, stamped and saved as its own.
+            self.unclaimed_calibration = false;
+            self.calibration_warning = None;
+            if let Some(c) = &mut self.pipe.settings.calibration {
+                c.doc.board_serial = Some(serial.to_owned());
+            }
+            let value = self.pipe.settings.calibration.as_ref().map(Calibration::to_value).unwrap_or(Value::Null);
+            self.saved.save(&key, value);
+            return;
+        }
         let (calibration, warning) = match (saved, &self.configured_calibration) {
             (Some(c), _) => (c, None),
             (None, Some(c)) if c.doc.board_serial.as_deref().is_none_or(|s| s == serial) => (Some(c.clone()), None),

@@ -22,6 +22,9 @@ pub struct Config {
     /// The poses files' folder (the outlets service's file outlet; downloads are read from here).
     #[arg(long, default_value = "poses")]
     pub poses: PathBuf,
+    /// The state folder: profiles are kept in its `profiles/` (default: none, no profiles).
+    #[arg(long)]
+    pub state: Option<PathBuf>,
     /// An allowed browser Origin (CORS and WebSocket); repeatable. Default: the gateway's own
     /// http://127.0.0.1:PORT and http://localhost:PORT.
     #[arg(long = "allow-origin")]
@@ -62,6 +65,7 @@ impl Default for Config {
             namespace: None,
             recordings: PathBuf::from("recordings"),
             poses: PathBuf::from("poses"),
+            state: None,
             allow_origins: Vec::new(),
             allowed_hosts: Vec::new(),
             control_timeout_ms: 2000,

@@ -49,6 +49,10 @@ pub struct UpArgs {
     /// state.json.before-fresh-<time>), and what is changed from now on is saved anew.
     #[arg(long)]
     pub fresh: bool,
+    /// A profile (kept in the state folder by PUT /api/v1/profiles/NAME) to put in effect at
+    /// start: its structure, gaze reference and filter, over the saved ones.
+    #[arg(long)]
+    pub profile: Option<String>,
 }
 
 /// The configuration file (see deploy/magtrack.toml for every key).
@@ -319,6 +323,7 @@ impl UpConfig {
         for host in &self.gateway.allowed_hosts {
             args.extend(["--allowed-host".into(), host.clone()]);
         }
+        state(&mut args);
         out.push(("gateway", args));
         out
     }
@@ -553,16 +558,36 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
         }
     }
     println!("magtrack: state {}", state.document().display());
+    if let Some(name) = &args.profile {
+        let store = magtrack_process::profiles::ProfileStore::new(&config.state_dir);
+        if store.get(name).map_err(|e| anyhow::anyhow!("--profile {name}: {e}"))?.is_none() {
+            let known = store.list().unwrap_or_default();
+            bail!(
+                "--profile {name}: no such profile in {}; there are: {} (keep one with PUT /api/v1/profiles/NAME)",
+                config.state_dir.join("profiles").display(),
+                if known.is_empty() { "none".into() } else { known.join(", ") }
+            );
+        }
+    }
     std::fs::create_dir_all(&config.run_dir).with_context(|| format!("cannot create {}", config.run_dir.display()))?;
     std::fs::create_dir_all(&config.acquisition.recordings)
         .with_context(|| format!("cannot create {}", config.acquisition.recordings.display()))?;
     // Opening a node removes what dead nodes (a crashed earlier run) left in shared memory.
     drop(magtrack_wire::ipc::node("magtrack-up")?);
     let exe = std::env::current_exe().context("cannot find the magtrack executable")?;
+    let args_profile = args.profile.clone();
     let (said_tx, said_rx) = mpsc::channel();
     let mut children: Vec<Supervised> = config
         .children()
         .into_iter()
+        .map(|(name, mut args)| {
+            // The profile is put in effect once, at the system's start: a restarted tracker
+            // keeps what was set since (its saved state holds the profile's settings).
+            if let (Some(profile), "tracker") = (&args_profile, name) {
+                args.extend(["--profile".into(), profile.clone()]);
+            }
+            (name, args)
+        })
         .map(|(name, args)| Supervised {
             name,
             args,
@@ -634,6 +659,9 @@ pub fn run(args: &UpArgs) -> anyhow::Result<()> {
                         c.child = Some(child);
                         c.started = Instant::now();
                         c.restart_at = None;
+                        if let Some(i) = c.args.iter().position(|a| a == "--profile") {
+                            c.args.drain(i..i + 2);
+                        }
                     }
                     Err(e) => {
                         eprintln!("magtrack: {e:#}");
@@ -758,6 +786,7 @@ mod tests {
             speed: None,
             state: None,
             fresh: false,
+            profile: None,
         })
         .unwrap();
         assert!(config.run_dir.is_absolute(), "{}", config.run_dir.display());
@@ -778,6 +807,7 @@ mod tests {
             speed: None,
             state: None,
             fresh: false,
+            profile: None,
         };
         let e = UpConfig::load(&args).unwrap_err().to_string();
         assert!(e.contains("tracker.ambient") && e.contains("\"flat\"") && e.contains("\"auto\""), "{e}");

@@ -204,6 +204,11 @@ impl Engine {
         self.gaze.is_some()
     }
 
+    /// The direction the gaze reference's fixation looked along, if one is set.
+    pub fn gaze_target(&self) -> Option<[f64; 3]> {
+        self.gaze.map(|g| [g.u0.x, g.u0.y, g.u0.z])
+    }
+
     /// The sensor offsets in effect, mm (None: as configured).
     pub fn sensor_offsets_mm(&self) -> Option<&[[f64; 3]]> {
         self.offsets_mm.as_deref()
@@ -487,14 +492,66 @@ impl Engine {
     /// the structure (put, identified, or found by the auto mode), the gaze reference, the
     /// pose filter and the sensor offsets of an installed refinement.
     pub fn saved_settings(&self) -> Vec<(&'static str, serde_json::Value)> {
-        let gaze = self.gaze.map(|g| json!({"m0": g.m0, "u0": g.u0}));
+        let profile = self.profile();
         vec![
             ("mode", serde_json::to_value(self.requested).unwrap_or_default()),
-            ("structure", serde_json::to_value(self.structure.map(|s| s.to_file(None, None))).unwrap_or_default()),
-            ("gaze_reference", gaze.unwrap_or_default()),
-            ("filter", self.filter_settings()),
+            ("structure", profile["structure"].clone()),
+            ("gaze_reference", profile["gaze_reference"].clone()),
+            ("filter", profile["filter"].clone()),
             ("sensor_offsets_mm", serde_json::to_value(&self.offsets_mm).unwrap_or_default()),
         ]
+    }
+
+    /// What a profile holds, as in effect now: `{structure, gaze_reference, filter}`.
+    pub fn profile(&self) -> serde_json::Value {
+        json!({
+            "structure": self.structure.map(|s| s.to_file(None, None)),
+            "gaze_reference": self.gaze.map(|g| json!({"m0": g.m0, "u0": g.u0})),
+            "filter": self.filter_settings(),
+        })
+    }
+
+    /// Puts a profile's settings in effect together, each checked first (nothing changes if one
+    /// fails); a running identification or gaze collection, which would replace them when done,
+    /// is cancelled.
+    fn apply_profile(&mut self, settings: &serde_json::Value, check_only: bool) -> Reply {
+        let field = |k: &str| settings.get(k).cloned().unwrap_or_default();
+        let structure = match field("structure") {
+            serde_json::Value::Null => None,
+            v => match serde_json::from_value::<StructureFile>(v)
+                .map_err(|e| e.to_string())
+                .and_then(|f| Structure::from_file(&f).map_err(|e| e.to_string()))
+            {
+                Ok(s) => Some(s),
+                Err(e) => return invalid("structure", e),
+            },
+        };
+        let gaze = match gaze_reference_of(field("gaze_reference")) {
+            Ok(g) => g,
+            Err(e) => return invalid("gaze_reference", e),
+        };
+        let filter = match field("filter") {
+            serde_json::Value::Null => FilterSettings::default(),
+            v => match FilterSettings::from_json(v) {
+                Ok(f) => f,
+                Err(e) => return invalid("filter", e.to_string()),
+            },
+        };
+        if check_only {
+            return Reply::done(json!({"checked": true}));
+        }
+        let why = Cancellation::ApplyProfile.error();
+        let cancelled = [self.cancel_identify(why.clone()), self.cancel_gaze_collect(why)];
+        self.ended.extend(cancelled.into_iter().flatten());
+        self.structure = structure;
+        if structure.is_none() {
+            self.stability.clear();
+        }
+        self.gaze = gaze;
+        self.filter = filter;
+        self.pose_filter = PoseFilter::new(&filter);
+        self.gaze_filter = GazeFilter::new(&filter);
+        Reply::done(self.profile())
     }
 
     /// Restores one of `saved_settings` through the request that sets it (so a saved value is
@@ -507,19 +564,8 @@ impl Engine {
                 return Ok(());
             }
             "structure" => TrackerRequest::PutStructure { structure: value },
-            "gaze_reference" if value.is_null() => TrackerRequest::ClearGazeReference,
             "gaze_reference" => {
-                #[derive(serde::Deserialize)]
-                #[serde(deny_unknown_fields)]
-                struct Saved {
-                    m0: Mat3,
-                    u0: Vec3,
-                }
-                let saved: Saved = serde_json::from_value(value).map_err(|e| e.to_string())?;
-                self.gaze = Some(
-                    GazeReference::from_fixation(&[saved.m0], saved.u0)
-                        .ok_or("a singular fixation matrix or a zero direction")?,
-                );
+                self.gaze = gaze_reference_of(value)?;
                 return Ok(());
             }
             "filter" => TrackerRequest::PutFilter { filter: value },
@@ -625,6 +671,10 @@ impl Engine {
             }
             TrackerRequest::PutSensorOffsets { offsets_mm } => Outcome::Now(self.put_sensor_offsets(offsets_mm)),
             TrackerRequest::GetFilter => Outcome::Now(Reply::done(self.filter_settings())),
+            TrackerRequest::GetProfile => Outcome::Now(Reply::done(self.profile())),
+            TrackerRequest::ApplyProfile { settings, check_only } => {
+                Outcome::Now(self.apply_profile(&settings, check_only))
+            }
             TrackerRequest::PutFilter { filter } => {
                 let settings = FilterSettings::from_json(filter).map_err(|e| e.to_string());
                 match settings {
@@ -685,6 +735,22 @@ impl Engine {
         self.next_id += 1;
         self.next_id
     }
+}
+
+/// A gaze reference as `profile` writes it (`{m0, u0}`; null: none).
+fn gaze_reference_of(value: serde_json::Value) -> Result<Option<GazeReference>, String> {
+    #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Written {
+        m0: Mat3,
+        u0: Vec3,
+    }
+    if value.is_null() {
+        return Ok(None);
+    }
+    let w: Written =
+        serde_json::from_value(value).map_err(|e| format!("{e}; expected {{\"m0\": [9 numbers], \"u0\": [3]}}"))?;
+    GazeReference::from_fixation(&[w.m0], w.u0).map(Some).ok_or_else(|| "a singular m0 or a zero u0".to_owned())
 }
 
 fn invalid(field: &str, detail: String) -> Reply {

@@ -10,6 +10,8 @@ pub mod cli;
 pub mod engine;
 /// The one projection of a fit onto the published `Pose`.
 pub mod pose;
+/// Whether the board calibration has gone stale (a minute of residual above the model's).
+pub mod staleness;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -19,11 +21,13 @@ use magtrack_physics::{AmbientModel, Config as PhysicsConfig, DisturbanceOptions
 use magtrack_process::{SavedSettings, Shutdown};
 use magtrack_wire::clock::monotonic_ns;
 use magtrack_wire::control::{ControlError, ErrorKind, Reply, TrackMode, TrackerRequest, TrackerStatus};
+use magtrack_wire::payload::{POSE_DISTURBED, POSE_LOCKED};
 use magtrack_wire::saved::SettingSource;
 use magtrack_wire::{JsonMessage, Names, ipc};
 
 use crate::backlog::Backlog;
 use crate::engine::{Engine, Outcome};
+use crate::staleness::Staleness;
 
 /// The tracker's configuration.
 #[derive(Debug, Clone, clap::Args)]
@@ -65,6 +69,10 @@ pub struct Config {
     /// nothing saved).
     #[arg(long)]
     pub state: Option<PathBuf>,
+    /// A profile (in the state folder's profiles/) to put in effect at start, over the saved
+    /// settings: its structure, gaze reference and filter (then saved as any change is).
+    #[arg(long, requires = "state")]
+    pub profile: Option<String>,
 }
 
 /// Where a tracker setting that is not saved came from.
@@ -139,6 +147,30 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         }
     }
     saved.observe(engine.saved_settings());
+    if let (Some(name), Some(dir)) = (&config.profile, &config.state) {
+        // A missing or refused profile is the configuration's fault: no restart heals it.
+        let store = magtrack_process::profiles::ProfileStore::new(dir);
+        let doc = store
+            .get(name)
+            .map_err(|e| magtrack_process::ConfigError::new(format!("--profile {name}: {e}")))?
+            .ok_or_else(|| {
+                let known = store.list().unwrap_or_default();
+                magtrack_process::ConfigError::new(format!(
+                    "--profile {name}: no such profile in {}; there are: {}",
+                    dir.join("profiles").display(),
+                    if known.is_empty() { "none".into() } else { known.join(", ") }
+                ))
+            })?;
+        let settings = magtrack_process::profiles::profile_settings(&doc)
+            .map_err(|e| magtrack_process::ConfigError::new(format!("--profile {name}: {e}")))?;
+        if let Outcome::Now(Reply::Error(e)) =
+            engine.request(TrackerRequest::ApplyProfile { settings, check_only: false })
+        {
+            return Err(magtrack_process::ConfigError::new(format!("--profile {name}: {}", e.detail)).into());
+        }
+        tracing::info!(profile = name.as_str(), "profile applied");
+        saved.observe(engine.saved_settings());
+    }
     let geometry_source = config
         .geometry
         .as_ref()
@@ -172,6 +204,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
     let status_period = Duration::from_secs_f64(1.0 / config.status_hz.clamp(0.1, 10.0));
     let mut next_status = Instant::now();
     let mut window = RateWindow::default();
+    let mut staleness = Staleness::default();
     while !shutdown.is_requested() {
         // Everything waiting leaves the subscriber's buffer at once (it overwrites its oldest
         // when full); one fit per turn keeps control and status responsive under a backlog.
@@ -182,6 +215,8 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
         if let Some((sample, skipped)) = backlog.next(monotonic_ns()) {
             busy = true;
             let (pose, completions) = engine.process(&sample, skipped, monotonic_ns);
+            let undisturbed_lock = pose.status == POSE_LOCKED && pose.flags & POSE_DISTURBED == 0;
+            staleness.push(pose.device_time_us, pose.residual_sigma, undisturbed_lock);
             publisher.send(pose)?;
             poses += 1;
             window.add(pose.iterations);
@@ -240,6 +275,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 mean_iterations: iterations,
                 structure_known: engine.structure_known(),
                 gaze_reference: engine.gaze_reference(),
+                gaze_target: engine.gaze_target(),
                 poses,
                 field_model: geometry.field_model().name().as_str().to_owned(),
                 geometry: geometry_source.clone(),
@@ -250,6 +286,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 noise_ut: Some(engine.geometry().noise_ut()),
                 disturbance: engine.disturbance(),
                 saved_state: saved.status(|key| configured_source(&config, key)),
+                calibration_stale: staleness.suggestion(engine.disturbance().is_some_and(|d| d.disturbed)),
             };
             if let Ok(message) = JsonMessage::encode(&doc) {
                 let _ = status.send_copy(message);

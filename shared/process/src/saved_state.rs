@@ -116,20 +116,29 @@ impl StateFolder {
         sections.insert(name.to_owned(), value);
         let doc = json!({"format": STATE_FORMAT, "version": STATE_VERSION, "sections": sections});
         let text = serde_json::to_vec_pretty(&doc).map_err(io::Error::other)?;
-        let tmp = self.dir.join(format!("{STATE_FILE}.tmp-{}", std::process::id()));
-        let written = (|| {
-            let mut f = File::create(&tmp)?;
-            f.write_all(&text)?;
-            f.write_all(b"\n")?;
-            f.sync_all()?;
-            fs::rename(&tmp, self.document())?;
-            File::open(&self.dir)?.sync_all()
-        })();
-        if written.is_err() {
-            let _ = fs::remove_file(&tmp);
-        }
-        written.map(|_| warning)
+        let mut text = text;
+        text.push(b'\n');
+        write_atomically(&self.document(), &text).map(|_| warning)
     }
+}
+
+/// Writes `bytes` to `path` so that a kill or a power cut leaves either the old file or the new
+/// one: a temporary file beside it, synced, renamed over it, and the folder synced.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!("{name}.tmp-{}", std::process::id()));
+    let written = (|| {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, path)?;
+        File::open(dir)?.sync_all()
+    })();
+    if written.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    written
 }
 
 fn check_document(doc: Value) -> Result<Map<String, Value>, String> {
@@ -216,6 +225,17 @@ impl SavedSettings {
             }
         }
         self.seen = Some(current);
+        self.flush()
+    }
+
+    /// Saves `key` = `value` at once, though it was not seen changing: a setting that appears with
+    /// a value set at run time (a calibration put before its board connected). True when written.
+    pub fn save(&mut self, key: &str, value: Value) -> bool {
+        self.saved.insert(key.to_owned(), value.clone());
+        if let Some(seen) = &mut self.seen {
+            seen.insert(key.to_owned(), value);
+        }
+        self.unsaved = true;
         self.flush()
     }
 

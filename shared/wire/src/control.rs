@@ -303,6 +303,19 @@ pub enum TrackerRequest {
         #[serde(default)]
         offsets_mm: Option<Vec<[f64; 3]>>,
     },
+    /// Reply: what a profile holds, as in effect now: `{structure, gaze_reference, filter}`
+    /// (each null where there is none).
+    GetProfile,
+    /// Put a profile's settings in effect together, in one step (one status change): each of
+    /// `structure`, `gaze_reference`, `filter` given (null: none; the filter: off); all are
+    /// checked before any is applied. `check_only`: check, apply nothing.
+    ApplyProfile {
+        /// `{structure, gaze_reference, filter}`.
+        settings: Value,
+        /// Only check.
+        #[serde(default)]
+        check_only: bool,
+    },
 }
 
 /// Longest sensor offset `put_sensor_offsets` accepts, mm: a refinement corrects assembly
@@ -349,16 +362,22 @@ fn samples_within(field: &str, samples: u32, allowed: &RangeInclusive<u32>) -> R
     }
 }
 
+/// The rule of every name that becomes a file in one of magtrack's folders (recordings, poses
+/// files, profiles): 1–`max` of A–Z a–z 0–9 . _ -, not starting with a dot — no directories, no
+/// hidden files, nothing a shell or a URL must quote.
+pub fn is_plain_file_name(name: &str, max: usize) -> bool {
+    (1..=max).contains(&name.len())
+        && !name.starts_with('.')
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
+}
+
 /// Longest recording file name, characters.
 pub const RECORDING_NAME_MAX: usize = 128;
 
 /// Checks a recording's file name: 1–`RECORDING_NAME_MAX` of A–Z a–z 0–9 . _ -, not starting
 /// with a dot (so no directories, no hidden files). The acquisition and the gateway both use it.
 pub fn check_recording_name(name: &str) -> Result<(), ControlError> {
-    let valid = (1..=RECORDING_NAME_MAX).contains(&name.len())
-        && !name.starts_with('.')
-        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b));
-    if valid {
+    if is_plain_file_name(name, RECORDING_NAME_MAX) {
         Ok(())
     } else {
         Err(ControlError::invalid(
@@ -466,6 +485,8 @@ pub enum Cancellation {
     ResetLock,
     /// `set_gaze_reference`: a new gaze collection replaced the running one.
     SetGazeReference,
+    /// `apply_profile`: a profile's structure and gaze reference replaced what was collected.
+    ApplyProfile,
 }
 
 impl Cancellation {
@@ -476,6 +497,7 @@ impl Cancellation {
             Cancellation::ClearGazeReference => "clear_gaze_reference",
             Cancellation::ResetLock => "reset_lock",
             Cancellation::SetGazeReference => "set_gaze_reference",
+            Cancellation::ApplyProfile => "apply_profile",
         }
     }
 
@@ -779,6 +801,10 @@ pub struct TrackerStatus {
     pub structure_known: bool,
     /// A gaze reference is set.
     pub gaze_reference: bool,
+    /// The gaze reference's target: the unit direction fixated while it was taken, array frame
+    /// (null without one).
+    #[serde(default)]
+    pub gaze_target: Option<[f64; 3]>,
     /// Poses published.
     pub poses: u64,
     /// The field model of the fits: "dipole" (point dipoles) or "finite" (finite magnets).
@@ -809,6 +835,11 @@ pub struct TrackerStatus {
     /// Whether the field is disturbed, and how much (null: no pose yet).
     #[serde(default)]
     pub disturbance: Option<Disturbance>,
+    /// A suggestion to refine the board calibration again: the fits' median normalised residual
+    /// has stayed above 1.3 σ over the last minute with no disturbance flagged (a drifting
+    /// board, a bumped sensor); null otherwise.
+    #[serde(default)]
+    pub calibration_stale: Option<String>,
     /// The saved state: its document, and where each setting came from.
     #[serde(default)]
     pub saved_state: crate::saved::SavedStateStatus,
@@ -953,6 +984,7 @@ mod tests {
                 Cancellation::SetGazeReference,
                 TrackerRequest::SetGazeReference { samples: 50, direction: [0.0, 0.0, -1.0] },
             ),
+            (Cancellation::ApplyProfile, TrackerRequest::ApplyProfile { settings: Value::Null, check_only: false }),
         ] {
             assert_eq!(serde_json::to_value(&request).unwrap()["op"], c.operation(), "{c:?}");
             let e = c.error();

@@ -246,3 +246,67 @@ fn each_board_gets_its_own_calibration_and_another_boards_is_refused() {
     assert_eq!(status["acquisition"]["status"]["calibration_warning"], Value::Null);
     up.stop();
 }
+
+#[test]
+fn a_profile_puts_structure_gaze_reference_and_filter_in_effect_together() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = namespace("profiles");
+    let up = Up::start(&ns, dir.path(), &[]);
+    up.status_until("a structure", |s| s["tracker"]["status"]["structure_known"] == true);
+    // Alice's: a filter and a gaze reference, kept as they are in effect.
+    let one_euro = json!({"kind": "one_euro", "min_cutoff_hz": 1.5, "beta": 0.7, "d_cutoff_hz": 3.0});
+    up.call("PUT", "/api/v1/tracker/filter", one_euro.clone());
+    up.call("POST", "/api/v1/tracker/gaze-reference", json!({"samples": 20, "direction": [0.0, 0.0, -1.0]}));
+    let alice = up.call("PUT", "/api/v1/profiles/alice", Value::Null);
+    assert_eq!(alice["settings"]["filter"], one_euro);
+    assert!(
+        alice["settings"]["gaze_reference"]["m0"].is_array() && alice["settings"]["structure"].is_object(),
+        "{alice:#}"
+    );
+    // Bob's, given: alice's structure, no gaze reference yet, no filter.
+    let bob = json!({"structure": alice["settings"]["structure"], "filter": {"kind": "off"}});
+    up.call("PUT", "/api/v1/profiles/bob", bob);
+    assert_eq!(up.call("GET", "/api/v1/profiles", Value::Null)["profiles"], json!(["alice", "bob"]));
+    // A bad one is refused, naming what is wrong, and nothing is kept.
+    let (code, body) =
+        http(&up.addr, "PUT", "/api/v1/profiles/carol", &up.token, r#"{"filter": {"kind": "median"}}"#).unwrap();
+    assert_eq!(code, 400, "{body}");
+    assert!(body.contains("filter"), "{body}");
+    let (code, body) = http(&up.addr, "GET", "/api/v1/profiles/carol", &up.token, "").unwrap();
+    assert_eq!(code, 404, "{body}");
+    assert!(body.contains("alice, bob"), "{body}");
+
+    // Each applied in one step: the first status with the profile's filter has its gaze reference.
+    up.call("POST", "/api/v1/profiles/bob/apply", Value::Null);
+    let s = up.status_until("bob's filter", |s| s["tracker"]["status"]["filter"]["kind"] == "off");
+    assert_eq!(s["tracker"]["status"]["gaze_reference"], false);
+    up.call("POST", "/api/v1/profiles/alice/apply", Value::Null);
+    let s = up.status_until("alice's filter", |s| s["tracker"]["status"]["filter"]["kind"] == "one_euro");
+    assert_eq!(s["tracker"]["status"]["gaze_reference"], true);
+    assert_eq!(up.call("GET", "/api/v1/tracker/structure", Value::Null), alice["settings"]["structure"]);
+    up.stop();
+
+    // The next start with --profile bob: bob's settings over the saved (alice's).
+    let up = Up::start(&ns, dir.path(), &["--profile", "bob"]);
+    let s = up.call("GET", "/api/v1/status", Value::Null);
+    assert_eq!(
+        (s["tracker"]["status"]["filter"]["kind"].clone(), s["tracker"]["status"]["gaze_reference"].clone()),
+        (json!("off"), json!(false))
+    );
+    up.call("DELETE", "/api/v1/profiles/alice", Value::Null);
+    assert_eq!(up.call("GET", "/api/v1/profiles", Value::Null)["profiles"], json!(["bob"]));
+    up.stop();
+
+    // A profile that is not there stops `up` at once, naming those that are.
+    let out = std::process::Command::new(magtrack_system_tests::binary("magtrack"))
+        .args(["up", "--namespace", &ns, "--listen", "127.0.0.1:0", "--profile", "nobody"])
+        .current_dir(dir.path())
+        .env("XDG_STATE_HOME", dir.path().join("state"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--profile nobody: no such profile") && err.contains("there are: bob"),
+        "{err}"
+    );
+}

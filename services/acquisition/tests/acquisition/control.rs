@@ -144,3 +144,34 @@ fn no_device_is_not_connected() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn a_calibration_put_before_any_board_connects_becomes_the_first_boards_own() {
+    let ns = namespace("unclaimed");
+    let dir = tempdir();
+    let link = dir.path().join("board");
+    let state = dir.path().join("state");
+    let ipc = Ipc::new(&ns);
+    let _acq = Acquisition::spawn(
+        &ns,
+        &["--device", &path_str(&link), "--recordings", &path_str(dir.path()), "--state", &path_str(&state)],
+    );
+    ipc.wait_status(Duration::from_secs(10), |s| !s.connected).expect("running, no board yet");
+    let sensors: Vec<_> = (0..8)
+        .map(|i| serde_json::json!({"index": i, "offset_ut": [0.5, 0.0, 0.0], "matrix": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}))
+        .collect();
+    let doc = serde_json::json!({"format": "magtrack-calibration", "version": 1, "created_utc": "by hand", "sensors": sensors});
+    let put = done(ipc.call(&AcquisitionRequest::CalibrationLoad { calibration: doc, force: false }));
+    assert_eq!(put["board_serial"], serde_json::Value::Null, "no board to name yet");
+
+    let _sim = simulator("static", 1.0, 21, None, Some(&link), |_| {});
+    let status = ipc.wait_status(Duration::from_secs(10), |s| s.connected).expect("connected");
+    let serial = status.device_info.as_ref().unwrap()["serial_number"].as_str().unwrap().to_owned();
+    let now = done(ipc.call(&AcquisitionRequest::CalibrationGet));
+    assert_eq!(now["board_serial"], serial.as_str(), "the board that connected took it: {now}");
+    assert_eq!(now["sensors"][3]["offset_ut"][0], 0.5);
+    let status = ipc.wait_status(Duration::from_secs(5), |s| s.config_epoch > 0 && s.connected).unwrap();
+    assert_eq!(status.calibration_warning, None);
+    let saved = std::fs::read_to_string(state.join("state.json")).unwrap();
+    assert!(saved.contains(&format!("\"calibration.{serial}\"")), "{saved}");
+}

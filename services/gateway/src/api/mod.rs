@@ -6,6 +6,7 @@ pub mod acquisition;
 pub mod calibration;
 pub mod openapi;
 pub mod outlets;
+pub mod profiles;
 pub mod recordings;
 pub mod status;
 pub mod tracker;
@@ -69,6 +70,12 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
         ("/api/v1/outlets/file/start", post(outlets::file_start)),
         ("/api/v1/outlets/file/stop", post(outlets::file_stop)),
         ("/api/v1/outlets/file/files", get(outlets::files)),
+        ("/api/v1/profiles", get(profiles::list)),
+        (
+            "/api/v1/profiles/{name}",
+            get(profiles::get_profile).put(profiles::put_profile).delete(profiles::delete_profile),
+        ),
+        ("/api/v1/profiles/{name}/apply", post(profiles::apply_profile)),
         ("/api/v1/stream/poses", get(crate::ws::poses)),
         ("/api/v1/stream/samples", get(crate::ws::samples)),
     ];
@@ -115,6 +122,7 @@ pub(crate) fn cancellation_route(c: Cancellation) -> &'static str {
         Cancellation::ClearGazeReference => "DELETE /api/v1/tracker/gaze-reference",
         Cancellation::ResetLock => "POST /api/v1/tracker/reset",
         Cancellation::SetGazeReference => "POST /api/v1/tracker/gaze-reference",
+        Cancellation::ApplyProfile => "POST /api/v1/profiles/{name}/apply",
     }
 }
 

@@ -12,7 +12,7 @@ use magtrack_wire::control::{AcquisitionStatus, ModeState, RefineJob, TrackMode,
 
 use magtrack_wire::outlets::{OpenTrackSource, OutletsSettings, OutletsStatus, ZenohMode};
 
-use super::{acquisition, calibration, outlets, recordings, status, tracker};
+use super::{acquisition, calibration, outlets, profiles, recordings, status, tracker};
 use crate::error::ErrorBody;
 
 /// An integer within `allowed` (or null, when `nullable`), described as `what`.
@@ -407,6 +407,7 @@ impl Modify for SecurityAddon {
           tracker::set_gaze, tracker::clear_gaze, tracker::reset, tracker::get_filter, tracker::put_filter,
           outlets::get_outlets, outlets::put_lsl, outlets::put_opentrack, outlets::put_osc, outlets::put_zenoh, outlets::file_start, outlets::file_stop,
           outlets::files, outlets::download,
+          profiles::list, profiles::get_profile, profiles::put_profile, profiles::delete_profile, profiles::apply_profile,
           crate::ws::poses, crate::ws::samples),
     components(schemas(ErrorBody, magtrack_acquisition::calibration::SensorDoc, AcquisitionStatus, TrackerStatus, RefineJob, ModeState, TrackMode, OutletsStatus,
         OutletsSettings, OpenTrackSource, ZenohMode)),

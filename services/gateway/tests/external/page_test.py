@@ -219,6 +219,11 @@ with sync_playwright() as p:
         wait("the torsion plot filled", lambda: int(attr("#plot-torsion", "data-points") or 0) > 50, timeout=15)
         torsion_points = int(attr("#plot-torsion", "data-points"))
         wait("the gaze in the 3-D view", lambda: attr("#view3d", "data-gaze") == "true")
+        # The lab's view: the 2-D trace of azimuth against elevation with the reference's target
+        # (the page's default direction, straight ahead: azimuth 0, elevation 0).
+        wait("the gaze trace filled", lambda: int(attr("#plot-gaze2d", "data-points") or 0) > 20, timeout=15)
+        wait("the target marked", lambda: [abs(float(v)) for v in (attr("#plot-gaze2d", "data-target") or "9,9").split(",")] == [0.0, 0.0])
+        wait("the gaze angles plotted", lambda: int(attr("#plot-gazeang", "data-points") or 0) > 20, timeout=15)
 
     # The filter selector: off, then One-Euro again, each reaching the tracker.
     page.select_option("#pose-filter", "off")

@@ -140,6 +140,11 @@ async fn openapi_lists_every_route() {
         ("GET", "/api/v1/outlets"),
         ("GET", "/api/v1/outlets/file/files"),
         ("GET", "/api/v1/outlets/file/files/{name}"),
+        ("GET", "/api/v1/profiles"),
+        ("GET", "/api/v1/profiles/{name}"),
+        ("PUT", "/api/v1/profiles/{name}"),
+        ("DELETE", "/api/v1/profiles/{name}"),
+        ("POST", "/api/v1/profiles/{name}/apply"),
     ]);
     for (method, path) in &expected {
         let op = &paths.get(*path).unwrap_or_else(|| panic!("{path} missing"))[method.to_lowercase()];
@@ -758,4 +763,40 @@ async fn the_document_ranges_are_the_rules_constants() {
     assert!(!relayed.iter().any(|r| r["op"] == "calibration_load"), "{relayed:?}");
     let (st, v) = call(&s.app, "PUT", "/api/v1/calibration", Some(fakes::calibration_doc("ok")), Some(TOKEN)).await;
     assert_eq!((st, &v["id"]), (StatusCode::OK, &json!("ok")), "{v}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn profiles_are_kept_applied_and_deleted_with_the_token() {
+    let s = setup(true);
+    let app = &s.app;
+    for (method, path) in
+        [("PUT", "/api/v1/profiles/p1"), ("POST", "/api/v1/profiles/p1/apply"), ("DELETE", "/api/v1/profiles/p1")]
+    {
+        let (st, v) = call(app, method, path, None, None).await;
+        assert_error(st, &v, StatusCode::UNAUTHORIZED, "unauthorized", "Authorization");
+    }
+    // Kept from what the tracker has in effect, then one given; a bad name is named.
+    let (st, v) = call(app, "PUT", "/api/v1/profiles/p1", None, Some(TOKEN)).await;
+    assert_eq!(
+        (st, v["format"].as_str(), v["name"].as_str()),
+        (StatusCode::OK, Some("magtrack-profile"), Some("p1")),
+        "{v}"
+    );
+    let given = json!({"filter": {"kind": "off"}});
+    let (st, v) = call(app, "PUT", "/api/v1/profiles/p2", Some(given), Some(TOKEN)).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["settings"], json!({"structure": null, "gaze_reference": null, "filter": {"kind": "off"}}));
+    let (st, v) = call(app, "PUT", "/api/v1/profiles/.hidden", None, Some(TOKEN)).await;
+    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "a profile name is 1–64 characters");
+    let (st, v) = call(app, "PUT", "/api/v1/profiles/p3", Some(json!({"mode": "9"})), Some(TOKEN)).await;
+    assert_error(st, &v, StatusCode::BAD_REQUEST, "invalid_value", "allowed: structure, gaze_reference, filter");
+    let (st, v) = call(app, "GET", "/api/v1/profiles", None, None).await;
+    assert_eq!((st, v["profiles"].clone()), (StatusCode::OK, json!(["p1", "p2"])), "{v}");
+    // Applied through the tracker; deleted; then not found, naming those there are.
+    let (st, v) = call(app, "POST", "/api/v1/profiles/p2/apply", None, Some(TOKEN)).await;
+    assert_eq!((st, v["filter"].clone()), (StatusCode::OK, json!({"kind": "off"})), "{v}");
+    let (st, _) = call(app, "DELETE", "/api/v1/profiles/p2", None, Some(TOKEN)).await;
+    assert_eq!(st, StatusCode::OK);
+    let (st, v) = call(app, "POST", "/api/v1/profiles/p2/apply", None, Some(TOKEN)).await;
+    assert_error(st, &v, StatusCode::NOT_FOUND, "not_found", "there are: p1");
 }

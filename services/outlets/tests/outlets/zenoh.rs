@@ -112,6 +112,22 @@ fn a_subscriber_in_another_session_gets_every_pose_and_sample_and_the_status() {
     let state = tick_until(&mut outlets, Duration::from_secs(10), |s| s.target.contains("subscribers matched"));
     assert!(state.target.contains("subscribers matched"), "{state:?}");
 
+    // "subscribers matched" is the poses' subscriber; the samples' one may match a moment later
+    // (a race the unoptimised Zenoh of the test build made visible: 1 run in 6 lost the burst's
+    // first sample). Probe until a sample arrives, then drain.
+    let mut probes = 0u64;
+    let probing = Instant::now();
+    loop {
+        outlets.offer_sample(&sample(9999), Instant::now());
+        outlets.flush();
+        probes += 1;
+        if let Ok(Some(_)) = samples.recv_timeout(Duration::from_millis(50)) {
+            break;
+        }
+        assert!(probing.elapsed() < Duration::from_secs(10), "the samples' subscriber never matched");
+    }
+    while let Ok(Some(_)) = samples.recv_timeout(Duration::from_millis(50)) {}
+
     let n = 400u64;
     let now = Instant::now();
     for i in 0..n {
@@ -154,7 +170,7 @@ fn a_subscriber_in_another_session_gets_every_pose_and_sample_and_the_status() {
     let state = zenoh_state(&mut outlets);
     assert_eq!(
         (state.sent, state.dropped, state.samples_sent, state.samples_dropped),
-        (n + 1, 0, n + 1, 0),
+        (n + 1, 0, n + 1 + probes, 0),
         "{state:?}"
     );
     let Reply::Done { value } =

@@ -42,8 +42,13 @@ pub fn setup_config(options: Option<fakes::Options>, config: Config) -> Setup {
     let ns = namespace();
     let dir = tempfile::tempdir().unwrap();
     let fakes = options.map(|o| fakes::start(&ns, fakes::Options { recordings: dir.path().to_owned(), ..o }));
-    let config =
-        Config { namespace: Some(ns), recordings: dir.path().to_owned(), poses: dir.path().join("poses"), ..config };
+    let config = Config {
+        namespace: Some(ns),
+        recordings: dir.path().to_owned(),
+        poses: dir.path().join("poses"),
+        state: config.state.clone().or_else(|| Some(dir.path().join("state"))),
+        ..config
+    };
     let (_tx, rx) = tokio::sync::watch::channel(false);
     std::mem::forget(_tx);
     let state = AppState::new(config, TOKEN.into(), 8750, rx).unwrap();

@@ -459,6 +459,16 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                         offsets = offsets_mm;
                         Reply::done(json!({"sensor_offsets_mm": offsets}))
                     }
+                    TrackerRequest::GetProfile => {
+                        Reply::done(json!({"structure": structure, "gaze_reference": null, "filter": filter}))
+                    }
+                    TrackerRequest::ApplyProfile { settings, check_only } => {
+                        if !check_only {
+                            structure = Some(settings["structure"].clone()).filter(|s| !s.is_null());
+                            filter = settings["filter"].clone();
+                        }
+                        Reply::done(json!({"structure": structure, "gaze_reference": null, "filter": filter}))
+                    }
                 },
             };
             let _ = ipc::reply(&request, &reply);
@@ -487,6 +497,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 mean_iterations: 4.0,
                 structure_known: structure.is_some(),
                 gaze_reference: gaze,
+                gaze_target: gaze.then_some([0.0, 0.0, -1.0]),
                 poses: shared.poses_sent.load(Ordering::Relaxed),
                 field_model: "finite".into(),
                 geometry: magtrack_wire::control::SHIPPED_GEOMETRY.into(),
@@ -496,6 +507,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 sensors_mm: defaults.array.sensors_mm.clone(),
                 noise_ut: Some(defaults.array.noise_ut),
                 disturbance: None,
+                calibration_stale: None,
                 saved_state: Default::default(),
             };
             let _ = status.send_copy(JsonMessage::encode(&doc).unwrap());
