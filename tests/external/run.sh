@@ -134,30 +134,57 @@ PY
   kill -INT $up_pid; wait $up_pid || true
   trap - EXIT
   rm -rf "$work"
-  # The page's calibration wizard, on a second, short `magtrack up` of the simulator's
-  # calibration motion (no magnets, the array tumbling in a uniform field), the board's clock
-  # 4× real time so the orientations a finish needs come within seconds: one session run to the
-  # end from the page, a second one cancelled.
-  if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null; then
-    work="$(mktemp -d)"
-    (cd "$work" && XDG_STATE_HOME="$work/state" exec "$root/target/debug/magtrack" up --namespace "ext-cal-$$" --listen 127.0.0.1:0 --scenario calibration --speed 4 \
+  # `magtrack up` of the simulator's SCENARIO at 4× in $work (its state folder there too), its
+  # page's address in $url and token in $token.
+  page_up() {
+    (cd "$work" && XDG_STATE_HOME="$work/state" exec "$root/target/debug/magtrack" up --namespace "ext-$1-$$" --listen 127.0.0.1:0 --scenario "$1" --speed 4 \
       >"$work/up.out" 2>"$work/up.err") &
     up_pid=$!
     trap 'kill -INT $up_pid 2>/dev/null || true; wait $up_pid 2>/dev/null || true' EXIT
     for _ in $(seq 200); do grep -q "^magtrack: page " "$work/up.out" && break; sleep 0.1; done
     url="$(sed -n 's|^magtrack: page \(http://[^/]*\)/.*|\1|p' "$work/up.out" | head -1)"
     token="$(sed -n 's/^magtrack: token //p' "$work/up.out" | head -1)"
+  }
+  page_down() {
+    kill -INT $up_pid; wait $up_pid || true
+    trap - EXIT
+    rm -rf "$work"
+  }
+  # The page's calibration wizard, on a second, short `magtrack up` of the simulator's
+  # calibration motion (no magnets, the array tumbling in a uniform field), the board's clock
+  # 4× real time so the orientations a finish needs come within seconds: one session run to the
+  # end from the page, a second one cancelled.
+  if [ -x /usr/bin/chromium ] && "$venv/bin/python" -c "import playwright" 2>/dev/null; then
+    work="$(mktemp -d)"
+    page_up calibration
     if [ -n "$url" ] && timeout 180 "$venv/bin/python" services/gateway/tests/external/page_test.py "$url" "$token" \
         target/artifacts/page-wizard.png --wizard; then
       passed=$((passed + 1))
     else
       echo "page wizard test against magtrack up --scenario calibration FAILED"; tail -20 "$work/up.err"; failed=$((failed + 1))
     fi
-    kill -INT $up_pid; wait $up_pid || true
-    trap - EXIT
-    rm -rf "$work"
+    page_down
+    # The page's self-calibration wizard on the simulator's `refine` board (residues its factory
+    # calibration does not know): record with the excitation shown, refine, install; then
+    # `magtrack up` again on the same state folder, where the refinement must be in effect again.
+    work="$(mktemp -d)"
+    page_up refine
+    if [ -n "$url" ] && timeout 420 "$venv/bin/python" services/gateway/tests/external/page_test.py "$url" "$token" \
+        target/artifacts/page-selfcal.png --selfcal; then
+      kill -INT $up_pid; wait $up_pid || true
+      page_up refine
+      if [ -n "$url" ] && timeout 120 "$venv/bin/python" services/gateway/tests/external/page_test.py "$url" "$token" \
+          target/artifacts/page-selfcal.png --selfcal-restarted; then
+        passed=$((passed + 1))
+      else
+        echo "the self-calibration installed from the page was not in effect after a restart"; tail -20 "$work/up.err"; failed=$((failed + 1))
+      fi
+    else
+      echo "page self-calibration test against magtrack up --scenario refine FAILED"; tail -20 "$work/up.err"; failed=$((failed + 1))
+    fi
+    page_down
   else
-    skip_or_fail "the page wizard test against magtrack up" "apt-get install -y chromium; $venv/bin/pip install playwright"
+    skip_or_fail "the page wizard tests against magtrack up" "apt-get install -y chromium; $venv/bin/pip install playwright"
   fi
 else
   skip_or_fail "the Python iceoryx2 subscriber" "$venv/bin/pip install iceoryx2==0.10.0"

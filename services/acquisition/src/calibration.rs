@@ -184,7 +184,8 @@ impl CalibrationDoc {
 
     /// The summary the status carries.
     pub fn summary(&self) -> Value {
-        serde_json::json!({"created_utc": self.created_utc, "quality": self.quality, "board_serial": self.board_serial})
+        serde_json::json!({"created_utc": self.created_utc, "quality": self.quality, "board_serial": self.board_serial,
+            "frame": self.frame})
     }
 }
 

@@ -9,8 +9,8 @@ use magtrack_physics::stats::Summary;
 use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet_angles};
 use magtrack_physics::track::SampleTime;
 use magtrack_physics::{
-    AmbientModel, DisturbanceOptions, Estimate, FitMode, GazeReference, Geometry, Mat3, Status, Structure, Tracker,
-    TrackerOptions, Vec3,
+    AmbientModel, DisturbanceOptions, Estimate, FitMode, GazeReference, Geometry, Mat3, RigidPose, Status, Structure,
+    Tracker, TrackerOptions, Vec3,
 };
 use magtrack_wire::control::{
     Cancellation, ControlError, Disturbance, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest,
@@ -21,6 +21,7 @@ use magtrack_wire::{Pose, Sample};
 use nalgebra::{Quaternion, UnitQuaternion};
 use serde_json::json;
 
+use crate::excitation::Excitation;
 use crate::pose::pose_of;
 
 /// Samples of the auto mode's stability windows, and their tolerance.
@@ -114,6 +115,8 @@ pub struct Engine {
     residual_sigma: f64,
     disturbed: bool,
     disturbances: u64,
+    /// The self-calibration wizard's measure of the motion (`excitation_start`).
+    excitation: Option<Excitation>,
 }
 
 impl Engine {
@@ -144,6 +147,7 @@ impl Engine {
             residual_sigma: f64::NAN,
             disturbed: false,
             disturbances: 0,
+            excitation: None,
         }
     }
 
@@ -317,6 +321,12 @@ impl Engine {
             }
         }
         self.take_identified_axes();
+        if let (Some(x), Some(e), Some(field)) = (&mut self.excitation, &estimate, &field)
+            && e.status == Status::Locked
+        {
+            let pose = RigidPose { r_mm: e.pose.r_mm, b_geo_ut: e.pose.b_geo_ut, rotation: e.rotation };
+            x.observe(&pose, field, sample.device_time_us);
+        }
         let completions = match &estimate {
             Some(e) => self.observe(e, field),
             None => Vec::new(),
@@ -674,6 +684,23 @@ impl Engine {
             TrackerRequest::GetProfile => Outcome::Now(Reply::done(self.profile())),
             TrackerRequest::ApplyProfile { settings, check_only } => {
                 Outcome::Now(self.apply_profile(&settings, check_only))
+            }
+            TrackerRequest::ExcitationStart => {
+                let structure = self.structure.unwrap_or(self.configured);
+                let mut x = Excitation::new(&self.geometry, &structure);
+                let report = x.report();
+                self.excitation = Some(x);
+                Outcome::Now(Reply::done(report))
+            }
+            TrackerRequest::ExcitationStatus => {
+                Outcome::Now(Reply::done(self.excitation.as_mut().map(Excitation::report).unwrap_or_default()))
+            }
+            TrackerRequest::ExcitationStop => {
+                let report = self.excitation.as_mut().map(|x| {
+                    x.stop();
+                    x.report()
+                });
+                Outcome::Now(Reply::done(report.unwrap_or_default()))
             }
             TrackerRequest::PutFilter { filter } => {
                 let settings = FilterSettings::from_json(filter).map_err(|e| e.to_string());

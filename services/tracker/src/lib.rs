@@ -8,6 +8,8 @@ pub mod backlog;
 pub mod cli;
 /// One sample in, one pose out, and the control requests (free of IPC).
 pub mod engine;
+/// The self-calibration wizard's live measure of the motion's excitation.
+pub mod excitation;
 /// The one projection of a fit onto the published `Pose`.
 pub mod pose;
 /// Whether the board calibration has gone stale (a minute of residual above the model's).

@@ -316,6 +316,13 @@ pub enum TrackerRequest {
         #[serde(default)]
         check_only: bool,
     },
+    /// Start (or start afresh) measuring how far the motion excites the self-calibration's
+    /// correction directions, from the locked fits that follow; reply: `ExcitationReport`.
+    ExcitationStart,
+    /// Reply: `ExcitationReport` (state idle when none runs).
+    ExcitationStatus,
+    /// Stop measuring; reply: the last `ExcitationReport`.
+    ExcitationStop,
 }
 
 /// Longest sensor offset `put_sensor_offsets` accepts, mm: a refinement corrects assembly
@@ -904,6 +911,44 @@ pub fn collect_limit_s(wanted: u32) -> f64 {
 pub const COLLECT_MIN_RATE_HZ: f64 = 20.0;
 /// Added to a collection's time bound, s (the lock itself, a short dropout).
 pub const COLLECT_GRACE_S: f64 = 10.0;
+
+/// How far the motion so far excites the self-calibration's correction directions, by the
+/// refinement's own test (`magtrack_physics::ExcitationMeter`): what the wizard shows while a
+/// session is recorded.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ExcitationReport {
+    /// Measuring (from `excitation_start` to `excitation_stop`).
+    pub running: bool,
+    /// Locked samples taken in.
+    pub samples: u64,
+    /// Time since the start, s.
+    pub elapsed_s: f64,
+    /// Free correction directions (after the gauge).
+    pub free: u32,
+    /// Of them, the ones the samples determine to the refinement's limit.
+    pub excited: u32,
+    /// The fewest excited directions a refinement accepts.
+    pub needed: u32,
+    /// `excited >= needed`: a refinement of these samples would not be refused as unexcited.
+    pub enough: bool,
+    /// By kind of correction: offsets, responses, positions, structure.
+    pub kinds: Vec<ExcitationKind>,
+    /// The first few directions not yet excited, named by what they move most.
+    pub unexcited: Vec<String>,
+}
+
+/// The excitation of one kind of correction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ExcitationKind {
+    /// offsets, responses, positions or structure.
+    pub kind: String,
+    /// Free directions that move this kind most.
+    pub free: u32,
+    /// Of them, excited.
+    pub excited: u32,
+}
 
 /// Where a self-calibration job is (JSON: the lower-case name).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]

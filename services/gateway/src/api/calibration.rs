@@ -8,7 +8,7 @@ use axum::extract::{Query, State};
 use axum::http::StatusCode;
 use magtrack_acquisition::calibration::{Calibration, CalibrationDoc};
 use magtrack_acquisition::refinement::{REFINEMENT_FORMAT, RefinementDoc};
-use magtrack_wire::control::{AcquisitionRequest, RefineBody, RefineJob, TrackerRequest};
+use magtrack_wire::control::{AcquisitionRequest, ExcitationReport, RefineBody, RefineJob, TrackerRequest};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use utoipa::{IntoParams, ToSchema};
@@ -32,6 +32,31 @@ pub struct RefineInstalled {
     /// Why the tracker did not take the positions (e.g. not running), null if it did: the
     /// calibration is installed all the same; PUT again once the tracker runs.
     pub tracker_error: Option<String>,
+}
+
+/// Start measuring, from the tracker's locked fits that follow, how far the motion excites the
+/// self-calibration's correction directions (the refinement's own test; started afresh if one
+/// runs). Record the session meanwhile; the wizard of the page does both. Ends by itself after
+/// 15 min.
+#[utoipa::path(post, path = "/api/v1/calibration/excitation", tag = "calibration", security(("bearer" = [])),
+    responses((status = 200, body = ExcitationReport, description = "The measure, started"), Errors))]
+pub async fn excitation_start(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::ExcitationStart, None).await
+}
+
+/// The excitation so far: free and excited correction directions, by kind, the fewest a
+/// refinement accepts, and the first directions not yet excited (`running` false: none runs).
+#[utoipa::path(get, path = "/api/v1/calibration/excitation", tag = "calibration",
+    responses((status = 200, body = ExcitationReport, description = "The measure"), Errors))]
+pub async fn excitation_status(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::ExcitationStatus, None).await
+}
+
+/// Stop measuring the excitation; reply: its last report.
+#[utoipa::path(delete, path = "/api/v1/calibration/excitation", tag = "calibration", security(("bearer" = [])),
+    responses((status = 200, body = ExcitationReport, description = "The measure, stopped"), Errors))]
+pub async fn excitation_stop(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::ExcitationStop, None).await
 }
 
 /// Start a calibration session (turn the array in a uniform field, no magnet near).

@@ -55,6 +55,12 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
                 .delete(calibration::refine_cancel)
                 .put(calibration::refine_install),
         ),
+        (
+            "/api/v1/calibration/excitation",
+            post(calibration::excitation_start)
+                .get(calibration::excitation_status)
+                .delete(calibration::excitation_stop),
+        ),
         ("/api/v1/recordings/start", post(recordings::recording_start)),
         ("/api/v1/recordings/stop", post(recordings::recording_stop)),
         ("/api/v1/recordings", get(recordings::recordings)),

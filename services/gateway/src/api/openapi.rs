@@ -401,6 +401,7 @@ impl Modify for SecurityAddon {
           calibration::calibration_start, calibration::calibration_finish, calibration::calibration_cancel, calibration::calibration_get,
           calibration::calibration_put, calibration::calibration_delete, calibration::refine_start,
           calibration::refine_status, calibration::refine_cancel, calibration::refine_install,
+          calibration::excitation_start, calibration::excitation_status, calibration::excitation_stop,
           recordings::recording_start,
           recordings::recording_stop, recordings::recordings, recordings::recording_download,
           tracker::get_mode, tracker::put_mode, tracker::identify, tracker::cancel_identify, tracker::get_structure, tracker::put_structure,

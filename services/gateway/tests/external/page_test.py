@@ -1,6 +1,6 @@
 """Drives the page in Debian's chromium.
 
-page_test.py BASE TOKEN SHOT [--real] [--wizard]
+page_test.py BASE TOKEN SHOT [--real] [--wizard] [--selfcal] [--selfcal-restarted]
 
 Default: the page loads and shows live data; a rate change reaches the acquisition; the Outlets
 panel lists every outlet and turns OSC on and off in the outlets service, keeps a configured
@@ -18,12 +18,23 @@ turns the stream's `filtered` null and back (read from the page and from a webso
 
 --wizard (against `magtrack up --scenario calibration`): the calibration wizard runs a session
 to the end (progress shown, finish enabled once the coverage is reached, a calibration made and
-in effect), then a second session is cancelled (the calibration in effect unchanged)."""
+in effect), then a second session is cancelled (the calibration in effect unchanged).
+
+--selfcal (against `magtrack up --scenario refine`, a board with residues its factory calibration
+does not know): the self-calibration wizard records the motion with the excitation bars filling
+(a partial value seen, refine enabled once enough directions are excited), refines with the
+progress shown, shows the residual before and after (after below before) and a row per sensor,
+installs (the calibration in effect refined, saved as SHOT's stem + -installed.json); a second
+session is cancelled (nothing changed).
+--selfcal-restarted (the same system started again on the same state folder): the refinement
+installed above is in effect again (the calibration and the tracker's sensor offsets and
+structure), and the page says so."""
 import json, math, re, sys, time, urllib.error, urllib.request
 from playwright.sync_api import sync_playwright
 
 base, token, shot = sys.argv[1], sys.argv[2], sys.argv[3]
 real, wizard = "--real" in sys.argv[4:], "--wizard" in sys.argv[4:]
+selfcal, restarted = "--selfcal" in sys.argv[4:], "--selfcal-restarted" in sys.argv[4:]
 stem = shot[:-4] if shot.endswith(".png") else shot
 
 
@@ -116,6 +127,92 @@ with sync_playwright() as p:
     icon = page.get_attribute("link[rel=icon]", "href") or ""
     assert icon.startswith("data:image/"), f"favicon not inline: {icon[:60]}"
 
+    def done(path):
+        """The last screenshot, the browser closed, no page error, nothing fetched from elsewhere."""
+        page.screenshot(path=path, full_page=True)
+        browser.close()
+        assert not errors, errors
+        assert not foreign, f"requests outside the gateway: {foreign}"
+
+    if selfcal or restarted:
+        status = lambda: rest("GET", "/status")
+        installed_file = stem + "-installed.json"
+        wait("the tracker in lock", lambda: status()["tracker"]["status"]["state"] == "tracking", timeout=60)
+        if restarted:
+            with open(installed_file) as f:
+                installed = json.load(f)
+            wait("the refinement in effect on the page", lambda: installed["calibration"]["created_utc"] in text("#sc-now"), timeout=15)
+            now = rest("GET", "/calibration")
+            assert now["sensors"] == installed["calibration"]["sensors"] and now["frame"] == installed["calibration"]["frame"], now
+            t = status()["tracker"]["status"]
+            assert t["sensor_offsets_mm"] == installed["position_offsets_mm"], t["sensor_offsets_mm"]
+            r = rest("GET", "/tracker/structure")
+            assert abs(r["r11_mam2"] - installed["structure"]["r11_mam2"]) < 1e-9, (r, installed["structure"])
+            shown = text("#sc-now")
+            done(shot)
+            print(f"playwright self-calibration after a restart: the refinement of {installed['calibration']['created_utc']} "
+                  f"in effect again (calibration, sensor offsets, structure) and shown ({shown!r}); screenshot {shot}")
+            sys.exit(0)
+        before = rest("GET", "/calibration")
+        wait("the self-calibration's first step", lambda: "Step 1 of 4" in text("#sc-step"))
+        assert page.is_disabled("#sc-refine") and page.is_disabled("#sc-install") and page.is_disabled("#sc-cancel")
+        page.click("#sc-start")
+        wait("recording and measuring", lambda: "Step 2 of 4" in text("#sc-step") and rest("GET", "/calibration/excitation")["running"])
+        partial = []
+        def filling():
+            value = float(attr("#sc-progress", "value") or 0)
+            if 0 < value < 1:
+                partial.append((value, text("#sc-detail")))
+            return page.is_enabled("#sc-refine")
+        wait("enough directions excited", filling, timeout=90)
+        assert partial, "the excitation bar never showed a partial value"
+        kinds = page.locator("#sc-kinds tr").count()
+        assert kinds >= 2, f"{kinds} rows of kinds"
+        samples = lambda: int((re.match(r"(\d+) samples", text("#sc-detail")) or [0, 0])[1])
+        # 40 s of the board's time (the simulated board streams at 200 Sa/s).
+        wait("8000 samples recorded", lambda: samples() >= 8000, timeout=90)
+        recorded = text("#sc-detail")
+        page.screenshot(path=stem + "-recording.png", full_page=True)
+        page.click("#sc-refine")
+        wait("refining", lambda: "Step 3 of 4" in text("#sc-step") or "Step 4 of 4" in text("#sc-step"), timeout=20)
+        stages = set()
+        def refined():
+            stages.add(text("#sc-detail").split(" ")[0])
+            return "Step 4 of 4" in text("#sc-step") or "failed" in text("#sc-step")
+        wait("the refinement's result", refined, timeout=240)
+        assert "Step 4 of 4" in text("#sc-step"), text("#sc-step")
+        residual = text("#sc-residual")
+        m = re.search(r"residual ([\d.]+) nT before → ([\d.]+) nT after", residual)
+        assert m, residual
+        before_nt, after_nt = float(m[1]), float(m[2])
+        assert after_nt < 0.8 * before_nt, residual
+        rows = page.locator("#sc-sensors tr").count()
+        assert rows == 9, f"{rows} rows: a header and one per sensor expected"
+        page.screenshot(path=stem + "-result.png", full_page=True)
+        assert rest("GET", "/calibration") == before, "the result was put in effect before install"
+        page.click("#sc-install")
+        wait("installed", lambda: "Installed" in text("#sc-step") and "Step 1 of 4" in text("#sc-step"), timeout=20)
+        made = rest("GET", "/calibration")
+        assert made != before and " refined by " in made["frame"], made.get("frame")
+        wait("the refinement in effect on the page", lambda: made["created_utc"] in text("#sc-now") and "refined by" in text("#sc-now"))
+        wait("the tracker's sensors moved", lambda: status()["tracker"]["status"]["sensor_offsets_mm"] is not None)
+        t = status()["tracker"]["status"]
+        with open(installed_file, "w") as f:
+            json.dump({"calibration": made, "position_offsets_mm": t["sensor_offsets_mm"], "structure": rest("GET", "/tracker/structure")}, f)
+        # A second session, cancelled while recording: nothing changes.
+        page.click("#sc-start")
+        wait("the second session measuring", lambda: rest("GET", "/calibration/excitation")["samples"] > 50)
+        page.click("#sc-cancel")
+        wait("the cancellation", lambda: "Cancelled" in text("#sc-step"), timeout=15)
+        assert not rest("GET", "/calibration/excitation")["running"]
+        assert not status()["acquisition"]["status"]["recording"]["active"]
+        assert rest("GET", "/calibration") == made, "a cancelled session changed the calibration"
+        done(shot)
+        print(f"playwright self-calibration: excitation shown filling ({partial[0][1]!r} at {partial[0][0]:.2f}), refine enabled; "
+              f"recorded {recorded!r}; refined (stages {sorted(stages)}): {residual!r}; installed ({made['frame']}); "
+              f"a second session cancelled, nothing changed; screenshots {stem}-recording.png, {stem}-result.png, {shot}")
+        sys.exit(0)
+
     if wizard:
         status = lambda: rest("GET", "/status")["acquisition"]["status"]
         before = rest("GET", "/calibration")
@@ -143,10 +240,7 @@ with sync_playwright() as p:
         assert status()["calibration_session"] is None
         after = rest("GET", "/calibration")
         assert after == made, "a cancelled session changed the calibration in effect"
-        page.screenshot(path=shot, full_page=True)
-        browser.close()
-        assert not errors, errors
-        assert not foreign, f"requests outside the gateway: {foreign}"
+        done(shot)
         print(f"playwright wizard: session shown in progress ({step_mid!r}, bar {progress_mid:.2f}), finish enabled at "
               f"{detail_ready!r}, calibration made {made['created_utc']} (quality {made['quality']}) and in effect; a second "
               f"session cancelled, calibration unchanged; screenshots {stem}-calibrating.png, {shot}")

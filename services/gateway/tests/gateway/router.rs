@@ -25,6 +25,8 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("POST", "/api/v1/calibration/refine", Some(json!({"recording": "a.mtrec"}))),
         ("DELETE", "/api/v1/calibration/refine", None),
         ("PUT", "/api/v1/calibration/refine", Some(fakes::refinement_doc())),
+        ("POST", "/api/v1/calibration/excitation", None),
+        ("DELETE", "/api/v1/calibration/excitation", None),
         ("PUT", "/api/v1/tracker/mode", Some(json!({"mode": "9"}))),
         ("POST", "/api/v1/tracker/identify", Some(json!({"samples": 10}))),
         ("DELETE", "/api/v1/tracker/identify", None),
@@ -130,6 +132,7 @@ async fn openapi_lists_every_route() {
         ("GET", "/api/v1/acquisition/config"),
         ("GET", "/api/v1/calibration"),
         ("GET", "/api/v1/calibration/refine"),
+        ("GET", "/api/v1/calibration/excitation"),
         ("GET", "/api/v1/recordings"),
         ("GET", "/api/v1/recordings/{name}"),
         ("GET", "/api/v1/tracker/mode"),
@@ -799,4 +802,25 @@ async fn profiles_are_kept_applied_and_deleted_with_the_token() {
     assert_eq!(st, StatusCode::OK);
     let (st, v) = call(app, "POST", "/api/v1/profiles/p2/apply", None, Some(TOKEN)).await;
     assert_error(st, &v, StatusCode::NOT_FOUND, "not_found", "there are: p1");
+}
+
+/// The self-calibration wizard's measure is relayed to the tracker: started and stopped with
+/// the token, read without it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_excitation_measure_is_relayed_to_the_tracker() {
+    let s = setup(true);
+    let app = &s.app;
+    for method in ["POST", "DELETE"] {
+        let (st, v) = call(app, method, "/api/v1/calibration/excitation", None, None).await;
+        assert_error(st, &v, StatusCode::UNAUTHORIZED, "unauthorized", "Authorization");
+    }
+    let (st, v) = call(app, "POST", "/api/v1/calibration/excitation", None, Some(TOKEN)).await;
+    assert_eq!((st, v["running"].as_bool()), (StatusCode::OK, Some(true)), "{v}");
+    let (st, v) = call(app, "GET", "/api/v1/calibration/excitation", None, None).await;
+    assert_eq!((st, v["kinds"].is_array(), v["enough"].as_bool()), (StatusCode::OK, true, Some(false)), "{v}");
+    let (st, v) = call(app, "DELETE", "/api/v1/calibration/excitation", None, Some(TOKEN)).await;
+    assert_eq!((st, v["running"].as_bool()), (StatusCode::OK, Some(false)), "{v}");
+    let relayed = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
+    let ops: Vec<&str> = relayed.iter().filter_map(|r| r["op"].as_str()).collect();
+    assert_eq!(ops, ["excitation_start", "excitation_status", "excitation_stop"], "{relayed:?}");
 }

@@ -755,3 +755,48 @@ fn the_pose_filter_fills_the_filtered_values_beside_the_raw_ones() {
         assert!(pose.filtered_r_mm.iter().all(|v| v.is_nan()));
     }
 }
+
+/// The wizard's measure: nothing runs until it is started; a still assembly excites few
+/// correction directions; the helical motion fills them past what a refinement needs, at 50 Sa/s
+/// of device time; a stop freezes it.
+#[test]
+fn the_excitation_measure_fills_with_motion_and_stops() {
+    let report = |engine: &mut Engine, request: TrackerRequest| match engine.request(request) {
+        Outcome::Now(Reply::Done { value }) => {
+            serde_json::from_value::<magtrack_wire::control::ExcitationReport>(value).unwrap()
+        }
+        other => panic!("{other:?}"),
+    };
+    let mut still = Run::new("static", 200.0);
+    let mut engine = Engine::new(&still.geometry, Structure::new(still.structure), TrackMode::Rigid);
+    let idle = report(&mut engine, TrackerRequest::ExcitationStatus);
+    assert!(!idle.running && idle.samples == 0 && idle.free == 0, "{idle:?}");
+    report(&mut engine, TrackerRequest::ExcitationStart);
+    for _ in 0..2000 {
+        engine.process(&still.next().0, 0, || 0);
+    }
+    std::thread::sleep(std::time::Duration::from_millis(600));
+    let resting = report(&mut engine, TrackerRequest::ExcitationStatus);
+
+    let mut moving = Run::new("helical", 200.0);
+    let mut engine = Engine::new(&moving.geometry, Structure::new(moving.structure), TrackMode::Rigid);
+    let started = report(&mut engine, TrackerRequest::ExcitationStart);
+    assert!(started.running && started.excited == 0 && started.free > 100, "{started:?}");
+    for _ in 0..6000 {
+        engine.process(&moving.next().0, 0, || 0);
+    }
+    let stopped = report(&mut engine, TrackerRequest::ExcitationStop);
+    for _ in 0..200 {
+        engine.process(&moving.next().0, 0, || 0);
+    }
+    std::thread::sleep(std::time::Duration::from_millis(600));
+    let after = report(&mut engine, TrackerRequest::ExcitationStatus);
+    eprintln!(
+        "excitation: still 2000 samples {} of {} ({} needed); helical 6000 samples (30 s) {} of {}: {:?}",
+        resting.excited, resting.free, resting.needed, stopped.excited, stopped.free, stopped.kinds
+    );
+    assert!(resting.running && resting.samples == 2000 && !resting.enough, "{resting:?}");
+    assert!(!stopped.running && stopped.samples == 6000 && stopped.enough, "{stopped:?}");
+    assert!(stopped.excited > resting.excited + 30, "{} vs {}", stopped.excited, resting.excited);
+    assert_eq!((after.samples, after.excited, after.running), (6000, stopped.excited, false), "{after:?}");
+}

@@ -87,6 +87,50 @@ pub(crate) struct Solve {
     pub(crate) unexcited_covariance: DMatrix<f64>,
     /// Largest standard deviation of an excited direction, in prior units per unit noise.
     pub(crate) worst_excited_sd: f64,
+    /// Every free direction: the kind of unknown it moves most, and whether it is excited.
+    pub(crate) directions: Vec<(CorrectionKind, bool)>,
+}
+
+/// The kinds of global unknown, for telling a user which of them a motion has excited.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum CorrectionKind {
+    /// The sensors' offsets.
+    Offsets,
+    /// The sensors' responses (gains, misalignment, cross-axis).
+    Responses,
+    /// The sensors' positions.
+    Positions,
+    /// The structure ⟨R⟩ (and the magnets' axes).
+    Structure,
+}
+
+impl CorrectionKind {
+    /// Every kind, in the order of a report.
+    pub const ALL: [CorrectionKind; 4] =
+        [CorrectionKind::Offsets, CorrectionKind::Responses, CorrectionKind::Positions, CorrectionKind::Structure];
+
+    /// Its name in reports: "offsets", "responses", "positions", "structure".
+    pub fn name(self) -> &'static str {
+        match self {
+            CorrectionKind::Offsets => "offsets",
+            CorrectionKind::Responses => "responses",
+            CorrectionKind::Positions => "positions",
+            CorrectionKind::Structure => "structure",
+        }
+    }
+
+    /// The kind of global unknown `index` of a problem with `n` of them (the layout of
+    /// [`PER_SENSOR`] per sensor, then [`STRUCTURE`]).
+    fn of_unknown(index: usize, n: usize) -> Self {
+        if index + STRUCTURE >= n {
+            return CorrectionKind::Structure;
+        }
+        match index % PER_SENSOR {
+            0..3 => CorrectionKind::Offsets,
+            3..12 => CorrectionKind::Responses,
+            _ => CorrectionKind::Positions,
+        }
+    }
 }
 
 impl Gauge {
@@ -239,8 +283,10 @@ impl Gauge {
         let mut unexcited_z = DMatrix::zeros(self.basis.ncols(), self.basis.ncols());
         let mut unexcited = Vec::new();
         let mut worst = 0.0f64;
+        let mut directions = Vec::with_capacity(self.basis.ncols());
         for (i, lambda) in eigen.eigenvalues.iter().enumerate() {
             let v = eigen.eigenvectors.column(i);
+            directions.push((self.kind(&(&self.basis * v)), *lambda >= floor));
             if *lambda >= floor {
                 step -= v * (v.dot(&gz) / lambda);
                 covariance_z += v * v.transpose() / *lambda;
@@ -254,7 +300,26 @@ impl Gauge {
         let delta = (&self.basis * step).component_mul(&self.scale);
         let covariance = self.to_g_space(&covariance_z);
         let unexcited_covariance = self.to_g_space(&unexcited_z);
-        Solve { delta, unexcited, free: self.basis.ncols(), covariance, unexcited_covariance, worst_excited_sd: worst }
+        Solve {
+            delta,
+            unexcited,
+            free: self.basis.ncols(),
+            covariance,
+            unexcited_covariance,
+            worst_excited_sd: worst,
+            directions,
+        }
+    }
+
+    /// The kind of unknown a z-space direction moves most (its largest share of squared size).
+    fn kind(&self, direction: &DVector<f64>) -> CorrectionKind {
+        let n = direction.len();
+        let mut share = [0.0f64; 4];
+        for (i, v) in direction.iter().enumerate() {
+            share[CorrectionKind::of_unknown(i, n) as usize] += v * v;
+        }
+        let largest = (0..4).max_by(|a, b| share[*a].total_cmp(&share[*b])).unwrap_or(3);
+        CorrectionKind::ALL[largest]
     }
 
     /// A covariance of the free z-space coordinates as one of the global unknowns.

@@ -7,10 +7,15 @@
 //! Unknowns: 15 per sensor (o 3, A − I 9, δs 3), the structure ⟨R⟩ (6), and 9 per sample.
 //! Levenberg–Marquardt on the normal equations with the per-sample blocks eliminated by the Schur
 //! complement: the cost of an iteration and the memory grow linearly with the samples.
-//! The gauge and the excitation test are in [`gauge`].
+//! The gauge and the excitation test are in [`gauge`]; [`ExcitationMeter`] applies that test
+//! to a session while it is recorded.
 
+mod excitation;
 mod gauge;
 mod linearise;
+
+pub use excitation::{Excitation, ExcitationMeter, KindExcitation};
+pub use gauge::CorrectionKind;
 
 use nalgebra::{DMatrix, DVector, Dyn, OMatrix, SMatrix, SVector, U9};
 use serde::{Deserialize, Serialize};

@@ -211,3 +211,70 @@ fn the_axes_are_refined_with_the_sensors() {
     // Without the option the structure keeps the field model's rule.
     assert!(!RefineOptions::default().axes);
 }
+
+/// The live meter (fed as the tracker feeds it: poses and readings, one by one) says what the
+/// refinement says at the end: a static session far from enough, a moving one enough, with the
+/// count of excited directions the refinement reports; and it fills as the motion goes on.
+#[test]
+fn the_excitation_meter_agrees_with_the_refinement() {
+    use magtrack_physics::{CorrectionKind, ExcitationMeter};
+    let config = Config::defaults();
+    let geometry = config.geometry().unwrap();
+    let structure = Structure::new(config.assembly.structure().unwrap());
+    let mut draw = rng(13);
+    let board = Board::draw(&geometry, 0.0, &mut draw);
+    let options = RefineOptions::default();
+
+    let still = vec![config.reference_rigid_pose(); 1500];
+    let still_samples = session(&config, &board, &still, 6);
+    let mut meter = ExcitationMeter::new(&geometry, &structure, &options);
+    for (pose, reading) in still.iter().zip(&still_samples) {
+        meter.add(pose, reading, 1.0);
+    }
+    let static_report = meter.report();
+    eprintln!(
+        "meter, static: {} of {} excited ({} needed)",
+        static_report.excited, static_report.free, static_report.needed
+    );
+    assert!(!static_report.enough());
+    assert!(static_report.excited < static_report.free / 2, "{static_report:?}");
+
+    let poses = motion(&config, 3000, 0.0);
+    let samples = session(&config, &board, &poses, 7);
+    let mut meter = ExcitationMeter::new(&geometry, &structure, &options);
+    let mut early = None;
+    for (n, (pose, reading)) in poses.iter().zip(&samples).enumerate() {
+        meter.add(pose, reading, 1.0);
+        if n == 150 {
+            early = Some(meter.report());
+        }
+    }
+    let (early, full) = (early.unwrap(), meter.report());
+    // Every other sample at weight 2: the decimating tracker's estimate of the same sum.
+    let mut decimated = ExcitationMeter::new(&geometry, &structure, &options);
+    for (pose, reading) in poses.iter().zip(&samples).step_by(2) {
+        decimated.add(pose, reading, 2.0);
+    }
+    let decimated = decimated.report();
+    let refined = refine(&geometry, &[&samples], Some(&structure.r), &options, &mut |_| true).unwrap();
+    let refined_excited = refined.quality.free_directions - refined.quality.unexcited.len();
+    eprintln!(
+        "meter, moving: after 151 samples {} of {}, after 3000 {} ({:?}), decimated {}; the refinement {} of {}",
+        early.excited,
+        early.free,
+        full.excited,
+        full.kinds.iter().map(|k| format!("{} {}/{}", k.kind.name(), k.excited, k.free)).collect::<Vec<_>>(),
+        decimated.excited,
+        refined_excited,
+        refined.quality.free_directions
+    );
+    assert_eq!(full.free, refined.quality.free_directions);
+    assert!(full.enough(), "{full:?}");
+    assert!(full.excited.abs_diff(refined_excited) <= 2, "meter {} vs refinement {refined_excited}", full.excited);
+    assert!(decimated.excited.abs_diff(full.excited) <= 2, "decimated {} vs {}", decimated.excited, full.excited);
+    assert!(early.excited < full.excited, "{} → {}", early.excited, full.excited);
+    assert_eq!(full.kinds.iter().map(|k| k.free).sum::<usize>(), full.free);
+    assert_eq!(full.kinds.iter().map(|k| k.excited).sum::<usize>(), full.excited);
+    let offsets = full.kinds.iter().find(|k| k.kind == CorrectionKind::Offsets).unwrap();
+    assert!(offsets.free > 0 && offsets.excited > 0, "{offsets:?}");
+}

@@ -469,6 +469,12 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                         }
                         Reply::done(json!({"structure": structure, "gaze_reference": null, "filter": filter}))
                     }
+                    TrackerRequest::ExcitationStart
+                    | TrackerRequest::ExcitationStatus
+                    | TrackerRequest::ExcitationStop => {
+                        let running = matches!(r, TrackerRequest::ExcitationStart);
+                        Reply::done(magtrack_wire::control::ExcitationReport { running, ..Default::default() })
+                    }
                 },
             };
             let _ = ipc::reply(&request, &reply);
