@@ -9,8 +9,8 @@ use magtrack_physics::stats::Summary;
 use magtrack_physics::structure::{StructureEstimator, StructureFile, qr, triplet_angles};
 use magtrack_physics::track::SampleTime;
 use magtrack_physics::{
-    AmbientModel, DisturbanceOptions, Estimate, FitMode, GazeReference, Geometry, Mat3, RigidPose, Status, Structure,
-    Tracker, TrackerOptions, Vec3,
+    AmbientModel, DisturbanceOptions, Estimate, FitMode, GazeReference, Geometry, IDENTIFY_MAX_SAMPLES, Identification,
+    IdentifyOptions, Mat3, RigidPose, Status, Structure, Tracker, TrackerOptions, Vec3, identify,
 };
 use magtrack_wire::control::{
     Cancellation, ControlError, Disturbance, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest,
@@ -52,6 +52,23 @@ struct Collect {
     id: u64,
     wanted: usize,
     ms: Vec<Mat3>,
+    /// Samples' fields for the identification of the magnets' axes (evenly spaced, at most
+    /// `IDENTIFY_MAX_SAMPLES`).
+    fields: Vec<Vec<Vec3>>,
+    started: std::time::Instant,
+}
+
+/// An identification whose triplets are in: the magnets' axes are identified over its samples
+/// on a thread of its own (`physics::identify`), and its request is answered when they are.
+#[derive(Debug)]
+struct IdentifyJob {
+    id: u64,
+    job: mpsc::Receiver<Option<Identification>>,
+    /// The triplets' reply, which the axes complete.
+    table: serde_json::Value,
+    /// The median ⟨R⟩ the axes are identified with (and the fits use meanwhile).
+    median: Structure,
+    wanted: usize,
     started: std::time::Instant,
 }
 
@@ -99,6 +116,7 @@ pub struct Engine {
     /// the ⟨R⟩ it refines (its result is taken only while that is still the structure in use).
     axes_job: Option<(mpsc::Receiver<[Vec3; 2]>, Mat3)>,
     identify: Option<Collect>,
+    identify_job: Option<IdentifyJob>,
     gaze_collect: Option<GazeCollect>,
     /// Replies of collections ended early, for `take_ended`.
     ended: Vec<Completion>,
@@ -135,6 +153,7 @@ impl Engine {
             stability: StructureEstimator::new(AUTO_WINDOW, AUTO_TOLERANCE),
             axes_job: None,
             identify: None,
+            identify_job: None,
             gaze_collect: None,
             ended: Vec::new(),
             filter: FilterSettings::default(),
@@ -327,10 +346,11 @@ impl Engine {
             let pose = RigidPose { r_mm: e.pose.r_mm, b_geo_ut: e.pose.b_geo_ut, rotation: e.rotation };
             x.observe(&pose, field, sample.device_time_us);
         }
-        let completions = match &estimate {
+        let mut completions = match &estimate {
             Some(e) => self.observe(e, field),
             None => Vec::new(),
         };
+        completions.extend(self.take_identify_job());
         self.state = match estimate.map(|e| e.status) {
             Some(Status::Locked) => TrackerState::Tracking,
             Some(Status::NoLock) if self.state == TrackerState::Tracking => TrackerState::Lost,
@@ -382,6 +402,52 @@ impl Engine {
         }
     }
 
+    /// Starts the identification of the magnets' axes over `c`'s samples with the median ⟨R⟩, on
+    /// its thread; the reply now only if no thread could be had (the triplets' alone).
+    fn start_identify_job(&mut self, c: &Collect, median: Structure, table: serde_json::Value) -> Option<Reply> {
+        let samples = c.fields.clone();
+        let geometry = self.geometry.clone();
+        let (done, job) = mpsc::channel();
+        let spawned = std::thread::Builder::new().name("identify".into()).spawn(move || {
+            let options = IdentifyOptions::default();
+            let _ = done.send(identify(&geometry, &samples, &median, &options, &mut |_| true).ok());
+        });
+        match spawned {
+            Ok(_) => {
+                let (id, wanted, started) = (c.id, c.wanted, c.started);
+                self.identify_job = Some(IdentifyJob { id, job, table, median, wanted, started });
+                None
+            }
+            Err(e) => {
+                tracing::warn!("identify: no thread to identify the magnets' axes ({e}); ⟨R⟩ alone");
+                Some(Reply::done(with_axes(table, None)))
+            }
+        }
+    }
+
+    /// The identification's reply once its axes are in: the axes in effect where they were
+    /// significant and ⟨R⟩ is still the one they were identified with.
+    fn take_identify_job(&mut self) -> Option<Completion> {
+        let job = self.identify_job.as_ref()?;
+        let identified = match job.job.try_recv() {
+            Ok(identified) => identified,
+            Err(mpsc::TryRecvError::Empty) => return None,
+            Err(mpsc::TryRecvError::Disconnected) => None,
+        };
+        let job = self.identify_job.take()?;
+        let mut table = job.table;
+        if let Some(id) = &identified
+            && let Some(axes) = id.structure.axes_xi
+            && self.structure.is_some_and(|s| s.r == job.median.r)
+        {
+            let structure = Structure::with_axes(job.median.r, axes);
+            self.structure = Some(structure);
+            let samples = table["samples"].as_u64();
+            table["structure"] = json!(structure.to_file(Some("median ⟨R⟩, identified axes"), samples));
+        }
+        Some(Completion { id: job.id, reply: Reply::done(with_axes(table, identified.as_ref())) })
+    }
+
     /// Feeds the collecting requests and the auto mode with a locked estimate (and its sample's
     /// field, which the auto mode's identification of the axes uses).
     fn observe(&mut self, e: &Estimate, field: Option<Vec<Vec3>>) -> Vec<Completion> {
@@ -391,6 +457,7 @@ impl Engine {
             return done;
         }
         let m = e.pose.moment_matrix();
+        let identify_field = if self.identify.is_some() && e.parameters == 15 { field.clone() } else { None };
         if e.parameters == 15
             && self.requested == TrackMode::Auto
             && self.structure.is_none()
@@ -412,19 +479,28 @@ impl Engine {
         if let Some(c) = &mut self.identify
             && e.parameters == 15
         {
+            // The axes' samples evenly spaced over the window, at most IDENTIFY_MAX_SAMPLES kept.
+            if c.ms.len().is_multiple_of(c.wanted.div_ceil(IDENTIFY_MAX_SAMPLES).max(1)) {
+                c.fields.extend(identify_field);
+            }
             c.ms.push(m);
             if c.ms.len() >= c.wanted {
                 let c = self.identify.take().unwrap();
-                let reply = match identification(&c.ms) {
+                match identification(&c.ms) {
                     Some((structure, table)) => {
                         self.structure = Some(structure);
-                        Reply::done(table)
+                        if let Some(reply) = self.start_identify_job(&c, structure, table) {
+                            done.push(Completion { id: c.id, reply });
+                        }
                     }
-                    None => {
-                        Reply::Error(ControlError::new(ErrorKind::Internal, "the collected triplets were degenerate"))
-                    }
-                };
-                done.push(Completion { id: c.id, reply });
+                    None => done.push(Completion {
+                        id: c.id,
+                        reply: Reply::Error(ControlError::new(
+                            ErrorKind::Internal,
+                            "the collected triplets were degenerate",
+                        )),
+                    }),
+                }
             }
         }
         if let Some(g) = &mut self.gaze_collect {
@@ -608,7 +684,7 @@ impl Engine {
                 Outcome::Now(Reply::done(ModeState { mode, fitting: self.fitting() }))
             }
             TrackerRequest::IdentifyStructure { samples } => {
-                if self.identify.is_some() {
+                if self.identify.is_some() || self.identify_job.is_some() {
                     return Outcome::Now(Reply::Error(ControlError::new(
                         ErrorKind::Conflict,
                         "an identification is already running",
@@ -619,6 +695,7 @@ impl Engine {
                     id,
                     wanted: samples as usize,
                     ms: Vec::with_capacity(samples as usize),
+                    fields: Vec::new(),
                     started: std::time::Instant::now(),
                 });
                 Outcome::Deferred(id)
@@ -719,7 +796,8 @@ impl Engine {
 
     /// Ends a running identification with `why`; its completion, if one ran.
     fn cancel_identify(&mut self, why: ControlError) -> Option<Completion> {
-        self.identify.take().map(|c| Completion { id: c.id, reply: Reply::Error(why) })
+        let id = self.identify.take().map(|c| c.id).or_else(|| self.identify_job.take().map(|j| j.id));
+        id.map(|id| Completion { id, reply: Reply::Error(why) })
     }
 
     /// Ends a running gaze collection with `why`; its completion, if one ran.
@@ -743,6 +821,9 @@ impl Engine {
         {
             self.ended.push(g);
         }
+        if let Some(c) = self.take_identify_job() {
+            self.ended.push(c);
+        }
         std::mem::take(&mut self.ended)
     }
 
@@ -751,6 +832,9 @@ impl Engine {
         let mut out = Vec::new();
         if let Some(c) = &self.identify {
             out.push(running("identify", c.ms.len(), c.wanted, c.started));
+        }
+        if let Some(j) = &self.identify_job {
+            out.push(running("identify", j.wanted, j.wanted, j.started));
         }
         if let Some(g) = &self.gaze_collect {
             out.push(running("gaze_reference", g.ms.len(), g.wanted, g.started));
@@ -782,6 +866,21 @@ fn gaze_reference_of(value: serde_json::Value) -> Result<Option<GazeReference>, 
 
 fn invalid(field: &str, detail: String) -> Reply {
     Reply::Error(ControlError::invalid(field, detail))
+}
+
+/// The identification's reply `table` with what its window said of each magnet's axis (`null`
+/// where it was not identified: the model's rule stays).
+fn with_axes(mut table: serde_json::Value, identified: Option<&Identification>) -> serde_json::Value {
+    table["axes"] = match identified {
+        Some(id) => json!(id.axes.map(|a| json!({
+            "tilt_deg": a.tilt_deg,
+            "tilt_sd_deg": a.tilt_sd_deg,
+            "determined": a.determined,
+            "used": a.significant,
+        }))),
+        None => serde_json::Value::Null,
+    };
+    table
 }
 
 /// ⟨R⟩ (median) of the collected triplets and the Table II summary.

@@ -82,6 +82,15 @@ impl Config {
         Self::from_toml(DEFAULTS_TOML).expect("the shipped defaults.toml parses")
     }
 
+    /// The shipped defaults' TOML with the array's `sensors_mm` replaced by `sensors_mm` (a
+    /// configuration file for another array of the same assembly, e.g. for `--geometry`).
+    pub fn defaults_toml_with_sensors(sensors_mm: &[[f64; 3]]) -> String {
+        let start = DEFAULTS_TOML.find("sensors_mm = [").expect("the shipped defaults list sensors_mm");
+        let end = start + DEFAULTS_TOML[start..].find("\n]").expect("sensors_mm's list ends") + 2;
+        let rows: Vec<String> = sensors_mm.iter().map(|p| format!("[{}, {}, {}]", p[0], p[1], p[2])).collect();
+        format!("{}sensors_mm = [{}]{}", &DEFAULTS_TOML[..start], rows.join(", "), &DEFAULTS_TOML[end..])
+    }
+
     /// Parses and validates a configuration.
     pub fn from_toml(text: &str) -> Result<Self, Error> {
         let config: Config = toml::from_str(text).map_err(|e| Error::Config(e.to_string()))?;

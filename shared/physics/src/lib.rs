@@ -44,8 +44,9 @@ pub use lock::{LockOptions, LockOutcome, Locker};
 pub use magnet::{Imperfection, MagnetSpec, Magnetisation, RealAssembly, RealMagnets};
 pub use model::{DIPOLE_CONSTANT, DualDipole, Geometry, RigidPose};
 pub use refine::{
-    AxisReport, CorrectionKind, EXPLAINED_RESIDUAL_SIGMA, Excitation, ExcitationMeter, Identification, IdentifyOptions,
-    Progress as RefineProgress, RefineOptions, RefineQuality, Refinement, SensorRefinement, identify, refine,
+    AxisReport, CorrectionKind, EXPLAINED_RESIDUAL_SIGMA, Excitation, ExcitationMeter, IDENTIFY_MAX_SAMPLES,
+    Identification, IdentifyOptions, Progress as RefineProgress, RefineOptions, RefineQuality, Refinement,
+    SensorRefinement, identify, refine,
 };
 pub use rotation::EulerZxz;
 pub use structure::{Precision, Structure};

@@ -16,7 +16,10 @@ use anyhow::{Context, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use magtrack_physics::structure::Precision;
-use magtrack_physics::{Config, Estimate, FitMode, GazeReference, Mat3, Status, Structure, TrackerOptions, Vec3};
+use magtrack_physics::{
+    AxisReport, Config, Estimate, FitMode, GazeReference, IDENTIFY_MAX_SAMPLES, IdentifyOptions, Mat3, Status,
+    Structure, TrackerOptions, Vec3,
+};
 
 use crate::samples::SampleRow;
 use crate::track::{Tracked, gaze_reference, median_structure, parse_vec3, precision, structure_of, write_poses};
@@ -96,8 +99,40 @@ pub struct Analysis {
     pub mean: Structure,
     /// The configured assembly's R.
     pub configured: Mat3,
+    /// What the identification said of each magnet's cylinder axis (`None`: it failed; the
+    /// model's rule is used).
+    pub axes: Option<[AxisReport; 2]>,
     /// Gaze and torsion, with --gaze-direction.
     pub gaze: Option<Gaze>,
+}
+
+/// The median ⟨R⟩ with each magnet's cylinder axis identified over the locked samples of the
+/// 15-parameter pass (`magtrack_physics::identify`, as the live auto mode and `POST
+/// /tracker/identify` run it), where the axes were significant; printed to stderr.
+fn identify_axes(
+    geometry: &magtrack_physics::Geometry,
+    rows: &[SampleRow],
+    pass15: &[magtrack_physics::Estimate],
+    median: Structure,
+) -> (Structure, Option<[AxisReport; 2]>) {
+    let locked: Vec<&SampleRow> =
+        rows.iter().zip(pass15).filter(|(_, e)| structure_of(e).is_some()).map(|(r, _)| r).collect();
+    let step = locked.len().div_ceil(IDENTIFY_MAX_SAMPLES).max(1);
+    let samples: Vec<Vec<Vec3>> = locked.iter().step_by(step).map(|r| r.field_ut.clone()).collect();
+    match magtrack_physics::identify(geometry, &samples, &median, &IdentifyOptions::default(), &mut |_| true) {
+        Ok(id) => {
+            crate::track::report_axes(&id);
+            let structure = match id.structure.axes_xi {
+                Some(axes) => Structure::with_axes(median.r, axes),
+                None => median,
+            };
+            (structure, Some(id.axes))
+        }
+        Err(e) => {
+            eprintln!("magtrack: warning: the magnets' axes were not identified ({e}); the model's rule is used");
+            (median, None)
+        }
+    }
 }
 
 pub(crate) fn load_config(path: Option<&PathBuf>) -> anyhow::Result<Config> {
@@ -173,6 +208,8 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     if median.r.try_inverse().is_none() {
         bail!("the identified structure ⟨R⟩ is singular (m1, D, m2 coplanar): no 9-parameter pass is possible");
     }
+    progress.set_message("the magnets' axes");
+    let (median, axes) = identify_axes(&geometry, &rows, &pass15.estimates, median);
     progress.set_message("9-parameter pass");
     let t = Instant::now();
     let pass9 = chunks::track(&geometry, FitMode::Rigid9(median), options, &rows, &plan, progress);
@@ -187,8 +224,19 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         None => None,
     };
     let field_model = geometry.field_model().name().as_str();
-    let mut analysis =
-        Analysis { source: source.describe(), field_model, rows, pass15, pass9, ef, median, mean, configured, gaze };
+    let mut analysis = Analysis {
+        source: source.describe(),
+        field_model,
+        rows,
+        pass15,
+        pass9,
+        ef,
+        median,
+        mean,
+        configured,
+        axes,
+        gaze,
+    };
 
     let t = Instant::now();
     let staging = output::Staging::create(&args.out, args.force)?;

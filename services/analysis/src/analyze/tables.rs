@@ -109,6 +109,23 @@ pub struct Structures {
     pub mean: StructureFile,
     /// The configuration's assembly.
     pub configured: StructureFile,
+    /// Each magnet's cylinder axis as identified with ⟨R⟩ (empty: the identification failed).
+    pub axes: Vec<AxisRow>,
+}
+
+/// What the identification said of one magnet's cylinder axis.
+#[derive(Debug, Clone, Serialize)]
+pub struct AxisRow {
+    /// "m1" or "m2".
+    pub magnet: &'static str,
+    /// The axis's angle from the magnet's moment, degrees (0 where undetermined).
+    pub tilt_deg: f64,
+    /// Its standard deviation, degrees (absent where undetermined).
+    pub tilt_sd_deg: Option<f64>,
+    /// The samples' motion determined it.
+    pub determined: bool,
+    /// Significant (over 3 sd): the 9-parameter pass uses it; else the moment's direction.
+    pub used: bool,
 }
 
 /// Every table, as `tables.json` holds them.
@@ -335,6 +352,18 @@ impl Tables {
                 median: analysis.median.to_file(Some("median"), Some(rs.len() as u64)),
                 mean: analysis.mean.to_file(Some("mean"), Some(rs.len() as u64)),
                 configured: magtrack_physics::Structure::new(analysis.configured).to_file(Some("configured"), None),
+                axes: analysis
+                    .axes
+                    .iter()
+                    .flat_map(|axes| axes.iter().zip(["m1", "m2"]))
+                    .map(|(a, magnet)| AxisRow {
+                        magnet,
+                        tilt_deg: a.tilt_deg,
+                        tilt_sd_deg: a.tilt_sd_deg,
+                        determined: a.determined,
+                        used: a.significant,
+                    })
+                    .collect(),
             },
             pose_9,
             tracking: vec![pass_stats(&analysis.pass15), pass_stats(&analysis.pass9)],
@@ -381,6 +410,26 @@ impl Tables {
                 })
                 .collect(),
         });
+        if !s.axes.is_empty() {
+            let yes = |b: bool| text(if b { "yes" } else { "no" });
+            out.push(Grid {
+                id: "axes",
+                title: "The magnets' cylinder axes, identified with ⟨R⟩".into(),
+                note: "Each axis's angle from its magnet's moment and its standard deviation, identified over at most \
+                       1000 locked samples with every sample's pose (magtrack_physics::identify). Used by the \
+                       9-parameter pass where it exceeds 3 sd; otherwise the moment's direction (an axial disk's \
+                       rule)."
+                    .into(),
+                header: ["magnet", "tilt (°)", "sd (°)", "determined", "used"].map(String::from).to_vec(),
+                rows: s
+                    .axes
+                    .iter()
+                    .map(|a| {
+                        vec![text(a.magnet), Cell::Num(a.tilt_deg), num(a.tilt_sd_deg), yes(a.determined), yes(a.used)]
+                    })
+                    .collect(),
+            });
+        }
         out.push(Grid {
             id: "pose_9",
             title: "Pose from the 9-parameter pass (layout of Table IV)".into(),

@@ -395,3 +395,46 @@ fn chunked_runs_equal_the_single_chunk_run() {
     assert_eq!(t["tracking"][0]["seams"], 4);
     assert_eq!(t["tracking"][0]["acquisitions"], 1, "the chunks' own locks are warm-up, not acquisitions");
 }
+
+/// `analyze` identifies each magnet's cylinder axis with ⟨R⟩ and uses it: both disks 3° off
+/// axis, on the shipped array shrunk by half about its centroid (there a 3° tilt changes the
+/// field by more than the noise; on the shipped array it does not), helical motion, exact field.
+#[test]
+fn the_magnets_axes_are_identified_and_used() {
+    use magtrack_physics::Imperfection;
+    use magtrack_simulator::{Scenario, SimConfig, run_offline};
+    let dir = tempfile::tempdir().unwrap();
+    let sensors = &Config::defaults().array.sensors_mm;
+    let centroid = sensors.iter().map(|s| Vec3::from(*s)).sum::<Vec3>() / sensors.len() as f64;
+    let half: Vec<[f64; 3]> = sensors.iter().map(|s| (centroid + (Vec3::from(*s) - centroid) * 0.5).into()).collect();
+    let geometry = dir.path().join("half.toml");
+    std::fs::write(&geometry, Config::defaults_toml_with_sensors(&half)).unwrap();
+    let mut scenario = Scenario::preset("helical").unwrap();
+    scenario.magnets.m1 = Imperfection { tilt_deg: 3.0, tilt_azimuth_deg: 30.0, strength: 1.03 };
+    scenario.magnets.m2 = Imperfection { tilt_deg: 3.0, tilt_azimuth_deg: 200.0, strength: 0.97 };
+    let physics = Config::from_toml(&std::fs::read_to_string(&geometry).unwrap()).unwrap();
+    let csv = dir.path().join("samples.csv");
+    run_offline(&SimConfig { seed: 4, physics, ..SimConfig::new(scenario) }, 200, 3000, &csv).unwrap();
+    let out = dir.path().join("out");
+    let result = magtrack(&[
+        "analyze",
+        csv.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--geometry",
+        geometry.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(result.status.success(), "{stderr}");
+    let axes = tables(&out)["structure"]["axes"].clone();
+    println!("analyze: axes {axes}");
+    assert_eq!(axes.as_array().map(Vec::len), Some(2), "{axes}");
+    for axis in axes.as_array().unwrap() {
+        assert!(axis["determined"] == true && axis["used"] == true, "{axis}");
+        assert!((f(&axis["tilt_deg"]) - 3.0).abs() < 0.5, "{axis}");
+    }
+    assert!(stderr.contains("m1's cylinder axis is"), "{stderr}");
+    let structure: Value = serde_json::from_str(&std::fs::read_to_string(out.join("structure.json")).unwrap()).unwrap();
+    assert_eq!(structure["version"], 2, "structure.json holds the axes: {structure}");
+    assert!(std::fs::read_to_string(out.join("tables.md")).unwrap().contains("cylinder axes"));
+}

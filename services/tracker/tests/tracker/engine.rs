@@ -455,6 +455,50 @@ fn exact_disks_eye_like_ten_minutes_finite_model_against_dipoles() {
     finite_model_is_accurate_and_dipoles_are_not("eye");
 }
 
+/// Feeds `run` to `engine` until the identification `id` is answered (its triplets, then its
+/// axes from their thread, which real time would give a moment: 1 ms a sample once collected).
+fn identified(engine: &mut Engine, run: &mut Run, id: u64) -> Option<Reply> {
+    for _ in 0..5000 {
+        let (sample, _, _) = run.next();
+        let (_, done) = engine.process(&sample, 0, || 0);
+        if let Some(c) = done.into_iter().next() {
+            assert_eq!(c.id, id);
+            return Some(c.reply);
+        }
+        if engine.operations().iter().any(|o| o.collected == o.wanted) {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    }
+    None
+}
+
+/// `POST /tracker/identify` identifies the magnets' axes with ⟨R⟩: on the half-size array with
+/// both disks 3° off axis, the reply gives each tilt with its sd and the structure in effect
+/// holds the axes (version 2).
+#[test]
+fn an_identification_gives_the_magnets_axes() {
+    let tilted = [
+        Imperfection { tilt_deg: 3.0, tilt_azimuth_deg: 30.0, strength: 1.03 },
+        Imperfection { tilt_deg: 3.0, tilt_azimuth_deg: 200.0, strength: 0.97 },
+    ];
+    let mut run = Run::with_real_magnets("helical", 200.0, &half_array(), &tilted);
+    let mut engine = Engine::new(&run.geometry, Structure::new(run.structure), TrackMode::Rigid);
+    let Outcome::Deferred(id) = engine.request(TrackerRequest::IdentifyStructure { samples: 400 }) else {
+        panic!("identify is deferred")
+    };
+    let Some(Reply::Done { value }) = identified(&mut engine, &mut run, id) else { panic!("no identification reply") };
+    println!("identify: axes {}", value["axes"]);
+    for axis in value["axes"].as_array().unwrap() {
+        let (tilt, sd) = (axis["tilt_deg"].as_f64().unwrap(), axis["tilt_sd_deg"].as_f64().unwrap());
+        assert!(axis["determined"] == true && axis["used"] == true, "{axis}");
+        assert!((tilt - 3.0).abs() < 0.5 && sd < 0.3, "{axis}");
+    }
+    assert_eq!(value["structure"]["version"], 2, "{}", value["structure"]);
+    let Outcome::Now(Reply::Done { value: now }) = engine.request(TrackerRequest::GetStructure) else { panic!() };
+    assert_eq!(now["version"], 2, "the structure in effect holds the axes: {now}");
+    assert_eq!(now["m1_axis_xi"], value["structure"]["m1_axis_xi"]);
+}
+
 #[test]
 fn structure_identification_and_bad_requests() {
     let mut run = Run::new("helical", 200.0);
@@ -464,16 +508,10 @@ fn structure_identification_and_bad_requests() {
         other => panic!("{other:?}"),
     };
     assert_eq!(engine.fitting(), 15, "identification fits the free triplet");
-    let mut reply = None;
-    for _ in 0..400 {
-        let (sample, _, _) = run.next();
-        let (_, done) = engine.process(&sample, 0, || 0);
-        if let Some(c) = done.into_iter().next() {
-            assert_eq!(c.id, id);
-            reply = Some(c.reply);
-        }
-    }
-    let Some(Reply::Done { value }) = reply else { panic!("no identification reply") };
+    let Some(Reply::Done { value }) = identified(&mut engine, &mut run, id) else { panic!("no identification reply") };
+    // Ideal disks: the axes are the moments' (identified, not significant, the model's rule kept).
+    assert_eq!(value["axes"][0]["used"], false, "{}", value["axes"]);
+    assert!(value["structure"]["m1_axis_xi"].is_null(), "{}", value["structure"]);
     let r11 = value["structure"]["r11_mam2"].as_f64().unwrap();
     assert!((r11 - run.structure[(0, 0)]).abs() < 0.01 * run.structure[(0, 0)], "⟨R⟩11 = {r11}");
     assert!(value["table"]["m2_mam2"]["rsd"].as_f64().unwrap() < 0.05);

@@ -20,6 +20,11 @@ use crate::model::Geometry;
 use crate::structure::{Structure, axis_tilt_deg};
 use crate::{Mat3, Vec3};
 
+/// The most samples a caller identifies the axes over when it has more (evenly spaced in its
+/// window): ≈ 0.3 s of work for 1000 (the auto mode's two windows are 400), where the 100,000 an
+/// identification request may collect would take a minute.
+pub const IDENTIFY_MAX_SAMPLES: usize = 1000;
+
 /// Settings of an identification.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IdentifyOptions {

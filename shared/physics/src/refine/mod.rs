@@ -31,7 +31,7 @@ use gauge::{Gauge, Unknowns};
 use linearise::{Globals, Model, PER_SENSOR, STRUCTURE, step_pose};
 
 mod identify;
-pub use identify::{AxisReport, Identification, IdentifyOptions, TILT_SIGNIFICANCE_SD, identify};
+pub use identify::{AxisReport, IDENTIFY_MAX_SAMPLES, Identification, IdentifyOptions, TILT_SIGNIFICANCE_SD, identify};
 
 /// Settings of a refinement.
 #[derive(Clone, Copy, Debug, PartialEq)]

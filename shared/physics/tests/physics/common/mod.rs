@@ -104,22 +104,9 @@ pub fn scaled_array(factor: f64) -> Config {
     let config = Config::defaults();
     let sensors = &config.array.sensors_mm;
     let centroid = sensors.iter().map(|s| Vec3::from(*s)).sum::<Vec3>() / sensors.len() as f64;
-    let rows: Vec<String> = sensors
-        .iter()
-        .map(|s| {
-            let p = centroid + (Vec3::from(*s) - centroid) * factor;
-            format!("[{}, {}, {}]", p.x, p.y, p.z)
-        })
-        .collect();
-    let text = magtrack_physics::config::DEFAULTS_TOML.replace(
-        &magtrack_physics::config::DEFAULTS_TOML
-            [magtrack_physics::config::DEFAULTS_TOML.find("sensors_mm = [").unwrap()..]
-            [..magtrack_physics::config::DEFAULTS_TOML
-                [magtrack_physics::config::DEFAULTS_TOML.find("sensors_mm = [").unwrap()..]
-                .find("\n]")
-                .unwrap()
-                + 2],
-        &format!("sensors_mm = [{}]", rows.join(", ")),
-    );
-    Config::from_toml(&text).unwrap()
+    let scaled: Vec<[f64; 3]> =
+        sensors.iter().map(|s| (centroid + (Vec3::from(*s) - centroid) * factor).into()).collect();
+    let config = Config::from_toml(&Config::defaults_toml_with_sensors(&scaled)).unwrap();
+    assert_eq!(config.array.sensors_mm, scaled);
+    config
 }
