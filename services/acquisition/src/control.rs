@@ -4,7 +4,6 @@
 //! changes nothing.
 
 use magtrack_board::RawConfig;
-use magtrack_physics::{Mat3, Structure};
 use magtrack_wire::control::{
     self, AcquisitionRequest, ControlError, ErrorKind, Reply, check_new_recording_name, check_recording_name,
     segment_of,
@@ -270,9 +269,7 @@ impl Acquisition {
         let offsets: Vec<[f64; 3]> = doc.sensors.iter().map(|s| s.position_mm).collect();
         // ⟨R⟩ was refined jointly with the corrections (the common gain is in its scale): the
         // corrected stream fits it, not a structure identified before.
-        let r = &doc.structure;
-        let structure = Structure::new(Mat3::from_fn(|i, j| r[i][j]))
-            .to_file(Some("refined"), u64::try_from(doc.quality.samples).ok());
+        let structure = doc.refined_structure().to_file(Some("refined"), u64::try_from(doc.quality.samples).ok());
         info!(created_utc = doc.created_utc, "refinement installed");
         Reply::done(json!({"calibration": calibration, "position_offsets_mm": offsets, "structure": structure}))
     }

@@ -77,6 +77,21 @@ pub struct RefinedSensor {
     pub rms_ut: f64,
 }
 
+/// What the refinement found of one magnet's cylinder axis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct RefinedAxis {
+    /// The axis's angle from the magnet's moment, degrees (0 where undetermined).
+    pub tilt_deg: f64,
+    /// Its standard deviation, degrees (null where undetermined).
+    pub tilt_sd_deg: Option<f64>,
+    /// The session's motion determined it.
+    pub determined: bool,
+    /// Significant (over 3 sd): `structure_axes_xi` holds it; else the moment's direction.
+    pub used: bool,
+}
+
 /// The document (JSON), e.g. one `magtrack calibrate --refine` wrote. Its schema is the
 /// gateway's for `PUT /api/v1/calibration/refine`; `from_value` holds the rest of its rule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -106,6 +121,13 @@ pub struct RefinementDoc {
     pub board_calibration: Option<Value>,
     /// The structure ⟨R⟩ refined with the corrections (rows).
     pub structure: [[f64; 3]; 3],
+    /// Each magnet's cylinder axis (unit, the assembly's ξηζ frame) where one was significant:
+    /// the structure's axes (a magtrack-structure v2's); absent: the field model's rule.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub structure_axes_xi: Option<[[f64; 3]; 2]>,
+    /// What the refinement found of m1's and m2's axes (absent: not refined).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub axes: Vec<RefinedAxis>,
     /// Per sensor.
     pub sensors: Vec<RefinedSensor>,
     /// Quality figures.
@@ -146,6 +168,18 @@ impl RefinementDoc {
             inputs,
             board_calibration,
             structure: rows(&refinement.structure.r),
+            structure_axes_xi: refinement.structure.axes_xi.map(|a| a.map(|x| v(&x))),
+            axes: refinement
+                .axes
+                .iter()
+                .flatten()
+                .map(|a| RefinedAxis {
+                    tilt_deg: a.tilt_deg,
+                    tilt_sd_deg: a.tilt_sd_deg,
+                    determined: a.determined,
+                    used: a.significant,
+                })
+                .collect(),
             sensors: refinement
                 .sensors
                 .iter()
@@ -209,6 +243,15 @@ impl RefinementDoc {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let value: Value = serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?;
         Self::from_value(value).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    }
+
+    /// The refined structure: ⟨R⟩ with the axes where it holds them.
+    pub fn refined_structure(&self) -> magtrack_physics::Structure {
+        let r = Mat3::from_fn(|i, j| self.structure[i][j]);
+        match self.structure_axes_xi {
+            Some(axes) => magtrack_physics::Structure::with_axes(r, axes.map(Vec3::from)),
+            None => magtrack_physics::Structure::new(r),
+        }
     }
 
     /// The per-sensor corrections.
@@ -309,6 +352,8 @@ mod tests {
             inputs: vec![],
             board_calibration: None,
             structure: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            structure_axes_xi: None,
+            axes: Vec::new(),
             sensors: (0..8)
                 .map(|index| RefinedSensor {
                     index,

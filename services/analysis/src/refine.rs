@@ -180,6 +180,13 @@ pub fn summary(doc: &RefinementDoc) -> String {
             s.rms_ut * 1e3
         ));
     }
+    for (name, a) in ["m1", "m2"].iter().zip(&doc.axes) {
+        out.push_str(&match a.tilt_sd_deg {
+            Some(sd) if a.used => format!("{name}'s cylinder axis: {:.3}° ± {sd:.3}° from its moment (refined, in the structure)\n", a.tilt_deg),
+            Some(sd) => format!("{name}'s cylinder axis: {:.3}° ± {sd:.3}° from its moment: not significant, its moment's direction is used\n", a.tilt_deg),
+            None => format!("{name}'s cylinder axis: undetermined by this motion; its moment's direction is used\n"),
+        });
+    }
     if q.unexcited.is_empty() {
         out.push_str("every correction was excited by the motion\n");
     } else {

@@ -16,6 +16,11 @@ pub const EXCITATION_MAX_S: f64 = 900.0;
 /// directions): a page polling faster gets the last one with its counts brought up to date.
 const REPORT_EVERY_S: f64 = 0.5;
 
+/// The refinement's options, without the magnets' axes: a refinement that finds no axis off its
+/// moment (the shipped array, where a tilt is below the noise) solves again without their
+/// unknowns and judges its excitation so; where an axis is significant, 4 more directions count.
+const METER_OPTIONS: RefineOptions = RefineOptions { axes: false, ..RefineOptions::DEFAULT };
+
 /// One measure, from its start.
 #[derive(Debug)]
 pub struct Excitation {
@@ -33,7 +38,7 @@ impl Excitation {
     /// A measure for the array and structure the fits use, judged as a live refinement is.
     pub fn new(geometry: &Geometry, structure: &Structure) -> Self {
         Self {
-            meter: ExcitationMeter::new(geometry, structure, &RefineOptions::default()),
+            meter: ExcitationMeter::new(geometry, structure, &METER_OPTIONS),
             started: Instant::now(),
             last_fed_us: None,
             pending: 0.0,

@@ -401,18 +401,11 @@ fn chunked_runs_equal_the_single_chunk_run() {
 /// field by more than the noise; on the shipped array it does not), helical motion, exact field.
 #[test]
 fn the_magnets_axes_are_identified_and_used() {
-    use magtrack_physics::Imperfection;
     use magtrack_simulator::{Scenario, SimConfig, run_offline};
     let dir = tempfile::tempdir().unwrap();
-    let sensors = &Config::defaults().array.sensors_mm;
-    let centroid = sensors.iter().map(|s| Vec3::from(*s)).sum::<Vec3>() / sensors.len() as f64;
-    let half: Vec<[f64; 3]> = sensors.iter().map(|s| (centroid + (Vec3::from(*s) - centroid) * 0.5).into()).collect();
-    let geometry = dir.path().join("half.toml");
-    std::fs::write(&geometry, Config::defaults_toml_with_sensors(&half)).unwrap();
+    let (geometry, physics) = crate::half_array(dir.path());
     let mut scenario = Scenario::preset("helical").unwrap();
-    scenario.magnets.m1 = Imperfection { tilt_deg: 3.0, tilt_azimuth_deg: 30.0, strength: 1.03 };
-    scenario.magnets.m2 = Imperfection { tilt_deg: 3.0, tilt_azimuth_deg: 200.0, strength: 0.97 };
-    let physics = Config::from_toml(&std::fs::read_to_string(&geometry).unwrap()).unwrap();
+    [scenario.magnets.m1, scenario.magnets.m2] = crate::TILTED;
     let csv = dir.path().join("samples.csv");
     run_offline(&SimConfig { seed: 4, physics, ..SimConfig::new(scenario) }, 200, 3000, &csv).unwrap();
     let out = dir.path().join("out");

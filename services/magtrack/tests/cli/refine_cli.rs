@@ -261,3 +261,32 @@ fn a_refinement_the_room_leaves_unexplained_is_refused_unless_forced() {
     eprintln!("the room's session: {sigma:.2} σ left after the refinement");
     assert!(sigma > magtrack_physics::EXPLAINED_RESIDUAL_SIGMA, "{q}");
 }
+
+/// The refinement refines the magnets' axes with the sensors and ⟨R⟩ and puts them in its
+/// document: the `refine` board (residues its factory calibration does not know) with both disks
+/// 3° off axis, on the half-size array; the installed structure (`refined_structure`) holds them.
+#[test]
+fn the_magnets_axes_are_refined_and_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let (geometry, physics) = crate::half_array(dir.path());
+    let mut scenario = Scenario::preset("refine").unwrap();
+    [scenario.magnets.m1, scenario.magnets.m2] = crate::TILTED;
+    scenario.sensors.board_seed = Some(BOARD_SEED);
+    let csv = dir.path().join("tilted.csv");
+    run_offline(&SimConfig { seed: 6, physics, ..SimConfig::new(scenario) }, 200, 6000, &csv).unwrap();
+    let doc = dir.path().join("refinement.json");
+    let (c, d, g) = (csv.to_str().unwrap(), doc.to_str().unwrap(), geometry.to_str().unwrap());
+    let out = magtrack(&["calibrate", "--refine", c, "--out", d, "--geometry", g]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!("{stderr}");
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("m1's cylinder axis: ") && stderr.contains("(refined, in the structure)"), "{stderr}");
+    let written = magtrack_acquisition::refinement::RefinementDoc::load(&doc).unwrap();
+    assert_eq!(written.axes.len(), 2);
+    for a in &written.axes {
+        assert!(a.determined && a.used && (a.tilt_deg - 3.0).abs() < 0.3, "{a:?}");
+    }
+    let structure = written.refined_structure();
+    let tilts = structure.axis_tilts_deg();
+    assert!(structure.axes_xi.is_some() && tilts.iter().all(|t| (t - 3.0).abs() < 0.3), "{tilts:?}");
+}

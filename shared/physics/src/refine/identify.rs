@@ -130,31 +130,7 @@ pub fn identify(
     let free_used = (report.free - report.unexcited.len()) as f64;
     let dof = (components - 9.0 * readings.len() as f64 - free_used).max(1.0);
     let fitted_noise_ut = (cost / dof).sqrt();
-    let fitted_axes = g.axes_xi.unwrap_or_else(|| field.axes_in_frame(&g.structure));
-    let rule_axes = field.axes_in_frame(&g.structure);
-    let mut axes = rule_axes;
-    let reports = [0, 1].map(|m| {
-        let o = R_UNKNOWNS + 2 * m;
-        // The share of each angle that lies in the undetermined directions (1: wholly).
-        let undetermined =
-            (o..o + 2).any(|i| report.unexcited_covariance[(i, i)] > 0.25 * PRIOR_AXIS_RAD * PRIOR_AXIS_RAD);
-        if undetermined {
-            return AxisReport {
-                tilt_deg: axis_tilt_deg(&rule_axes[m], &g.structure.column(2 * m).into()),
-                tilt_sd_deg: None,
-                determined: false,
-                significant: false,
-            };
-        }
-        let (tilt, sd) = tilt_and_sd(&g, m, &report.covariance, fitted_noise_ut);
-        let significant = tilt > TILT_SIGNIFICANCE_SD * sd;
-        if significant {
-            axes[m] = fitted_axes[m];
-        }
-        AxisReport { tilt_deg: tilt, tilt_sd_deg: Some(sd), determined: true, significant }
-    });
-    let significant = reports.iter().any(|r| r.significant);
-    let structure = if significant { Structure::with_axes(g.structure, axes) } else { Structure::new(g.structure) };
+    let (structure, reports) = identified_axes(field, &g, &report, fitted_noise_ut);
     Ok(Identification {
         structure,
         axes: reports,
@@ -168,6 +144,43 @@ pub fn identify(
         unexcited: report.unexcited.clone(),
         gauge: gauge.description.iter().map(|d| d.to_string()).collect(),
     })
+}
+
+/// The structure a solution `g` (with axis unknowns) gives — ⟨R⟩ with each axis where it was
+/// determined and significant (tilted from its moment by more than [`TILT_SIGNIFICANCE_SD`] sd),
+/// the field model's rule elsewhere — and what was found of each axis.
+pub(super) fn identified_axes(
+    field: &crate::field_model::FieldModel,
+    g: &Globals,
+    report: &super::gauge::Solve,
+    fitted_noise_ut: f64,
+) -> (Structure, [AxisReport; 2]) {
+    let fitted_axes = g.axes_xi.unwrap_or_else(|| field.axes_in_frame(&g.structure));
+    let rule_axes = field.axes_in_frame(&g.structure);
+    let mut axes = rule_axes;
+    let reports = [0, 1].map(|m| {
+        let o = g.structure_offset() + R_UNKNOWNS + 2 * m;
+        // The share of each angle that lies in the undetermined directions (1: wholly).
+        let undetermined =
+            (o..o + 2).any(|i| report.unexcited_covariance[(i, i)] > 0.25 * PRIOR_AXIS_RAD * PRIOR_AXIS_RAD);
+        if undetermined {
+            return AxisReport {
+                tilt_deg: axis_tilt_deg(&rule_axes[m], &g.structure.column(2 * m).into()),
+                tilt_sd_deg: None,
+                determined: false,
+                significant: false,
+            };
+        }
+        let (tilt, sd) = tilt_and_sd(g, m, &report.covariance, fitted_noise_ut);
+        let significant = tilt > TILT_SIGNIFICANCE_SD * sd;
+        if significant {
+            axes[m] = fitted_axes[m];
+        }
+        AxisReport { tilt_deg: tilt, tilt_sd_deg: Some(sd), determined: true, significant }
+    });
+    let significant = reports.iter().any(|r| r.significant);
+    let structure = if significant { Structure::with_axes(g.structure, axes) } else { Structure::new(g.structure) };
+    (structure, reports)
 }
 
 /// Magnet `m`'s tilt from its moment, degrees, and its standard deviation: the axis's offset

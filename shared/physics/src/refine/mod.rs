@@ -39,7 +39,8 @@ pub struct RefineOptions {
     /// Refine the sensors' positions too (else they stay as configured).
     pub positions: bool,
     /// Refine each magnet's cylinder axis too (2 angles each, from the structure's axes or the
-    /// field model's); the refined structure then holds them.
+    /// field model's; default on); the refined structure holds an axis where it was determined
+    /// and significant, as an identification's does (`identify`).
     pub axes: bool,
     /// Fewest tracked samples accepted.
     pub min_samples: usize,
@@ -54,17 +55,22 @@ pub struct RefineOptions {
     pub max_unexcited_fraction: f64,
 }
 
+impl RefineOptions {
+    /// The defaults, as a constant.
+    pub const DEFAULT: RefineOptions = RefineOptions {
+        positions: true,
+        axes: true,
+        min_samples: 1000,
+        max_iterations: 30,
+        tolerance: 1e-7,
+        excitation_limit: 0.5,
+        max_unexcited_fraction: 0.25,
+    };
+}
+
 impl Default for RefineOptions {
     fn default() -> Self {
-        Self {
-            positions: true,
-            axes: false,
-            min_samples: 1000,
-            max_iterations: 30,
-            tolerance: 1e-7,
-            excitation_limit: 0.5,
-            max_unexcited_fraction: 0.25,
-        }
+        Self::DEFAULT
     }
 }
 
@@ -113,8 +119,11 @@ pub struct SensorRefinement {
 pub struct Refinement {
     /// Per sensor.
     pub sensors: Vec<SensorRefinement>,
-    /// The structure ⟨R⟩ fitted with the corrections.
+    /// The structure ⟨R⟩ fitted with the corrections, with each magnet's axis where it was
+    /// refined, determined and significant (the field model's rule elsewhere).
     pub structure: Structure,
+    /// What was found of each magnet's axis (with [`RefineOptions::axes`]).
+    pub axes: Option<[AxisReport; 2]>,
     /// How it went.
     pub quality: RefineQuality,
 }
@@ -517,8 +526,40 @@ fn solve(
     let g = Globals::identity(k_count, &structure, true);
     let components = (3 * k_count * readings.len()) as f64;
     let limits = (options.max_iterations, options.tolerance, options.excitation_limit);
-    let Optimised { g, poses, report, cost, rms_before_ut, iterations, converged } =
-        optimise(&model, &gauge, g, poses, &readings, noise, limits, progress)?;
+    let fitted_noise = |report: &gauge::Solve, cost: f64| {
+        let free_used = (report.free - report.unexcited.len()) as f64;
+        (cost / (components - 9.0 * readings.len() as f64 - free_used).max(1.0)).sqrt()
+    };
+    let mut gauge = gauge;
+    let mut solution = optimise(&model, &gauge, g, poses, &readings, noise, limits, progress)?;
+    let mut axes = None;
+    let mut refined_structure = None;
+    if options.axes {
+        let (structure, reports) = identify::identified_axes(
+            model.field,
+            &solution.g,
+            &solution.report,
+            fitted_noise(&solution.report, solution.cost),
+        );
+        if reports.iter().any(|r| r.significant) {
+            refined_structure = Some(structure);
+        } else {
+            // No axis off its moment: the solution again without the axes' unknowns, from this
+            // one (an iteration or two). Fitting axes the data barely determine cost ideal disks
+            // on the shipped array 3 % of their orientation accuracy (0.0474° → 0.0488°).
+            let fixed = Gauge::new(geometry.sensors_mm(), &structure.r, Unknowns { axes: false, ..unknowns });
+            let start = Globals { axes_xi: None, ..solution.g.clone() };
+            let again = optimise(&model, &fixed, start, solution.poses, &readings, noise, limits, progress)?;
+            solution = Optimised {
+                rms_before_ut: solution.rms_before_ut,
+                iterations: solution.iterations + again.iterations,
+                ..again
+            };
+            gauge = fixed;
+        }
+        axes = Some(reports);
+    }
+    let Optimised { g, poses, report, cost, rms_before_ut, iterations, converged } = solution;
     let unexcited = report.unexcited.clone();
     if unexcited.len() as f64 > options.max_unexcited_fraction * report.free as f64 {
         return Err(Error::NotExcited {
@@ -527,9 +568,7 @@ fn solve(
             examples: unexcited.iter().take(5).cloned().collect::<Vec<_>>().join("; "),
         });
     }
-    let free_used = (report.free - unexcited.len()) as f64;
-    let dof = (components - 9.0 * readings.len() as f64 - free_used).max(1.0);
-    let fitted_noise_ut = (cost / dof).sqrt();
+    let fitted_noise_ut = fitted_noise(&report, cost);
     // Excited directions: the data's covariance; the others: their prior size, as they are left
     // at zero.
     let sd = |i: usize| {
@@ -537,6 +576,7 @@ fn solve(
             .sqrt()
     };
     let per_sensor_rms = sensor_rms(&model, &g, &poses, &readings);
+    let structure = refined_structure.unwrap_or_else(|| g.structure());
     let sensors = (0..k_count)
         .map(|k| {
             let o = PER_SENSOR * k;
@@ -557,7 +597,8 @@ fn solve(
         .collect();
     Ok(Refinement {
         sensors,
-        structure: g.structure(),
+        structure,
+        axes,
         quality: RefineQuality {
             samples: readings.len(),
             samples_skipped: total - readings.len(),

@@ -208,8 +208,12 @@ fn the_axes_are_refined_with_the_sensors() {
     );
     assert!(errors.iter().all(|e| *e < 0.3), "{errors:?}");
     assert!(result.quality.rms_after_ut < 1.05 * geometry.noise_ut(), "{}", result.quality.rms_after_ut);
+    let reports = result.axes.expect("the axes refined");
+    assert!(reports.iter().all(|a| a.determined && a.significant), "{reports:?}");
     // Without the option the structure keeps the field model's rule.
-    assert!(!RefineOptions::default().axes);
+    let fixed = RefineOptions { axes: false, ..RefineOptions::default() };
+    let result = refine(&geometry, &[&samples], Some(&r), &fixed, &mut |_| true).unwrap();
+    assert!(result.structure.axes_xi.is_none() && result.axes.is_none());
 }
 
 /// The live meter (fed as the tracker feeds it: poses and readings, one by one) says what the
@@ -223,7 +227,9 @@ fn the_excitation_meter_agrees_with_the_refinement() {
     let structure = Structure::new(config.assembly.structure().unwrap());
     let mut draw = rng(13);
     let board = Board::draw(&geometry, 0.0, &mut draw);
-    let options = RefineOptions::default();
+    // As the tracker's meter: without the axes' unknowns, which the refinement drops when no axis
+    // is off its moment (ideal disks here).
+    let options = RefineOptions { axes: false, ..RefineOptions::default() };
 
     let still = vec![config.reference_rigid_pose(); 1500];
     let still_samples = session(&config, &board, &still, 6);
@@ -256,7 +262,8 @@ fn the_excitation_meter_agrees_with_the_refinement() {
         decimated.add(pose, reading, 2.0);
     }
     let decimated = decimated.report();
-    let refined = refine(&geometry, &[&samples], Some(&structure.r), &options, &mut |_| true).unwrap();
+    let refined = refine(&geometry, &[&samples], Some(&structure.r), &RefineOptions::default(), &mut |_| true).unwrap();
+    assert!(refined.axes.is_some_and(|a| !a.iter().any(|a| a.significant)), "{:?}", refined.axes);
     let refined_excited = refined.quality.free_directions - refined.quality.unexcited.len();
     eprintln!(
         "meter, moving: after 151 samples {} of {}, after 3000 {} ({:?}), decimated {}; the refinement {} of {}",

@@ -597,6 +597,8 @@ pub fn refinement_doc() -> Value {
         inputs: vec!["a.mtrec".into()],
         board_calibration: None,
         structure: [[1.0, 0.0, 0.3], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        structure_axes_xi: None,
+        axes: Vec::new(),
         sensors: (0..8).map(sensor).collect(),
         quality,
     };
