@@ -124,8 +124,8 @@ mod tests {
         assert!(text.ends_with('\n'));
         let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
         assert_eq!(header, poses_header());
-        // … host_utc_ns, then residual_sigma (empty without a lock) and disturbed.
-        assert!(text.lines().nth(1).unwrap().ends_with(",finite,1765000000000000000,,0"));
+        // … host_utc_ns, then residual_sigma (empty without a lock), disturbed and gradient.
+        assert!(text.lines().nth(1).unwrap().ends_with(",finite,1765000000000000000,,0,0"));
         assert_eq!(f.close(t0).unwrap(), 2);
         assert!(PoseFile::create(dir.path(), "a.csv", t0).is_err());
     }

@@ -13,8 +13,8 @@ use magtrack_physics::{
     IdentifyOptions, Mat3, RigidPose, Status, Structure, Tracker, TrackerOptions, Vec3, identify,
 };
 use magtrack_wire::control::{
-    Cancellation, ControlError, Disturbance, ErrorKind, ModeState, Reply, RunningOperation, TrackMode, TrackerRequest,
-    TrackerState, collect_limit_s,
+    AmbientChoice, AmbientState, Cancellation, ControlError, Disturbance, ErrorKind, ModeState, Reply,
+    RunningOperation, TrackMode, TrackerRequest, TrackerState, collect_limit_s,
 };
 use magtrack_wire::payload::{POSE_ACQUIRED, POSE_FILTERED, POSE_GAZE, POSE_LOCKED};
 use magtrack_wire::{Pose, Sample};
@@ -133,6 +133,8 @@ pub struct Engine {
     residual_sigma: f64,
     disturbed: bool,
     disturbances: u64,
+    /// The gradient the last locked fit's sample had taken out (ambient `gradient`, `auto`).
+    gradient_ut_per_m: Option<Mat3>,
     /// The self-calibration wizard's measure of the motion (`excitation_start`).
     excitation: Option<Excitation>,
 }
@@ -166,6 +168,7 @@ impl Engine {
             residual_sigma: f64::NAN,
             disturbed: false,
             disturbances: 0,
+            gradient_ut_per_m: None,
             excitation: None,
         }
     }
@@ -182,6 +185,22 @@ impl Engine {
         self.options.ambient = ambient;
         self.tracker.set_ambient(ambient);
         self
+    }
+
+    /// The ambient model and the gradient it takes out now.
+    pub fn ambient(&self) -> AmbientState {
+        let model = match self.options.ambient {
+            AmbientModel::Uniform => AmbientChoice::Uniform,
+            AmbientModel::Gradient => AmbientChoice::Gradient,
+            AmbientModel::Auto => AmbientChoice::Auto,
+        };
+        let g = self.gradient_ut_per_m;
+        AmbientState {
+            model,
+            gradient_in_use: g.is_some(),
+            gradient_ut_per_m: g.map(|g| [0, 1, 2].map(|i| [g[(i, 0)], g[(i, 1)], g[(i, 2)]])),
+            gradient_norm_ut_per_m: g.map(|g| g.norm()),
+        }
     }
 
     /// The field-disturbance state (null before the first locked pose).
@@ -337,6 +356,9 @@ impl Engine {
             self.disturbed = e.disturbed;
             if e.residual_sigma.is_finite() {
                 self.residual_sigma = e.residual_sigma;
+            }
+            if e.status == Status::Locked {
+                self.gradient_ut_per_m = e.gradient_ut_per_m;
             }
         }
         self.take_identified_axes();
@@ -585,6 +607,7 @@ impl Engine {
             ("gaze_reference", profile["gaze_reference"].clone()),
             ("filter", profile["filter"].clone()),
             ("sensor_offsets_mm", serde_json::to_value(&self.offsets_mm).unwrap_or_default()),
+            ("ambient", serde_json::to_value(self.ambient().model).unwrap_or_default()),
         ]
     }
 
@@ -655,6 +678,9 @@ impl Engine {
                 return Ok(());
             }
             "filter" => TrackerRequest::PutFilter { filter: value },
+            "ambient" => {
+                TrackerRequest::SetAmbient { model: serde_json::from_value(value).map_err(|e| e.to_string())? }
+            }
             "sensor_offsets_mm" => TrackerRequest::PutSensorOffsets {
                 offsets_mm: serde_json::from_value(value).map_err(|e| e.to_string())?,
             },
@@ -761,6 +787,20 @@ impl Engine {
             TrackerRequest::GetProfile => Outcome::Now(Reply::done(self.profile())),
             TrackerRequest::ApplyProfile { settings, check_only } => {
                 Outcome::Now(self.apply_profile(&settings, check_only))
+            }
+            TrackerRequest::GetAmbient => Outcome::Now(Reply::done(self.ambient())),
+            TrackerRequest::SetAmbient { model } => {
+                let ambient = match model {
+                    AmbientChoice::Uniform => AmbientModel::Uniform,
+                    AmbientChoice::Gradient => AmbientModel::Gradient,
+                    AmbientChoice::Auto => AmbientModel::Auto,
+                };
+                if ambient != self.options.ambient {
+                    self.options.ambient = ambient;
+                    self.tracker.set_ambient(ambient);
+                    self.gradient_ut_per_m = None;
+                }
+                Outcome::Now(Reply::done(self.ambient()))
             }
             TrackerRequest::ExcitationStart => {
                 let structure = self.structure.unwrap_or(self.configured);

@@ -82,6 +82,7 @@ fn configured_source(config: &Config, key: &str) -> SettingSource {
     let given = match key {
         "mode" => config.mode != TrackMode::Auto,
         "structure" => config.structure.is_some(),
+        "ambient" => config.ambient != AmbientModel::Auto,
         _ => false,
     };
     if given { SettingSource::File } else { SettingSource::Default }
@@ -287,6 +288,7 @@ pub fn run(config: Config, shutdown: Shutdown) -> anyhow::Result<()> {
                 sensors_mm: engine.geometry().sensors_mm().iter().map(|p| [p.x, p.y, p.z]).collect(),
                 noise_ut: Some(engine.geometry().noise_ut()),
                 disturbance: engine.disturbance(),
+                ambient: Some(engine.ambient()),
                 saved_state: saved.status(|key| configured_source(&config, key)),
                 calibration_stale: staleness.suggestion(engine.disturbance().is_some_and(|d| d.disturbed)),
             };

@@ -7,8 +7,8 @@ use magtrack_physics::structure::Precision;
 use magtrack_physics::{Estimate, GazeReference, Status, Vec3};
 use magtrack_wire::Pose;
 use magtrack_wire::payload::{
-    POSE_ACQUIRED, POSE_DISTURBED, POSE_GAZE, POSE_INVALID_SAMPLE, POSE_LOCKED, POSE_NO_LOCK, POSE_PRECISION,
-    POSE_TWIN_SWAPPED,
+    POSE_ACQUIRED, POSE_DISTURBED, POSE_GAZE, POSE_GRADIENT, POSE_INVALID_SAMPLE, POSE_LOCKED, POSE_NO_LOCK,
+    POSE_PRECISION, POSE_TWIN_SWAPPED,
 };
 
 /// The pose of a fit: `precision` is e/f against a known structure, `gaze` the reference in
@@ -20,6 +20,9 @@ pub fn pose_of(e: &Estimate, precision: Option<&Precision>, gaze: Option<&GazeRe
     // The flag is the stream's state: a sample that lost its lock in a disturbed field keeps it.
     if e.disturbed {
         pose.flags |= POSE_DISTURBED;
+    }
+    if e.gradient_ut_per_m.is_some() {
+        pose.flags |= POSE_GRADIENT;
     }
     if e.status != Status::Locked {
         pose.status = if e.status == Status::NoLock { POSE_NO_LOCK } else { POSE_INVALID_SAMPLE };

@@ -180,6 +180,38 @@ pub struct AcquisitionConfig {
     pub streaming: bool,
 }
 
+/// The ambient field the fits assume, as the messages spell it (`magtrack_physics::AmbientModel`):
+/// `uniform` (the paper's), `gradient` (plus a first-order gradient shared by the recent
+/// samples), `auto` (the gradient taken out only while it is significant).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "lowercase")]
+pub enum AmbientChoice {
+    /// A uniform field per sample.
+    Uniform,
+    /// Plus a first-order gradient, always.
+    Gradient,
+    /// Plus the gradient while it is significant.
+    Auto,
+}
+
+/// The ambient model in effect and what it takes out of the samples now.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct AmbientState {
+    /// The model chosen.
+    pub model: AmbientChoice,
+    /// The gradient is taken out of the samples now (the last locked pose's; its poses carry
+    /// the `gradient` flag).
+    pub gradient_in_use: bool,
+    /// That gradient, ∂B_i/∂x_j in µT/m (rows i), array frame; null when none is in use.
+    #[serde(default)]
+    pub gradient_ut_per_m: Option<[[f64; 3]; 3]>,
+    /// Its size (Frobenius norm), µT/m; null when none is in use.
+    #[serde(default)]
+    pub gradient_norm_ut_per_m: Option<f64>,
+}
+
 /// The tracker's fit mode as the control messages spell it ("15", "9", "auto"); read from the
 /// integers 15 and 9 too, as the pose stream's `mode` spells the fit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -315,6 +347,14 @@ pub enum TrackerRequest {
         /// Only check.
         #[serde(default)]
         check_only: bool,
+    },
+    /// Reply: `AmbientState`.
+    GetAmbient,
+    /// Choose the ambient model of the fits (a new gradient estimate starts from zero); reply:
+    /// `AmbientState`.
+    SetAmbient {
+        /// uniform, gradient or auto.
+        model: AmbientChoice,
     },
     /// Start (or start afresh) measuring how far the motion excites the self-calibration's
     /// correction directions, from the locked fits that follow; reply: `ExcitationReport`.
@@ -842,6 +882,9 @@ pub struct TrackerStatus {
     /// Whether the field is disturbed, and how much (null: no pose yet).
     #[serde(default)]
     pub disturbance: Option<Disturbance>,
+    /// The ambient model and the gradient it takes out now (null from an older tracker).
+    #[serde(default)]
+    pub ambient: Option<AmbientState>,
     /// A suggestion to refine the board calibration again: the fits' median normalised residual
     /// has stayed above 1.3 σ over the last minute with no disturbance flagged (a drifting
     /// board, a bumped sensor); null otherwise.

@@ -3,7 +3,7 @@
 
 use std::io::Write;
 
-use crate::payload::{POSE_ACQUIRED, POSE_DISTURBED, POSE_GAZE, POSE_LOCKED, POSE_PRECISION, Pose};
+use crate::payload::{POSE_ACQUIRED, POSE_DISTURBED, POSE_GAZE, POSE_GRADIENT, POSE_LOCKED, POSE_PRECISION, Pose};
 
 /// The samples CSV's header for `sensors` sensors: `seq,t_s,s0_x_uT,s0_y_uT,s0_z_uT,…`
 /// (calibrated field per sensor, µT, array frame).
@@ -38,7 +38,7 @@ pub const POSE_COLUMNS: [&str; 23] = [
 ];
 
 /// Further columns, after the fixed ones.
-pub const EXTRA_COLUMNS: [&str; 25] = [
+pub const EXTRA_COLUMNS: [&str; 26] = [
     "mode",
     "acquired",
     "iterations",
@@ -64,6 +64,7 @@ pub const EXTRA_COLUMNS: [&str; 25] = [
     "host_utc_ns",
     "residual_sigma",
     "disturbed",
+    "gradient",
 ];
 
 /// The poses CSV's header: `POSE_COLUMNS` then `EXTRA_COLUMNS`.
@@ -139,6 +140,7 @@ pub fn pose_record(pose: &Pose, t_s: f64, field_model: &str) -> Record {
     rec.when(pose.sample_host_utc_ns != 0, pose.sample_host_utc_ns);
     rec.when(locked, pose.residual_sigma);
     rec.field(u8::from(pose.flags & POSE_DISTURBED != 0));
+    rec.field(u8::from(pose.flags & POSE_GRADIENT != 0));
     rec
 }
 
@@ -171,6 +173,11 @@ mod tests {
         assert_eq!((column("residual_sigma").as_str(), column("disturbed").as_str()), ("", "0"));
         pose.flags |= crate::payload::POSE_DISTURBED;
         let fields: Vec<String> = pose_record(&pose, 0.005, "finite").fields().map(str::to_owned).collect();
-        assert_eq!(fields.last().unwrap(), "1", "the flag holds through a lost lock");
+        let column = |name: &str| &fields[header.iter().position(|h| *h == name).unwrap()];
+        assert_eq!(column("disturbed"), "1", "the flag holds through a lost lock");
+        assert_eq!(column("gradient"), "0");
+        pose.flags |= crate::payload::POSE_GRADIENT;
+        let fields: Vec<String> = pose_record(&pose, 0.005, "finite").fields().map(str::to_owned).collect();
+        assert_eq!(fields.last().unwrap(), "1", "the gradient flag is the last column");
     }
 }

@@ -104,6 +104,9 @@ pub const POSE_FILTERED: u16 = 1 << 4;
 /// stayed above what the sensors' noise explains (`magtrack_physics::disturbance`): iron near
 /// the array, a gradient, a stale calibration. The pose is still the fit's, to be trusted less.
 pub const POSE_DISTURBED: u16 = 1 << 5;
+/// Pose flag: the ambient gradient was taken out of this pose's sample before its fit (the
+/// `gradient` model, or `auto` while the gradient is significant); the tracker's status gives it.
+pub const POSE_GRADIENT: u16 = 1 << 6;
 
 /// One tracked pose, on `magtrack/poses`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]

@@ -3,7 +3,9 @@
 
 use serde::Serialize;
 
-use crate::payload::{POSE_ACQUIRED, POSE_DISTURBED, POSE_FILTERED, POSE_GAZE, POSE_PRECISION, POSE_TWIN_SWAPPED};
+use crate::payload::{
+    POSE_ACQUIRED, POSE_DISTURBED, POSE_FILTERED, POSE_GAZE, POSE_GRADIENT, POSE_PRECISION, POSE_TWIN_SWAPPED,
+};
 use crate::payload::{SAMPLE_CALIBRATED, SAMPLE_READ_ERROR, SAMPLE_REPLAY, SAMPLE_SATURATED};
 use crate::{MAX_SENSORS, Pose, Sample};
 
@@ -42,6 +44,7 @@ struct PoseOut<'a> {
     acquired: bool,
     twin_swapped: bool,
     disturbed: bool,
+    gradient: bool,
     iterations: u32,
     r_mm: [Option<f64>; 3],
     r2_mm: [Option<f64>; 3],
@@ -98,6 +101,7 @@ pub fn pose_json(p: &Pose) -> String {
         acquired: p.flags & POSE_ACQUIRED != 0,
         twin_swapped: p.flags & POSE_TWIN_SWAPPED != 0,
         disturbed: p.flags & POSE_DISTURBED != 0,
+        gradient: p.flags & POSE_GRADIENT != 0,
         iterations: p.iterations,
         r_mm: finite3(p.r_mm),
         r2_mm: finite3(p.r2_mm),

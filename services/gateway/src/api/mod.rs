@@ -68,6 +68,7 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
         ("/api/v1/tracker/structure", get(tracker::get_structure).put(tracker::put_structure)),
         ("/api/v1/tracker/reset", post(tracker::reset)),
         ("/api/v1/tracker/filter", get(tracker::get_filter).put(tracker::put_filter)),
+        ("/api/v1/tracker/ambient", get(tracker::get_ambient).put(tracker::put_ambient)),
         ("/api/v1/outlets", get(outlets::get_outlets)),
         ("/api/v1/outlets/lsl", axum::routing::put(outlets::put_lsl)),
         ("/api/v1/outlets/opentrack", axum::routing::put(outlets::put_opentrack)),

@@ -405,7 +405,7 @@ impl Modify for SecurityAddon {
           recordings::recording_start,
           recordings::recording_stop, recordings::recordings, recordings::recording_download,
           tracker::get_mode, tracker::put_mode, tracker::identify, tracker::cancel_identify, tracker::get_structure, tracker::put_structure,
-          tracker::set_gaze, tracker::clear_gaze, tracker::reset, tracker::get_filter, tracker::put_filter,
+          tracker::set_gaze, tracker::clear_gaze, tracker::reset, tracker::get_filter, tracker::put_filter, tracker::get_ambient, tracker::put_ambient,
           outlets::get_outlets, outlets::put_lsl, outlets::put_opentrack, outlets::put_osc, outlets::put_zenoh, outlets::file_start, outlets::file_stop,
           outlets::files, outlets::download,
           profiles::list, profiles::get_profile, profiles::put_profile, profiles::delete_profile, profiles::apply_profile,

@@ -5,7 +5,9 @@ use std::time::Duration;
 
 use axum::Json;
 use axum::extract::State;
-use magtrack_wire::control::{ControlError, GAZE_SAMPLES, IDENTIFY_SAMPLES, ModeState, TrackMode, TrackerRequest};
+use magtrack_wire::control::{
+    AmbientChoice, AmbientState, ControlError, GAZE_SAMPLES, IDENTIFY_SAMPLES, ModeState, TrackMode, TrackerRequest,
+};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 use utoipa::ToSchema;
@@ -27,6 +29,21 @@ pub struct ModeDoc {
     #[serde(deserialize_with = "mode")]
     #[schema(schema_with = super::openapi::mode_spelling)]
     pub mode: TrackMode,
+}
+
+/// `{"model": "uniform" | "gradient" | "auto"}`.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AmbientDoc {
+    /// The ambient model of the fits.
+    #[serde(deserialize_with = "ambient_model")]
+    pub model: AmbientChoice,
+}
+
+fn ambient_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<AmbientChoice, D::Error> {
+    let v = Value::deserialize(d)?;
+    serde_json::from_value(v.clone())
+        .map_err(|_| serde::de::Error::custom(format!("model: {v} given; allowed \"uniform\", \"gradient\", \"auto\"")))
 }
 
 /// Identify the structure ⟨R⟩ from the next locked samples.
@@ -87,6 +104,21 @@ fn collecting_deadline(s: &AppState, samples: u32) -> Duration {
 #[utoipa::path(get, path = "/api/v1/tracker/mode", tag = "tracker", responses((status = 200, body = ModeState), Errors))]
 pub async fn get_mode(State(s): State<AppState>) -> ApiResult {
     trk(&s, TrackerRequest::GetMode, None).await
+}
+
+/// The ambient model of the fits and the gradient it takes out of the samples now.
+#[utoipa::path(get, path = "/api/v1/tracker/ambient", tag = "tracker", responses((status = 200, body = AmbientState), Errors))]
+pub async fn get_ambient(State(s): State<AppState>) -> ApiResult {
+    trk(&s, TrackerRequest::GetAmbient, None).await
+}
+
+/// Choose the ambient model: `uniform` (the paper's), `gradient` (plus a first-order gradient
+/// estimated over the stream) or `auto` (the gradient taken out only while it is significant;
+/// the default). A new gradient estimate starts from zero.
+#[utoipa::path(put, path = "/api/v1/tracker/ambient", tag = "tracker", request_body = AmbientDoc, security(("bearer" = [])),
+    responses((status = 200, body = AmbientState, description = "The model in effect"), Errors))]
+pub async fn put_ambient(State(s): State<AppState>, ApiJson(a): ApiJson<AmbientDoc>) -> ApiResult {
+    trk(&s, TrackerRequest::SetAmbient { model: a.model }, None).await
 }
 
 /// Set the tracker's mode.

@@ -340,6 +340,16 @@ with sync_playwright() as p:
         assert on and all(f is not None and all(math.isfinite(v) for v in f["r_mm"]) for f in on), on[:3]
         filter_seen = f"stream filtered null ×{len(off)} with off, set ×{len(on)} with One-Euro; "
 
+    # The ambient model: chosen on the page, in effect in the tracker, shown from its status.
+    page.select_option("#ambient", "uniform")
+    page.click("#ambient-set")
+    wait("the uniform model in the tracker", lambda: rest("GET", "/tracker/ambient")["model"] == "uniform")
+    wait("the page shows it", lambda: text("#ambient-now").startswith("uniform"))
+    page.select_option("#ambient", "auto")
+    page.click("#ambient-set")
+    wait("auto again", lambda: rest("GET", "/tracker/ambient")["model"] == "auto" and text("#ambient-now").startswith("auto"))
+    ambient_seen = text("#ambient-now")
+
     # Every readout a finite number (the real tracker's poses; the fakes have no e/f, no filter).
     shown = {}
     if real:
@@ -379,6 +389,6 @@ print(f"playwright: page live ({count} poses), rate change reached the acquisiti
       f"outlets panel {listed}, OSC on and off from the page, a configured Zenoh listen kept by the page's Set, "
       f"LSL on and off from the page (liblsl: {lsl_shown!r}), 3-D view with 8 sensors and 2 moments, "
       f"gaze reference set by the hint's button" + (f" (torsion plot 0 → {torsion_points} points)" if real else "")
-      + f", filter selector off/on reached the tracker; {filter_seen}"
+      + f", filter selector off/on reached the tracker; {filter_seen}ambient uniform/auto reached the tracker ({ambient_seen!r}); "
       + (f"readouts {json.dumps(shown, ensure_ascii=False)}; " if real else "")
       + f"no clipped text at 1400 and 480 px; screenshots {shot}, {stem}-narrow.png, {stem}-no-reference.png")

@@ -31,6 +31,7 @@ fn state_changing() -> Vec<(&'static str, &'static str, Option<Value>)> {
         ("POST", "/api/v1/tracker/identify", Some(json!({"samples": 10}))),
         ("DELETE", "/api/v1/tracker/identify", None),
         ("PUT", "/api/v1/tracker/filter", Some(json!({"kind": "one_euro", "beta": 5.0}))),
+        ("PUT", "/api/v1/tracker/ambient", Some(json!({"model": "gradient"}))),
         ("POST", "/api/v1/calibration/cancel", None),
         (
             "PUT",
@@ -138,6 +139,7 @@ async fn openapi_lists_every_route() {
         ("GET", "/api/v1/tracker/mode"),
         ("GET", "/api/v1/tracker/structure"),
         ("GET", "/api/v1/tracker/filter"),
+        ("GET", "/api/v1/tracker/ambient"),
         ("GET", "/api/v1/stream/poses"),
         ("GET", "/api/v1/stream/samples"),
         ("GET", "/api/v1/outlets"),
@@ -259,6 +261,8 @@ async fn bad_input_is_a_400_naming_the_field() {
         ("PUT", "/api/v1/tracker/filter", json!({"kind": "one_euro", "beta": 101}), "beta"),
         ("PUT", "/api/v1/tracker/filter", json!({"kind": "one_euro", "min_cutoff_hz": 0}), "min_cutoff_hz"),
         ("PUT", "/api/v1/tracker/filter", json!({"kind": "kalman"}), "filter"),
+        ("PUT", "/api/v1/tracker/ambient", json!({"model": "quadratic"}), "\"uniform\", \"gradient\", \"auto\""),
+        ("PUT", "/api/v1/tracker/ambient", json!({"model": "auto", "order": 2}), "order"),
     ];
     for (method, path, body, field) in cases {
         let (st, v) = call(app, method, path, Some(body.clone()), t).await;
@@ -823,4 +827,20 @@ async fn the_excitation_measure_is_relayed_to_the_tracker() {
     let relayed = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
     let ops: Vec<&str> = relayed.iter().filter_map(|r| r["op"].as_str()).collect();
     assert_eq!(ops, ["excitation_start", "excitation_status", "excitation_stop"], "{relayed:?}");
+}
+
+/// The ambient model is read and chosen through the tracker; the status carries it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_ambient_model_is_read_and_chosen() {
+    let s = setup(true);
+    let app = &s.app;
+    let (st, v) = call(app, "GET", "/api/v1/tracker/ambient", None, None).await;
+    assert_eq!((st, v["model"].as_str()), (StatusCode::OK, Some("auto")), "{v}");
+    let (st, v) = call(app, "PUT", "/api/v1/tracker/ambient", Some(json!({"model": "uniform"})), Some(TOKEN)).await;
+    assert_eq!(
+        (st, v["model"].as_str(), v["gradient_in_use"].as_bool()),
+        (StatusCode::OK, Some("uniform"), Some(false))
+    );
+    let relayed = s.fakes.as_ref().unwrap().shared.requests.lock().unwrap().clone();
+    assert!(relayed.contains(&json!({"op": "set_ambient", "model": "uniform"})), "{relayed:?}");
 }

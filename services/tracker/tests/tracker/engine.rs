@@ -838,3 +838,57 @@ fn the_excitation_measure_fills_with_motion_and_stops() {
     assert!(stopped.excited > resting.excited + 30, "{} vs {}", stopped.excited, resting.excited);
     assert_eq!((after.samples, after.excited, after.running), (6000, stopped.excited, false), "{after:?}");
 }
+
+/// The ambient model is chosen at run time and shown: in a 10 µT/m gradient, `auto` takes the
+/// gradient out (its size in the state, the `gradient` flag on the poses); `uniform` takes
+/// nothing out; the choice is a saved setting.
+#[test]
+fn the_ambient_model_is_chosen_at_run_time_and_shown() {
+    use magtrack_wire::control::{AmbientChoice, AmbientState};
+    use magtrack_wire::payload::POSE_GRADIENT;
+    let mut run = Run::new("helical", 200.0);
+    let mut engine = Engine::new(&run.geometry, Structure::new(run.structure), TrackMode::Rigid)
+        .with_ambient(magtrack_physics::AmbientModel::Auto);
+    // Symmetric and traceless, µT/m, as a current-free field's: ‖G‖ ≈ 10 µT/m.
+    let g = Mat3::new(4.0, 3.0, -2.0, 3.0, -5.0, 1.5, -2.0, 1.5, 1.0);
+    let centre = run.geometry.sensors_mm().iter().sum::<Vec3>() / 8.0;
+    let sensors = run.geometry.sensors_mm().to_vec();
+    let mut feed = |engine: &mut Engine, n: usize| -> Vec<Pose> {
+        (0..n)
+            .map(|_| {
+                let (mut sample, _, _) = run.next();
+                for (b, s) in sample.field_ut.iter_mut().zip(&sensors) {
+                    let extra = g * (s - centre) * 1e-3;
+                    (0..3).for_each(|a| b[a] += extra[a]);
+                }
+                engine.process(&sample, 0, || 0).0
+            })
+            .collect()
+    };
+    let state = |engine: &mut Engine, request: TrackerRequest| match engine.request(request) {
+        Outcome::Now(Reply::Done { value }) => serde_json::from_value::<AmbientState>(value).unwrap(),
+        other => panic!("{other:?}"),
+    };
+    let auto = feed(&mut engine, 600);
+    let shown = state(&mut engine, TrackerRequest::GetAmbient);
+    let norm = shown.gradient_norm_ut_per_m.unwrap_or(0.0);
+    println!("ambient auto: {shown:?} (true ‖G‖ {:.2} µT/m)", g.norm());
+    assert!(shown.model == AmbientChoice::Auto && shown.gradient_in_use, "{shown:?}");
+    assert!((norm - g.norm()).abs() < 0.2 * g.norm(), "‖G‖ shown {norm:.2}, true {:.2}", g.norm());
+    assert!(auto[300..].iter().all(|p| p.flags & POSE_GRADIENT != 0), "the poses say the gradient is taken out");
+    assert_eq!(engine.ambient(), shown);
+
+    let set = state(&mut engine, TrackerRequest::SetAmbient { model: AmbientChoice::Uniform });
+    assert!(set.model == AmbientChoice::Uniform && !set.gradient_in_use, "{set:?}");
+    let uniform = feed(&mut engine, 200);
+    assert!(uniform.iter().all(|p| p.flags & POSE_GRADIENT == 0));
+    assert!(!engine.ambient().gradient_in_use);
+    let worse = |poses: &[Pose]| poses.iter().map(|p| p.residual_sigma).sum::<f64>() / poses.len() as f64;
+    assert!(worse(&uniform[50..]) > 1.5 * worse(&auto[300..]), "the uniform model leaves the gradient in the residual");
+
+    let saved = engine.saved_settings();
+    assert!(saved.contains(&("ambient", serde_json::json!("uniform"))), "{saved:?}");
+    engine.restore_setting("ambient", serde_json::json!("gradient")).unwrap();
+    assert_eq!(engine.ambient().model, AmbientChoice::Gradient);
+    assert!(engine.restore_setting("ambient", serde_json::json!("quadratic")).is_err());
+}

@@ -389,6 +389,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
     let (mut mode, mut structure, mut gaze) = (TrackMode::Auto, None::<Value>, false);
     let mut offsets: Option<Vec<[f64; 3]>> = None;
     let mut filter = json!({"kind": "off"});
+    let mut ambient = magtrack_wire::control::AmbientChoice::Auto;
     // The shipped array: the sensors and noise the status reports.
     let defaults = magtrack_physics::Config::defaults();
     let mut pending: Vec<(Instant, ipc::ActiveControlRequest, Reply)> = Vec::new();
@@ -469,6 +470,11 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                         }
                         Reply::done(json!({"structure": structure, "gaze_reference": null, "filter": filter}))
                     }
+                    TrackerRequest::GetAmbient => Reply::done(ambient_state(ambient)),
+                    TrackerRequest::SetAmbient { model } => {
+                        ambient = model;
+                        Reply::done(ambient_state(ambient))
+                    }
                     TrackerRequest::ExcitationStart
                     | TrackerRequest::ExcitationStatus
                     | TrackerRequest::ExcitationStop => {
@@ -504,6 +510,7 @@ fn tracker(names: &Names, stop: &AtomicBool, shared: &Shared, options: &Options,
                 structure_known: structure.is_some(),
                 gaze_reference: gaze,
                 gaze_target: gaze.then_some([0.0, 0.0, -1.0]),
+                ambient: Some(ambient_state(ambient)),
                 poses: shared.poses_sent.load(Ordering::Relaxed),
                 field_model: "finite".into(),
                 geometry: magtrack_wire::control::SHIPPED_GEOMETRY.into(),
@@ -714,5 +721,15 @@ fn sample_publisher(names: &Names, stop: &AtomicBool, hz: f64, ready: std::sync:
         let _ = publisher.send(sample);
         seq += 1;
         std::thread::sleep(period);
+    }
+}
+
+/// The fake tracker's ambient state: `model`, no gradient in use.
+fn ambient_state(model: magtrack_wire::control::AmbientChoice) -> magtrack_wire::control::AmbientState {
+    magtrack_wire::control::AmbientState {
+        model,
+        gradient_in_use: false,
+        gradient_ut_per_m: None,
+        gradient_norm_ut_per_m: None,
     }
 }
