@@ -205,7 +205,8 @@ with sync_playwright() as p:
         page.click("#sc-cancel")
         wait("the cancellation", lambda: "Cancelled" in text("#sc-step"), timeout=15)
         assert not rest("GET", "/calibration/excitation")["running"]
-        assert not status()["acquisition"]["status"]["recording"]["active"]
+        # The status is the acquisition's last published one (up to a period old).
+        wait("the recording stopped", lambda: not status()["acquisition"]["status"]["recording"]["active"], timeout=5)
         assert rest("GET", "/calibration") == made, "a cancelled session changed the calibration"
         done(shot)
         print(f"playwright self-calibration: excitation shown filling ({partial[0][1]!r} at {partial[0][0]:.2f}), refine enabled; "
